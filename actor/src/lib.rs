@@ -1,0 +1,1 @@
+//! The ADROIT tasks on MuJoCo and the rollout worker

@@ -1,0 +1,1 @@
+//! The soil command line and the local cluster launcher

@@ -1,0 +1,1 @@
+//! The inverse dynamics model, its replay buffer and trainer

@@ -1,0 +1,1 @@
+//! The SOIL/DAPG/NPG/PPO learner

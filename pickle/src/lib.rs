@@ -1,0 +1,1 @@
+//! A safe, bounded reader for the Python pickles hand_dapg ships.
