@@ -1,1 +1,11 @@
-//! The ADROIT tasks on MuJoCo and the rollout worker
+//! The actor's side of soil: the four ADROIT tasks on MuJoCo 2.2.2 with the v0 (DAPG)
+//! semantics of `../shared/spec/adroit-tasks.md`, and the rollout that turns a work item and a
+//! policy into a trajectory.
+
+pub mod assets;
+pub mod env;
+pub mod rotation;
+pub mod tasks;
+
+pub use env::{Env, EnvError, Step};
+pub use tasks::TaskId;
