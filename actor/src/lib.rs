@@ -4,7 +4,9 @@
 
 pub mod assets;
 pub mod env;
+pub mod rollout;
 pub mod rotation;
+pub mod runner;
 pub mod tasks;
 
 pub use env::{Env, EnvError, Step};

@@ -1,1 +1,9 @@
-//! The soil command line and the local cluster launcher
+//! The `soil` command line: evaluation, demonstrations, benchmarks (and, as they land,
+//! training, the local cluster, experiments and plots). Each subcommand is a module; this
+//! library is also what the end-to-end tests drive.
+
+pub mod bench;
+pub mod data;
+pub mod demos;
+pub mod eval;
+pub mod progress;

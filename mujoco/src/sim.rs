@@ -180,3 +180,11 @@ impl Drop for Sim {
         unsafe { ffi::mj_deleteData(self.data.as_ptr()) }
     }
 }
+
+impl Sim {
+    /// The raw pointers, for code that must call the C API itself (benchmarks of bare
+    /// `mj_step`). They stay valid while `self` lives and is not moved.
+    pub fn raw_parts(&mut self) -> (*const ffi::mjModel, *mut ffi::mjData) {
+        (self.model.raw(), self.data.as_ptr())
+    }
+}

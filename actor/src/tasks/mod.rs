@@ -90,6 +90,23 @@ impl TaskId {
         }
     }
 
+    /// The per-step success flag recomputed from an observation row, for state-only
+    /// demonstrations that carry no flags. Exact for relocate (‖O − T‖), pen (‖O − E‖ and u·v)
+    /// and door (hinge); hammer's nail-to-goal distance is 0.091 − nail_dir along the nail's
+    /// axis (§5), read from the nail joint instead of the one-substep-stale site positions.
+    pub fn goal_from_observation(self, obs: &[f64]) -> bool {
+        let norm3 = |v: &[f64]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        match self {
+            TaskId::Relocate => norm3(&obs[36..39]) < 0.1,
+            TaskId::Pen => {
+                let c: f64 = (0..3).map(|i| obs[33 + i] * obs[36 + i]).sum();
+                norm3(&obs[39..42]) < 0.075 && c > 0.95
+            }
+            TaskId::Door => obs[28] >= 1.35,
+            TaskId::Hammer => (0.091 - obs[26]).abs() < 0.01,
+        }
+    }
+
     pub fn act_dim(self) -> usize {
         match self {
             TaskId::Relocate => 30,

@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# Installs what soil needs on Debian 12 and fetches the ADROIT assets. Idempotent and quiet
+# when everything is already there.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+need=()
+dpkg -s libmujoco-dev >/dev/null 2>&1 || need+=(libmujoco-dev)
+python3 -m pip --version >/dev/null 2>&1 || need+=(python3-pip)
+if [ ${#need[@]} -gt 0 ]; then
+  echo "setup: installing ${need[*]}"
+  sudo_=""; [ "$(id -u)" -eq 0 ] || sudo_="sudo"
+  $sudo_ apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $sudo_ apt-get install -y -qq "${need[@]}" >/dev/null
+fi
+command -v cargo >/dev/null 2>&1 || {
+  echo "setup: error: cargo not found; install Rust from your distribution or rustup" >&2
+  exit 1
+}
+bash assets/fetch.sh

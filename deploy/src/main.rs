@@ -1,0 +1,228 @@
+//! `soil`: the command line of the soil system.
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
+use soil_actor::TaskId;
+use soil_deploy::{bench, data, demos, eval};
+use soil_protocol::Mode;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "soil", version, about = "State-only imitation learning on the ADROIT hand")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Args, Clone)]
+struct Common {
+    /// hand_dapg's `dapg/` folder (policies/, demonstrations/); default $SOIL_DATA, else ../shared/data/dapg
+    #[arg(long, global = true)]
+    data: Option<PathBuf>,
+    /// ADROIT assets folder; default $SOIL_ASSETS, else assets/adroit_hand of this checkout
+    #[arg(long, global = true)]
+    assets: Option<PathBuf>,
+    /// Worker threads for rollouts (default: the machine's cores)
+    #[arg(long, global = true)]
+    threads: Option<usize>,
+}
+
+impl Common {
+    fn assets(&self) -> PathBuf {
+        self.assets.clone().unwrap_or_else(soil_actor::assets::default_dir)
+    }
+    fn threads(&self) -> usize {
+        self.threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1))
+    }
+    /// An explicit policy path, or the task's published expert from the data folder.
+    fn policy_path(&self, policy: &Option<PathBuf>, task: TaskId) -> Result<PathBuf> {
+        match policy {
+            Some(p) => Ok(p.clone()),
+            None => data::expert_policy_path(&data::data_dir(self.data.as_deref())?, task),
+        }
+    }
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Evaluate a policy: success %, return mean ± std, env steps/s
+    Eval {
+        #[arg(long)]
+        task: TaskId,
+        /// Policy file (soil/expert JSON or mjrl pickle); default: the task's expert
+        #[arg(long)]
+        policy: Option<PathBuf>,
+        #[arg(long, default_value_t = 100)]
+        episodes: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Sample actions instead of taking the mean
+        #[arg(long)]
+        stochastic: bool,
+        /// Print one JSON object instead of the summary
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        common: Common,
+    },
+    /// Demonstration files: record from a policy, import hand_dapg pickles, inspect
+    #[command(subcommand)]
+    Demos(DemosCommand),
+    /// Benchmarks (run with a release build)
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Subcommand)]
+enum DemosCommand {
+    /// Roll out a policy's mean action and save the states (and actions) as demonstrations
+    Record {
+        #[arg(long)]
+        task: TaskId,
+        #[arg(long)]
+        policy: Option<PathBuf>,
+        #[arg(long, default_value_t = 25)]
+        episodes: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Keep failed episodes too (default: only successful ones)
+        #[arg(long)]
+        keep_failures: bool,
+        /// Drop the actions (a strictly state-only file)
+        #[arg(long)]
+        state_only: bool,
+        #[arg(long)]
+        out: PathBuf,
+        #[command(flatten)]
+        common: Common,
+    },
+    /// Convert hand_dapg's <task>-v0_demos.pickle into soil's format
+    Import {
+        #[arg(long)]
+        task: TaskId,
+        /// The pickle; default: <data>/demonstrations/<task>-v0_demos.pickle
+        #[arg(long)]
+        input: Option<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        #[command(flatten)]
+        common: Common,
+    },
+    /// Episodes, lengths, dims and success of a demonstration file (soil's or a pickle)
+    Info {
+        file: PathBuf,
+        #[arg(long)]
+        task: TaskId,
+        /// Also replay the recorded actions from the recorded initial states
+        #[arg(long)]
+        replay: bool,
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        common: Common,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Env steps/s per task against raw mj_step on the same model
+    Sim {
+        #[arg(long, value_delimiter = ',', default_values_t = TaskId::ALL.to_vec())]
+        tasks: Vec<TaskId>,
+        #[arg(long, default_value_t = 4000)]
+        steps: usize,
+        #[arg(long, default_value_t = 3)]
+        rounds: usize,
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        common: Common,
+    },
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .init();
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Eval { task, policy, episodes, seed, stochastic, json, common } => {
+            let path = common.policy_path(&policy, task)?;
+            let p = data::load_policy_for(&path, task)?;
+            let assets = common.assets();
+            let (report, _) = eval::run(eval::EvalArgs {
+                task,
+                policy: &p,
+                policy_name: path.file_name().unwrap_or_default().to_string_lossy().into_owned(),
+                episodes,
+                seed,
+                mode: if stochastic { Mode::Train } else { Mode::Eval },
+                threads: common.threads(),
+                assets: &assets,
+                show_progress: !json,
+            })?;
+            if json { println!("{}", serde_json::to_string(&report)?) } else { println!("{report}") }
+        }
+        Command::Demos(DemosCommand::Record { task, policy, episodes, seed, keep_failures, state_only, out, common }) => {
+            let path = common.policy_path(&policy, task)?;
+            let p = data::load_policy_for(&path, task)?;
+            let assets = common.assets();
+            let (set, rep) = demos::record(demos::RecordArgs {
+                task,
+                policy: &p,
+                policy_name: path.file_name().unwrap_or_default().to_string_lossy().into_owned(),
+                episodes,
+                seed,
+                only_successful: !keep_failures,
+                with_actions: !state_only,
+                threads: common.threads(),
+                assets: &assets,
+            })?;
+            set.write(&out)?;
+            println!("wrote {} episodes ({} steps, {} tried) to {}", set.episodes.len(), set.total_steps(), rep.tried, out.display());
+        }
+        Command::Demos(DemosCommand::Import { task, input, out, common }) => {
+            let input = match input {
+                Some(p) => p,
+                None => data::demos_pickle_path(&data::data_dir(common.data.as_deref())?, task),
+            };
+            let set = demos::import_pickle(&input, task)?;
+            set.write(&out)?;
+            println!("imported {} episodes ({} steps) from {} to {}", set.episodes.len(), set.total_steps(), input.display(), out.display());
+        }
+        Command::Demos(DemosCommand::Info { file, task, replay, json, common }) => {
+            let set = demos::load(&file, task)?;
+            let assets = common.assets();
+            let info = demos::info(&set, task, replay.then_some(assets.as_path()))
+                .with_context(|| format!("{}", file.display()))?;
+            if json { println!("{}", serde_json::to_string(&info)?) } else { println!("{info}") }
+        }
+        Command::Bench(BenchCommand::Sim { tasks, steps, rounds, json, common }) => {
+            if cfg!(debug_assertions) {
+                tracing::warn!("debug build: numbers are not representative; use `cargo run --release`");
+            }
+            let rows = bench::sim(&tasks, steps, rounds, &common.assets())?;
+            if json {
+                println!("{}", serde_json::to_string(&rows)?);
+            } else {
+                println!("{:<9} {:>14} {:>14} {:>7}", "task", "raw steps/s", "env steps/s", "ratio");
+                for r in rows {
+                    println!("{:<9} {:>14.0} {:>14.0} {:>7.3}", r.task, r.raw_steps_per_s, r.env_steps_per_s, r.ratio);
+                }
+            }
+        }
+    }
+    Ok(())
+}

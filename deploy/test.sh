@@ -1,0 +1,7 @@
+#!/usr/bin/env bash
+# The test suite: every crate's unit and integration tests (real MuJoCo, real files).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash deploy/setup.sh
+cargo build --workspace --release --bins
+cargo test --workspace --release
