@@ -26,8 +26,8 @@ pub enum MatmulPath {
     Loops,
 }
 
-/// Generates `fn name(args)` that runs the body compiled with `avx2,fma` when the CPU has both,
-/// otherwise compiled for the baseline target. Inside the body `FMA` is a const bool telling
+/// Generates `fn name(args)` that runs the body compiled with `avx512f` or `avx2,fma` when the CPU
+/// has them, otherwise compiled for the baseline target. Inside the body `FMA` is a const bool telling
 /// whether fused multiply-add is available (use [`fmadd`]).
 macro_rules! dispatch {
     ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $body:block) => {
@@ -39,9 +39,16 @@ macro_rules! dispatch {
             fn imp<const FMA: bool>($($arg: $ty),*) $body
             #[cfg(target_arch = "x86_64")]
             {
+                #[target_feature(enable = "avx512f,avx2,fma")]
+                #[allow(clippy::too_many_arguments)]
+                unsafe fn wide($($arg: $ty),*) { imp::<true>($($arg),*) }
                 #[target_feature(enable = "avx2,fma")]
                 #[allow(clippy::too_many_arguments)]
                 unsafe fn fast($($arg: $ty),*) { imp::<true>($($arg),*) }
+                if has_avx512() {
+                    // SAFETY: the CPU supports the features `wide` was compiled for.
+                    return unsafe { wide($($arg),*) };
+                }
                 if has_avx2_fma() {
                     // SAFETY: the CPU supports the features `fast` was compiled for.
                     return unsafe { fast($($arg),*) };
@@ -50,6 +57,18 @@ macro_rules! dispatch {
             imp::<false>($($arg),*)
         }
     };
+}
+
+#[inline]
+fn has_avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f") && has_avx2_fma()
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
 }
 
 #[inline]
@@ -172,8 +191,29 @@ dispatch! {
 // ---------------------------------------------------------------------------------------------
 // Products. All matrices are row-major and densely packed.
 
-/// `C (m×n) += A (m×k) · Wᵀ` where `W` is (n×k). Used by the layer forward pass and the JVP.
-/// `wt_scratch` holds Wᵀ for the loop path.
+fn use_loops(path: MatmulPath, m: usize, k: usize, n: usize) -> bool {
+    match path {
+        MatmulPath::Gemm => !(m > 5 && k > 5 && n > 5), // nalgebra's own threshold
+        MatmulPath::Loops => true,
+        // Measured (mlp module docs): the blocked loops beat matrixmultiply on every product
+        // of the policy and value shapes when AVX-512 is available; without it matrixmultiply
+        // (whose AVX2 kernel is better tuned than ours) is used for all but tiny products.
+        MatmulPath::Auto => has_avx512() || !(m > 5 && k > 5 && n > 5),
+    }
+}
+
+/// Row stride for padded copies: a multiple of 8 (whole vectors), avoiding multiples of 64
+/// doubles (512 B), whose cache-set aliasing made 128-wide products ≈ 20 % slower.
+fn pad_stride(n: usize) -> usize {
+    let s = n.div_ceil(LANES) * LANES;
+    if s % 64 == 0 {
+        s + LANES
+    } else {
+        s
+    }
+}
+
+/// `C (m×n) += A (m×k) · Wᵀ` where `W` is (n×k). Layer forward pass and JVP.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn mm_abt_acc(
     path: MatmulPath,
@@ -183,34 +223,30 @@ pub(crate) fn mm_abt_acc(
     a: &[f64],
     w: &[f64],
     c: &mut [f64],
-    wt_scratch: &mut Vec<f64>,
+    scratch: &mut Vec<f64>,
 ) {
-    debug_assert_eq!(a.len(), m * k);
-    debug_assert_eq!(w.len(), n * k);
-    debug_assert_eq!(c.len(), m * n);
+    assert_eq!(a.len(), m * k);
+    assert_eq!(w.len(), n * k);
+    assert_eq!(c.len(), m * n);
     if m == 0 || n == 0 || k == 0 {
         return;
     }
-    let use_gemm = match path {
-        MatmulPath::Gemm => true,
-        MatmulPath::Loops => false,
-        // Measured (mlp module docs): gemm wins except for tiny products and single outputs.
-        MatmulPath::Auto => m > 8 && n > 5 && k > 5,
-    };
-    if use_gemm && m > 5 && n > 5 && k > 5 {
+    if !use_loops(path, m, k, n) {
         // A: rs = k, cs = 1. Wᵀ (k×n): element (p, j) = w[j*k + p] → rs = 1, cs = k.
         gemm(m, k, n, a, (k, 1), w, (1, k), c, (n, 1));
     } else if n == 1 {
         dot_rows_acc(a, w, c);
     } else {
-        wt_scratch.clear();
-        wt_scratch.resize(k * n, 0.0);
+        // B = Wᵀ, padded rows
+        let ps = pad_stride(n);
+        scratch.clear();
+        scratch.resize(k * ps, 0.0);
         for j in 0..n {
             for p in 0..k {
-                wt_scratch[p * n + j] = w[j * k + p];
+                scratch[p * ps + j] = w[j * k + p];
             }
         }
-        abt_loops(m, k, n, a, wt_scratch, c);
+        blocked(m, k, n, a, (k, 1), scratch, ps, c, n, true);
     }
 }
 
@@ -224,27 +260,32 @@ pub(crate) fn mm_atb_acc(
     d: &[f64],
     h: &[f64],
     g: &mut [f64],
+    scratch: &mut Vec<f64>,
 ) {
-    debug_assert_eq!(d.len(), m * n);
-    debug_assert_eq!(h.len(), m * k);
-    debug_assert_eq!(g.len(), n * k);
+    assert_eq!(d.len(), m * n);
+    assert_eq!(h.len(), m * k);
+    assert_eq!(g.len(), n * k);
     if m == 0 || n == 0 || k == 0 {
         return;
     }
-    let use_gemm = match path {
-        MatmulPath::Gemm => true,
-        MatmulPath::Loops => false,
-        MatmulPath::Auto => m > 8 && n > 5 && k > 5,
-    };
-    if use_gemm && m > 5 && n > 5 && k > 5 {
+    if !use_loops(path, n, m, k) {
         // Dᵀ (n×m): element (j, i) = d[i*n + j] → rs = 1, cs = n.
         gemm(n, m, k, d, (1, n), h, (k, 1), g, (k, 1));
+    } else if k % LANES == 0 {
+        blocked(n, m, k, d, (1, n), h, k, g, k, true);
     } else {
-        atb_loops(m, n, k, d, h, g);
+        let ps = pad_stride(k);
+        scratch.clear();
+        scratch.resize(m * ps, 0.0);
+        for (dst, src) in scratch.chunks_exact_mut(ps).zip(h.chunks_exact(k)) {
+            dst[..k].copy_from_slice(src);
+        }
+        blocked(n, m, k, d, (1, n), scratch, ps, g, k, true);
     }
 }
 
 /// `O (m×k) = D (m×n) · W (n×k)`. Input gradient of a layer.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn mm_ab(
     path: MatmulPath,
     m: usize,
@@ -253,23 +294,28 @@ pub(crate) fn mm_ab(
     d: &[f64],
     w: &[f64],
     o: &mut [f64],
+    scratch: &mut Vec<f64>,
 ) {
-    debug_assert_eq!(d.len(), m * n);
-    debug_assert_eq!(w.len(), n * k);
-    debug_assert_eq!(o.len(), m * k);
-    o.fill(0.0);
+    assert_eq!(d.len(), m * n);
+    assert_eq!(w.len(), n * k);
+    assert_eq!(o.len(), m * k);
     if m == 0 || n == 0 || k == 0 {
+        o.fill(0.0);
         return;
     }
-    let use_gemm = match path {
-        MatmulPath::Gemm => true,
-        MatmulPath::Loops => false,
-        MatmulPath::Auto => m > 8 && n > 5 && k > 5,
-    };
-    if use_gemm && m > 5 && n > 5 && k > 5 {
+    if !use_loops(path, m, n, k) {
+        o.fill(0.0);
         gemm(m, n, k, d, (n, 1), w, (k, 1), o, (k, 1));
+    } else if k % LANES == 0 {
+        blocked(m, n, k, d, (n, 1), w, k, o, k, false);
     } else {
-        ab_loops_acc(m, n, k, d, w, o);
+        let ps = pad_stride(k);
+        scratch.clear();
+        scratch.resize(n * ps, 0.0);
+        for (dst, src) in scratch.chunks_exact_mut(ps).zip(w.chunks_exact(k)) {
+            dst[..k].copy_from_slice(src);
+        }
+        blocked(m, n, k, d, (n, 1), scratch, ps, o, k, false);
     }
 }
 
@@ -293,91 +339,213 @@ fn gemm(
     cv.gemm(1.0, &av, &bv, 1.0);
 }
 
+/// Lanes of one "vector" in the blocked kernel.
+const LANES: usize = 8;
+
+/// `C (m×n) (+)= A (m×k) · B (k×n)` without packing: A element (r, p) is `a[r*rsa + p*csa]`;
+/// B is row-major with row stride `rsb`, and every row must be readable up to
+/// `round_up(n, 8)` columns (the padding values are ignored); C is row-major with stride `rsc`.
+/// `accumulate = false` overwrites C.
+#[allow(clippy::too_many_arguments)]
+fn blocked(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f64],
+    (rsa, csa): (usize, usize),
+    b: &[f64],
+    rsb: usize,
+    c: &mut [f64],
+    rsc: usize,
+    accumulate: bool,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    let n_pad = n.div_ceil(LANES) * LANES;
+    // Bounds for the unchecked accesses in `tile`.
+    assert!(k > 0 && rsb >= n_pad && rsc >= n);
+    assert!(a.len() > (m - 1) * rsa + (k - 1) * csa);
+    assert!(b.len() >= (k - 1) * rsb + n_pad);
+    assert!(c.len() >= (m - 1) * rsc + n);
+    #[cfg(target_arch = "x86_64")]
+    {
+        if has_avx512() {
+            // SAFETY: the CPU supports the features the function was compiled for.
+            return unsafe { blocked_avx512(m, k, n, a, (rsa, csa), b, rsb, c, rsc, accumulate) };
+        }
+        if has_avx2_fma() {
+            // SAFETY: as above.
+            return unsafe { blocked_avx2(m, k, n, a, (rsa, csa), b, rsb, c, rsc, accumulate) };
+        }
+    }
+    blocked_generic::<2, 1, false>(m, k, n, a, (rsa, csa), b, rsb, c, rsc, accumulate)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn blocked_avx512(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f64],
+    st: (usize, usize),
+    b: &[f64],
+    rsb: usize,
+    c: &mut [f64],
+    rsc: usize,
+    acc: bool,
+) {
+    // 4 rows × 32 columns: 16 zmm accumulators.
+    blocked_generic::<4, 4, true>(m, k, n, a, st, b, rsb, c, rsc, acc)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn blocked_avx2(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f64],
+    st: (usize, usize),
+    b: &[f64],
+    rsb: usize,
+    c: &mut [f64],
+    rsc: usize,
+    acc: bool,
+) {
+    // 4 rows × 8 columns: 8 ymm accumulators.
+    blocked_generic::<4, 1, true>(m, k, n, a, st, b, rsb, c, rsc, acc)
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn blocked_generic<const R: usize, const NV: usize, const FMA: bool>(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f64],
+    (rsa, csa): (usize, usize),
+    b: &[f64],
+    rsb: usize,
+    c: &mut [f64],
+    rsc: usize,
+    acc: bool,
+) {
+    let panel = NV * LANES;
+    let mut j = 0;
+    while j < n {
+        let cols = panel.min(n - j);
+        let nv = cols.div_ceil(LANES);
+        let mut i = 0;
+        while i < m {
+            let rows = R.min(m - i);
+            // SAFETY (all arms): `blocked` checked that rows i..i+rows of A (k columns), rows
+            // 0..k of B (columns j..j+nv·8 ≤ round_up(n, 8)) and rows i..i+rows of C
+            // (columns j..j+cols) are in bounds.
+            unsafe {
+                macro_rules! go {
+                    ($r:tt, $i:expr) => {{
+                        let (ar, cr) = ($i * rsa, $i * rsc + j);
+                        match nv {
+                            1 => tile::<$r, 1, FMA>(k, a, ar, rsa, csa, b, j, rsb, c, cr, rsc, cols, acc),
+                            2 if NV >= 2 => tile::<$r, 2, FMA>(k, a, ar, rsa, csa, b, j, rsb, c, cr, rsc, cols, acc),
+                            3 if NV >= 3 => tile::<$r, 3, FMA>(k, a, ar, rsa, csa, b, j, rsb, c, cr, rsc, cols, acc),
+                            _ => tile::<$r, NV, FMA>(k, a, ar, rsa, csa, b, j, rsb, c, cr, rsc, cols, acc),
+                        }
+                    }};
+                }
+                if rows == R {
+                    go!(R, i);
+                } else {
+                    for ii in i..i + rows {
+                        go!(1, ii);
+                    }
+                }
+            }
+            i += rows;
+        }
+        j += panel;
+    }
+}
+
+/// One register tile: rows (R) × (V·8) columns of C, over the whole reduction length k.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn tile<const R: usize, const V: usize, const FMA: bool>(
+    k: usize,
+    a: &[f64],
+    a0: usize,
+    rsa: usize,
+    csa: usize,
+    b: &[f64],
+    b0: usize,
+    rsb: usize,
+    c: &mut [f64],
+    c0: usize,
+    rsc: usize,
+    cols: usize,
+    accumulate: bool,
+) {
+    let mut acc = [[[0.0f64; LANES]; V]; R];
+    for p in 0..k {
+        let bp = b0 + p * rsb;
+        let mut bv = [[0.0f64; LANES]; V];
+        for (v, bvv) in bv.iter_mut().enumerate() {
+            for (l, x) in bvv.iter_mut().enumerate() {
+                *x = *b.get_unchecked(bp + v * LANES + l);
+            }
+        }
+        for (r, accr) in acc.iter_mut().enumerate() {
+            let ar = *a.get_unchecked(a0 + r * rsa + p * csa);
+            for (accv, bvv) in accr.iter_mut().zip(&bv) {
+                for (x, &y) in accv.iter_mut().zip(bvv) {
+                    *x = fmadd::<FMA>(ar, y, *x);
+                }
+            }
+        }
+    }
+    for (r, accr) in acc.iter().enumerate() {
+        let cr = c0 + r * rsc;
+        if cols == V * LANES {
+            for (v, accv) in accr.iter().enumerate() {
+                for (l, &x) in accv.iter().enumerate() {
+                    let dst = c.get_unchecked_mut(cr + v * LANES + l);
+                    *dst = if accumulate { *dst + x } else { x };
+                }
+            }
+        } else {
+            let mut flat = [[0.0f64; LANES]; V];
+            flat.copy_from_slice(accr);
+            let flat = flat.as_flattened();
+            let dst = c.get_unchecked_mut(cr..cr + cols);
+            for (d, &x) in dst.iter_mut().zip(&flat[..cols]) {
+                *d = if accumulate { *d + x } else { x };
+            }
+        }
+    }
+}
+
 dispatch! {
     /// `c[i] += a_i · w` for a single output column (w has length k).
     fn dot_rows_acc(a: &[f64], w: &[f64], c: &mut [f64]) {
         let k = w.len();
         for (ci, row) in c.iter_mut().zip(a.chunks_exact(k)) {
-            let mut s = [0.0f64; 4];
-            let mut chunks = row.chunks_exact(4).zip(w.chunks_exact(4));
+            let mut s = [0.0f64; 8];
+            let mut chunks = row.chunks_exact(8).zip(w.chunks_exact(8));
             for (x, y) in &mut chunks {
-                for q in 0..4 {
+                for q in 0..8 {
                     s[q] = fmadd::<FMA>(x[q], y[q], s[q]);
                 }
             }
-            let tail = k - k % 4;
-            let mut t = (s[0] + s[1]) + (s[2] + s[3]);
+            let tail = k - k % 8;
+            let mut t = ((s[0] + s[1]) + (s[2] + s[3])) + ((s[4] + s[5]) + (s[6] + s[7]));
             for p in tail..k {
                 t = fmadd::<FMA>(row[p], w[p], t);
             }
             *ci += t;
-        }
-    }
-}
-
-dispatch! {
-    /// `C += A · WT` with WT (k×n) row-major: row axpys, two rows of A at a time.
-    fn abt_loops(m: usize, k: usize, n: usize, a: &[f64], wt: &[f64], c: &mut [f64]) {
-        let mut i = 0;
-        while i + 2 <= m {
-            let (c0, c1) = c[i * n..(i + 2) * n].split_at_mut(n);
-            let a0 = &a[i * k..(i + 1) * k];
-            let a1 = &a[(i + 1) * k..(i + 2) * k];
-            for p in 0..k {
-                let (x0, x1) = (a0[p], a1[p]);
-                let wrow = &wt[p * n..(p + 1) * n];
-                for ((y0, y1), &wv) in c0.iter_mut().zip(c1.iter_mut()).zip(wrow) {
-                    *y0 = fmadd::<FMA>(x0, wv, *y0);
-                    *y1 = fmadd::<FMA>(x1, wv, *y1);
-                }
-            }
-            i += 2;
-        }
-        if i < m {
-            let c0 = &mut c[i * n..(i + 1) * n];
-            let a0 = &a[i * k..(i + 1) * k];
-            for p in 0..k {
-                let x0 = a0[p];
-                for (y0, &wv) in c0.iter_mut().zip(&wt[p * n..(p + 1) * n]) {
-                    *y0 = fmadd::<FMA>(x0, wv, *y0);
-                }
-            }
-        }
-    }
-}
-
-dispatch! {
-    /// `G (n×k) += Σ_i D[i,:]ᵀ H[i,:]`, skipping zero entries of D (ReLU sparsity).
-    fn atb_loops(m: usize, n: usize, k: usize, d: &[f64], h: &[f64], g: &mut [f64]) {
-        for i in 0..m {
-            let hrow = &h[i * k..(i + 1) * k];
-            let drow = &d[i * n..(i + 1) * n];
-            for (j, &dij) in drow.iter().enumerate() {
-                if dij == 0.0 {
-                    continue;
-                }
-                for (gv, &hv) in g[j * k..(j + 1) * k].iter_mut().zip(hrow) {
-                    *gv = fmadd::<FMA>(dij, hv, *gv);
-                }
-            }
-        }
-    }
-}
-
-dispatch! {
-    /// `O (m×k) += D (m×n) · W (n×k)`, skipping zero entries of D.
-    fn ab_loops_acc(m: usize, n: usize, k: usize, d: &[f64], w: &[f64], o: &mut [f64]) {
-        for i in 0..m {
-            let orow = &mut o[i * k..(i + 1) * k];
-            let drow = &d[i * n..(i + 1) * n];
-            for (j, &dij) in drow.iter().enumerate() {
-                if dij == 0.0 {
-                    continue;
-                }
-                for (ov, &wv) in orow.iter_mut().zip(&w[j * k..(j + 1) * k]) {
-                    *ov = fmadd::<FMA>(dij, wv, *ov);
-                }
-            }
         }
     }
 }
@@ -452,35 +620,40 @@ mod tests {
 
     #[test]
     fn products_agree_across_paths() {
-        let (m, k, n) = (13, 9, 7);
-        let a: Vec<f64> = (0..m * k).map(|i| ((i * 7 % 11) as f64 - 5.0) / 3.0).collect();
-        let w: Vec<f64> = (0..n * k).map(|i| ((i * 5 % 13) as f64 - 6.0) / 4.0).collect();
-        let want = naive_abt(m, k, n, &a, &w);
-        for path in [MatmulPath::Gemm, MatmulPath::Loops, MatmulPath::Auto] {
-            let mut c = vec![0.0; m * n];
-            mm_abt_acc(path, m, k, n, &a, &w, &mut c, &mut Vec::new());
-            for (x, y) in c.iter().zip(&want) {
-                assert!((x - y).abs() < 1e-12, "{path:?}");
-            }
-            // Dᵀ H with D = A (m×k as m×n'), H = C (m×n)
-            let mut g = vec![0.0; k * n];
-            mm_atb_acc(path, m, k, n, &a, &c, &mut g);
-            for j in 0..k {
-                for q in 0..n {
-                    let e: f64 = (0..m).map(|i| a[i * k + j] * c[i * n + q]).sum();
-                    assert!((g[j * n + q] - e).abs() < 1e-10, "{path:?}");
+        for (m, k, n) in [(13, 9, 7), (37, 43, 70), (5, 128, 33), (64, 39, 32), (9, 3, 2), (7, 16, 64), (3, 5, 1)] {
+            let a: Vec<f64> = (0..m * k).map(|i| ((i * 7 % 11) as f64 - 5.0) / 3.0).collect();
+            let w: Vec<f64> = (0..n * k).map(|i| ((i * 5 % 13) as f64 - 6.0) / 4.0).collect();
+            let want = naive_abt(m, k, n, &a, &w);
+            for path in [MatmulPath::Gemm, MatmulPath::Loops, MatmulPath::Auto] {
+                let what = format!("{path:?} m={m} k={k} n={n}");
+                let mut c = vec![0.5; m * n];
+                mm_abt_acc(path, m, k, n, &a, &w, &mut c, &mut Vec::new());
+                for (x, y) in c.iter().zip(&want) {
+                    assert!((x - 0.5 - y).abs() < 1e-11, "A·Wᵀ {what}");
                 }
-            }
-            // C (m×n) · Wn (n×k)
-            let mut o = vec![1.0; m * k];
-            mm_ab(path, m, n, k, &c, &w, &mut o);
-            for i in 0..m {
-                for q in 0..k {
-                    let e: f64 = (0..n).map(|j| c[i * n + j] * w[j * k + q]).sum();
-                    assert!((o[i * k + q] - e).abs() < 1e-10, "{path:?}");
+                // Aᵀ (k×m) · C (m×n) accumulated onto 1
+                let mut g = vec![1.0; k * n];
+                mm_atb_acc(path, m, k, n, &a, &c, &mut g, &mut Vec::new());
+                for j in 0..k {
+                    for q in 0..n {
+                        let e: f64 = 1.0 + (0..m).map(|i| a[i * k + j] * c[i * n + q]).sum::<f64>();
+                        assert!((g[j * n + q] - e).abs() < 1e-9 * e.abs().max(1.0), "Dᵀ·H {what}");
+                    }
+                }
+                // C (m×n) · Wn (n×k), overwriting
+                let mut o = vec![7.0; m * k];
+                mm_ab(path, m, n, k, &c, &w, &mut o, &mut Vec::new());
+                for i in 0..m {
+                    for q in 0..k {
+                        let e: f64 = (0..n).map(|j| c[i * n + j] * w[j * k + q]).sum();
+                        assert!((o[i * k + q] - e).abs() < 1e-9 * e.abs().max(1.0), "D·W {what}");
+                    }
                 }
             }
         }
+        let (m, k) = (13, 9);
+        let a: Vec<f64> = (0..m * k).map(|i| ((i * 7 % 11) as f64 - 5.0) / 3.0).collect();
+        let w: Vec<f64> = (0..k).map(|i| ((i * 5 % 13) as f64 - 6.0) / 4.0).collect();
         // single output column
         let w1 = &w[..k];
         let mut c = vec![0.5; m];

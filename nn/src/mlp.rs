@@ -406,6 +406,7 @@ impl MlpLayout {
     ) {
         let nl = self.num_layers();
         let (a, b) = (&mut bufs.a, &mut bufs.b);
+        let wt = &mut bufs.wt;
         // Which buffer holds δ of the current layer: None = dout, Some(true) = a, Some(false) = b.
         let mut cur: Option<bool> = None;
         let mut dinput = dinput;
@@ -418,15 +419,15 @@ impl MlpLayout {
             };
             let h = &acts[l][r0 * n_in..(r0 + rows) * n_in];
             let wr = self.weight_range(l);
-            mm_atb_acc(self.path, rows, n_out, n_in, delta, h, &mut grad[wr.clone()]);
+            mm_atb_acc(self.path, rows, n_out, n_in, delta, h, &mut grad[wr.clone()], wt);
             kernels::add_rows(n_out, delta, &mut grad[self.bias_range(l)]);
             if l > 0 {
                 let prev = &mut other[..rows * n_in];
-                mm_ab(self.path, rows, n_out, n_in, delta, &params[wr], prev);
+                mm_ab(self.path, rows, n_out, n_in, delta, &params[wr], prev, wt);
                 self.activation.mul_deriv(h, prev);
                 cur = Some(!matches!(cur, Some(true)));
             } else if let Some(dx) = dinput.as_deref_mut() {
-                mm_ab(self.path, rows, n_out, n_in, delta, &params[wr], dx);
+                mm_ab(self.path, rows, n_out, n_in, delta, &params[wr], dx, wt);
             }
         }
     }

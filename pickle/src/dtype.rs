@@ -51,7 +51,10 @@ impl ScalarKind {
     }
 
     pub fn is_float(self) -> bool {
-        matches!(self, ScalarKind::F16 | ScalarKind::BF16 | ScalarKind::F32 | ScalarKind::F64)
+        matches!(
+            self,
+            ScalarKind::F16 | ScalarKind::BF16 | ScalarKind::F32 | ScalarKind::F64
+        )
     }
 }
 
@@ -65,7 +68,10 @@ pub struct Dtype {
 impl Dtype {
     /// A little-endian dtype.
     pub const fn le(kind: ScalarKind) -> Self {
-        Dtype { kind, big_endian: false }
+        Dtype {
+            kind,
+            big_endian: false,
+        }
     }
 
     pub fn itemsize(&self) -> usize {
@@ -114,31 +120,55 @@ impl Dtype {
             ScalarKind::U8 => f64::from(first(b)),
             ScalarKind::I16 => {
                 let a = bytes_n::<2>(b);
-                f64::from(if be { i16::from_be_bytes(a) } else { i16::from_le_bytes(a) })
+                f64::from(if be {
+                    i16::from_be_bytes(a)
+                } else {
+                    i16::from_le_bytes(a)
+                })
             }
             ScalarKind::U16 => f64::from(u16_of(b, be)),
             ScalarKind::F16 => f16_to_f64(u16_of(b, be)),
             ScalarKind::BF16 => f64::from(f32::from_bits(u32::from(u16_of(b, be)) << 16)),
             ScalarKind::I32 => {
                 let a = bytes_n::<4>(b);
-                f64::from(if be { i32::from_be_bytes(a) } else { i32::from_le_bytes(a) })
+                f64::from(if be {
+                    i32::from_be_bytes(a)
+                } else {
+                    i32::from_le_bytes(a)
+                })
             }
             ScalarKind::U32 => {
                 let a = bytes_n::<4>(b);
-                f64::from(if be { u32::from_be_bytes(a) } else { u32::from_le_bytes(a) })
+                f64::from(if be {
+                    u32::from_be_bytes(a)
+                } else {
+                    u32::from_le_bytes(a)
+                })
             }
             ScalarKind::F32 => {
                 let a = bytes_n::<4>(b);
-                f64::from(if be { f32::from_be_bytes(a) } else { f32::from_le_bytes(a) })
+                f64::from(if be {
+                    f32::from_be_bytes(a)
+                } else {
+                    f32::from_le_bytes(a)
+                })
             }
             // 64-bit integers above 2^53 are rounded: the reader's arrays are f64.
             ScalarKind::I64 => {
                 let a = bytes_n::<8>(b);
-                (if be { i64::from_be_bytes(a) } else { i64::from_le_bytes(a) }) as f64
+                (if be {
+                    i64::from_be_bytes(a)
+                } else {
+                    i64::from_le_bytes(a)
+                }) as f64
             }
             ScalarKind::U64 => {
                 let a = bytes_n::<8>(b);
-                (if be { u64::from_be_bytes(a) } else { u64::from_le_bytes(a) }) as f64
+                (if be {
+                    u64::from_be_bytes(a)
+                } else {
+                    u64::from_le_bytes(a)
+                }) as f64
             }
             ScalarKind::F64 => {
                 let a = bytes_n::<8>(b);
@@ -209,7 +239,11 @@ pub(crate) fn checked_numel(shape: &[usize]) -> Option<usize> {
 /// Strides with those of size-1 dimensions set to 0 (they address nothing, and torch allows any
 /// value there, which would otherwise overflow index arithmetic).
 pub(crate) fn normalized_strides(shape: &[usize], strides: &[usize]) -> Vec<usize> {
-    shape.iter().zip(strides).map(|(&d, &s)| if d == 1 { 0 } else { s }).collect()
+    shape
+        .iter()
+        .zip(strides)
+        .map(|(&d, &s)| if d == 1 { 0 } else { s })
+        .collect()
 }
 
 /// Elements of storage spanned from the start offset: 1 + sum (d-1)*s, 0 if any dimension is
@@ -218,7 +252,9 @@ pub(crate) fn checked_extent(shape: &[usize], strides: &[usize]) -> Option<usize
     if shape.contains(&0) {
         return Some(0);
     }
-    shape.iter().zip(strides).try_fold(1usize, |acc, (&d, &s)| acc.checked_add((d - 1).checked_mul(s)?))
+    shape.iter().zip(strides).try_fold(1usize, |acc, (&d, &s)| {
+        acc.checked_add((d - 1).checked_mul(s)?)
+    })
 }
 
 /// C-order (row-major) strides of `shape`, in elements.
@@ -249,12 +285,16 @@ pub(crate) fn decode_contiguous(dtype: Dtype, bytes: &[u8], out: &mut Vec<f64>) 
     out.reserve(bytes.len() / isz);
     match (dtype.kind, dtype.big_endian) {
         // The common cases get a loop the compiler can vectorize.
-        (ScalarKind::F64, false) => {
-            out.extend(bytes.chunks_exact(8).map(|c| f64::from_le_bytes(bytes_n::<8>(c))))
-        }
-        (ScalarKind::F32, false) => {
-            out.extend(bytes.chunks_exact(4).map(|c| f64::from(f32::from_le_bytes(bytes_n::<4>(c)))))
-        }
+        (ScalarKind::F64, false) => out.extend(
+            bytes
+                .chunks_exact(8)
+                .map(|c| f64::from_le_bytes(bytes_n::<8>(c))),
+        ),
+        (ScalarKind::F32, false) => out.extend(
+            bytes
+                .chunks_exact(4)
+                .map(|c| f64::from(f32::from_le_bytes(bytes_n::<4>(c)))),
+        ),
         _ => out.extend(bytes.chunks_exact(isz).map(|c| dtype.decode_one(c))),
     }
 }
@@ -262,10 +302,16 @@ pub(crate) fn decode_contiguous(dtype: Dtype, bytes: &[u8], out: &mut Vec<f64>) 
 /// Gather `shape` elements starting at element `offset` with element `strides` into a C-order
 /// vector. The caller has checked `offset + checked_extent(shape, strides) <= data.len() /
 /// itemsize`; out-of-range reads (which cannot happen then) would yield zeros, not a panic.
-pub(crate) fn gather(dtype: Dtype, data: &[u8], offset: usize, shape: &[usize], strides: &[usize]) -> Vec<f64> {
+pub(crate) fn gather(
+    dtype: Dtype,
+    data: &[u8],
+    offset: usize,
+    shape: &[usize],
+    strides: &[usize],
+) -> Vec<f64> {
     let n = checked_numel(shape).unwrap_or(0);
     let mut out = Vec::with_capacity(n);
-    if n == 0 {
+    if n == 0 || strides.len() != shape.len() {
         return out;
     }
     let isz = dtype.itemsize();
@@ -317,13 +363,22 @@ mod tests {
         // 2x3 stored column-major: [[1,2,3],[4,5,6]] -> bytes 1,4,2,5,3,6
         let vals = [1.0f64, 4.0, 2.0, 5.0, 3.0, 6.0];
         let bytes: Vec<u8> = vals.iter().flat_map(|v| v.to_le_bytes()).collect();
-        let out = gather(Dtype::le(ScalarKind::F64), &bytes, 0, &[2, 3], &f_strides(&[2, 3]));
+        let out = gather(
+            Dtype::le(ScalarKind::F64),
+            &bytes,
+            0,
+            &[2, 3],
+            &f_strides(&[2, 3]),
+        );
         assert_eq!(out, vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
     }
 
     #[test]
     fn dtype_codes() {
-        assert_eq!(Dtype::parse_numpy("<f8").unwrap(), (ScalarKind::F64, Some('<')));
+        assert_eq!(
+            Dtype::parse_numpy("<f8").unwrap(),
+            (ScalarKind::F64, Some('<'))
+        );
         assert_eq!(Dtype::parse_numpy("b1").unwrap(), (ScalarKind::Bool, None));
         assert!(Dtype::parse_numpy("O8").is_err());
         assert!(Dtype::parse_numpy("c16").is_err());

@@ -10,17 +10,36 @@ pub enum PickleError {
     #[error("input of {len} bytes exceeds the limit of {limit} bytes")]
     InputTooLarge { len: usize, limit: usize },
     /// The input ended inside an opcode or its argument.
-    #[error("truncated at byte {offset} while reading {what}: needs {needed} bytes, {available} left")]
-    Truncated { offset: usize, what: &'static str, needed: u64, available: usize },
+    #[error(
+        "truncated at byte {offset} while reading {what}: needs {needed} bytes, {available} left"
+    )]
+    Truncated {
+        offset: usize,
+        what: &'static str,
+        needed: u64,
+        available: usize,
+    },
     /// An opcode outside the supported subset (or not an opcode at all).
     #[error("unsupported opcode 0x{opcode:02x} ({name}) at byte {offset}")]
-    UnsupportedOpcode { opcode: u8, name: &'static str, offset: usize },
+    UnsupportedOpcode {
+        opcode: u8,
+        name: &'static str,
+        offset: usize,
+    },
     /// A GLOBAL / STACK_GLOBAL naming something outside the allow-list.
     #[error("global not allowed: {module}.{name} (at byte {offset})")]
-    GlobalNotAllowed { module: String, name: String, offset: usize },
+    GlobalNotAllowed {
+        module: String,
+        name: String,
+        offset: usize,
+    },
     /// One of the [`crate::Limits`] would be exceeded.
     #[error("{what} exceeds the limit of {limit} at byte {offset}")]
-    LimitExceeded { what: String, limit: u64, offset: usize },
+    LimitExceeded {
+        what: String,
+        limit: u64,
+        offset: usize,
+    },
     /// Structurally invalid or unsupported content.
     #[error("invalid pickle at byte {offset}: {msg}")]
     Invalid { offset: usize, msg: String },
@@ -40,10 +59,17 @@ impl PickleError {
     }
 
     pub(crate) fn invalid(offset: usize, msg: impl Into<String>) -> Self {
-        PickleError::Invalid { offset, msg: msg.into() }
+        PickleError::Invalid {
+            offset,
+            msg: msg.into(),
+        }
     }
 
     pub(crate) fn limit(offset: usize, what: impl Into<String>, limit: usize) -> Self {
-        PickleError::LimitExceeded { what: what.into(), limit: limit as u64, offset }
+        PickleError::LimitExceeded {
+            what: what.into(),
+            limit: limit as u64,
+            offset,
+        }
     }
 }

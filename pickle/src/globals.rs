@@ -49,12 +49,21 @@ pub const MJRL_GLOBALS: &[(&str, &str)] = &[
 pub const COLLECTIONS_GLOBALS: &[(&str, &str)] = &[("collections", "OrderedDict")];
 
 fn owned(lists: &[&[(&str, &str)]]) -> Vec<(String, String)> {
-    lists.iter().flat_map(|l| l.iter()).map(|(m, n)| ((*m).to_string(), (*n).to_string())).collect()
+    lists
+        .iter()
+        .flat_map(|l| l.iter())
+        .map(|(m, n)| ((*m).to_string(), (*n).to_string()))
+        .collect()
 }
 
 /// Everything above: what the hand_dapg demonstrations and policies need.
 pub fn default_allow_list() -> Vec<(String, String)> {
-    owned(&[NUMPY_GLOBALS, COLLECTIONS_GLOBALS, TORCH_GLOBALS, MJRL_GLOBALS])
+    owned(&[
+        NUMPY_GLOBALS,
+        COLLECTIONS_GLOBALS,
+        TORCH_GLOBALS,
+        MJRL_GLOBALS,
+    ])
 }
 
 /// Only numpy arrays and `OrderedDict`: enough for demonstration files.

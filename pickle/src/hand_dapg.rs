@@ -33,7 +33,11 @@ pub enum HandDapgError {
     Format(String),
     /// A NaN or infinity in the data.
     #[error("{what}: non-finite value {value} at {position}")]
-    NonFinite { what: String, position: String, value: f64 },
+    NonFinite {
+        what: String,
+        position: String,
+        value: f64,
+    },
 }
 
 type Result<T> = std::result::Result<T, HandDapgError>;
@@ -70,7 +74,7 @@ pub struct DemoEpisode {
     pub actions: Option<Array2>,
     /// T rewards.
     pub rewards: Vec<f64>,
-    /// `init_state_dict` in file order (door: qpos, qvel, door_body_pos), arrays flattened.
+    /// `init_state_dict` in file order (door: door_body_pos, qpos, qvel), arrays flattened.
     pub init_state: Vec<(String, Vec<f64>)>,
 }
 
@@ -125,7 +129,10 @@ pub fn read_demos(bytes: &[u8]) -> Result<Vec<DemoEpisode>> {
 }
 
 pub fn read_demos_with(bytes: &[u8], limits: &Limits) -> Result<Vec<DemoEpisode>> {
-    let v = Unpickler::new().with_limits(*limits).with_allowed_globals(globals::numpy_allow_list()).load(bytes)?;
+    let v = Unpickler::new()
+        .with_limits(*limits)
+        .with_allowed_globals(globals::numpy_allow_list())
+        .load(bytes)?;
     demos_from_value(v)
 }
 
@@ -133,7 +140,12 @@ pub fn read_demos_with(bytes: &[u8], limits: &Limits) -> Result<Vec<DemoEpisode>
 pub fn demos_from_value(v: Value) -> Result<Vec<DemoEpisode>> {
     let episodes = match v {
         Value::List(e) | Value::Tuple(e) => e,
-        other => return Err(fmt_err(format!("expected a list of episode dicts at the top level, got {}", other.describe()))),
+        other => {
+            return Err(fmt_err(format!(
+                "expected a list of episode dicts at the top level, got {}",
+                other.describe()
+            )))
+        }
     };
     if episodes.is_empty() {
         return Err(fmt_err("the demonstrations list is empty"));
@@ -148,9 +160,16 @@ pub fn demos_from_value(v: Value) -> Result<Vec<DemoEpisode>> {
                     ep.observations.cols, first.observations.cols
                 )));
             }
-            let (a, b) = (ep.actions.as_ref().map(|a| a.cols), first.actions.as_ref().map(|a| a.cols));
+            let (a, b) = (
+                ep.actions.as_ref().map(|a| a.cols),
+                first.actions.as_ref().map(|a| a.cols),
+            );
             if a != b {
-                return Err(fmt_err(format!("episode {i}: actions have {} columns, episode 0 has {}", cols(a), cols(b))));
+                return Err(fmt_err(format!(
+                    "episode {i}: actions have {} columns, episode 0 has {}",
+                    cols(a),
+                    cols(b)
+                )));
             }
         }
         out.push(ep);
@@ -171,10 +190,20 @@ fn take(dict: &mut Vec<(Value, Value)>, key: &str) -> Option<Value> {
 fn episode(i: usize, ep: Value) -> Result<DemoEpisode> {
     let mut d = match ep {
         Value::Dict(d) => d,
-        other => return Err(fmt_err(format!("episode {i}: expected a dict, got {}", other.describe()))),
+        other => {
+            return Err(fmt_err(format!(
+                "episode {i}: expected a dict, got {}",
+                other.describe()
+            )))
+        }
     };
-    let mut require = |key: &str| take(&mut d, key).ok_or_else(|| fmt_err(format!("missing key '{key}' in episode {i}")));
-    let observations = array2(require("observations")?, &format!("episode {i} 'observations'"))?;
+    let mut require = |key: &str| {
+        take(&mut d, key).ok_or_else(|| fmt_err(format!("missing key '{key}' in episode {i}")))
+    };
+    let observations = array2(
+        require("observations")?,
+        &format!("episode {i} 'observations'"),
+    )?;
     let rewards_v = require("rewards")?;
     let init_v = require("init_state_dict")?;
     let actions = match take(&mut d, "actions") {
@@ -187,16 +216,26 @@ fn episode(i: usize, ep: Value) -> Result<DemoEpisode> {
     }
     if let Some(a) = &actions {
         if a.rows != t {
-            return Err(fmt_err(format!("episode {i}: {} actions but {t} observations", a.rows)));
+            return Err(fmt_err(format!(
+                "episode {i}: {} actions but {t} observations",
+                a.rows
+            )));
         }
     }
     let rewards = rewards(rewards_v, &format!("episode {i} 'rewards'"))?;
     if rewards.len() != t {
-        return Err(fmt_err(format!("episode {i}: {} rewards but {t} observations", rewards.len())));
+        return Err(fmt_err(format!(
+            "episode {i}: {} rewards but {t} observations",
+            rewards.len()
+        )));
     }
     let init_state = init_state(i, init_v)?;
 
-    check_finite(&observations.data, observations.cols, &format!("episode {i} 'observations'"))?;
+    check_finite(
+        &observations.data,
+        observations.cols,
+        &format!("episode {i} 'observations'"),
+    )?;
     if let Some(a) = &actions {
         check_finite(&a.data, a.cols, &format!("episode {i} 'actions'"))?;
     }
@@ -204,7 +243,12 @@ fn episode(i: usize, ep: Value) -> Result<DemoEpisode> {
     for (k, v) in &init_state {
         check_finite(v, 0, &format!("episode {i} 'init_state_dict'['{k}']"))?;
     }
-    Ok(DemoEpisode { observations, actions, rewards, init_state })
+    Ok(DemoEpisode {
+        observations,
+        actions,
+        rewards,
+        init_state,
+    })
 }
 
 /// Shape and data of a numeric value (array, tensor, number, or list of numbers).
@@ -212,23 +256,38 @@ fn numeric(v: Value, what: &str) -> Result<(Vec<usize>, Vec<f64>)> {
     match v {
         Value::Array(a) => Ok((a.shape, a.data)),
         Value::Tensor(t) => Ok((t.shape, t.data)),
-        Value::Float(_) | Value::Int(_) | Value::Bool(_) => Ok((vec![], vec![v.as_f64().unwrap_or(f64::NAN)])),
+        Value::Float(_) | Value::Int(_) | Value::Bool(_) => {
+            Ok((vec![], vec![v.as_f64().unwrap_or(f64::NAN)]))
+        }
         Value::List(items) | Value::Tuple(items) => {
             let n = items.len();
             let data = items
                 .iter()
-                .map(|x| x.as_f64().ok_or_else(|| fmt_err(format!("{what}: expected numbers, found {}", x.describe()))))
+                .map(|x| {
+                    x.as_f64().ok_or_else(|| {
+                        fmt_err(format!("{what}: expected numbers, found {}", x.describe()))
+                    })
+                })
                 .collect::<Result<Vec<f64>>>()?;
             Ok((vec![n], data))
         }
-        other => Err(fmt_err(format!("{what}: expected an array, got {}", other.describe()))),
+        other => Err(fmt_err(format!(
+            "{what}: expected an array, got {}",
+            other.describe()
+        ))),
     }
 }
 
 fn array2(v: Value, what: &str) -> Result<Array2> {
     match numeric(v, what)? {
-        (shape, data) if shape.len() == 2 => Ok(Array2 { rows: shape[0], cols: shape[1], data }),
-        (shape, _) => Err(fmt_err(format!("{what}: expected a 2-D array, got shape {shape:?}"))),
+        (shape, data) if shape.len() == 2 => Ok(Array2 {
+            rows: shape[0],
+            cols: shape[1],
+            data,
+        }),
+        (shape, _) => Err(fmt_err(format!(
+            "{what}: expected a 2-D array, got shape {shape:?}"
+        ))),
     }
 }
 
@@ -236,19 +295,29 @@ fn array2(v: Value, what: &str) -> Result<Array2> {
 fn rewards(v: Value, what: &str) -> Result<Vec<f64>> {
     match numeric(v, what)? {
         (shape, data) if shape.len() == 1 || (shape.len() == 2 && shape[1] == 1) => Ok(data),
-        (shape, _) => Err(fmt_err(format!("{what}: expected a 1-D array, got shape {shape:?}"))),
+        (shape, _) => Err(fmt_err(format!(
+            "{what}: expected a 1-D array, got shape {shape:?}"
+        ))),
     }
 }
 
 fn init_state(i: usize, v: Value) -> Result<Vec<(String, Vec<f64>)>> {
     let d = match v {
         Value::Dict(d) => d,
-        other => return Err(fmt_err(format!("episode {i} 'init_state_dict': expected a dict, got {}", other.describe()))),
+        other => {
+            return Err(fmt_err(format!(
+                "episode {i} 'init_state_dict': expected a dict, got {}",
+                other.describe()
+            )))
+        }
     };
     d.into_iter()
         .map(|(k, v)| {
             let Value::Str(k) = k else {
-                return Err(fmt_err(format!("episode {i} 'init_state_dict': key is a {}, not a str", k.describe())));
+                return Err(fmt_err(format!(
+                    "episode {i} 'init_state_dict': key is a {}, not a str",
+                    k.describe()
+                )));
             };
             let (_, data) = numeric(v, &format!("episode {i} 'init_state_dict'['{k}']"))?;
             Ok((k, data))
@@ -285,22 +354,34 @@ pub fn read_policy_with(bytes: &[u8], limits: &Limits) -> Result<PolicyWeights> 
 
 fn attr<'v>(obj: &'v Value, name: &str, path: &str) -> Result<&'v Value> {
     if obj.state().and_then(Value::as_dict).is_none() {
-        return Err(fmt_err(format!("{path}: expected an object with attributes, got {}", obj.describe())));
+        return Err(fmt_err(format!(
+            "{path}: expected an object with attributes, got {}",
+            obj.describe()
+        )));
     }
-    obj.attr(name).ok_or_else(|| fmt_err(format!("missing attribute '{name}' of {path}")))
+    obj.attr(name)
+        .ok_or_else(|| fmt_err(format!("missing attribute '{name}' of {path}")))
 }
 
 fn expect_class(obj: &Value, module: &str, name: &str, path: &str) -> Result<()> {
     if obj.class_name() == Some((module, name)) {
         Ok(())
     } else {
-        Err(fmt_err(format!("{path}: expected a {module}.{name}, got {}", obj.describe())))
+        Err(fmt_err(format!(
+            "{path}: expected a {module}.{name}, got {}",
+            obj.describe()
+        )))
     }
 }
 
 /// Shape and data of an array or tensor, by reference.
 fn tensor<'v>(v: &'v Value, what: &str) -> Result<(&'v [usize], &'v [f64])> {
-    v.as_numeric().ok_or_else(|| fmt_err(format!("{what}: expected a tensor or array, got {}", v.describe())))
+    v.as_numeric().ok_or_else(|| {
+        fmt_err(format!(
+            "{what}: expected a tensor or array, got {}",
+            v.describe()
+        ))
+    })
 }
 
 /// Validate and convert an already decoded policy value.
@@ -316,7 +397,12 @@ pub fn policy_from_value(v: &Value) -> Result<PolicyWeights> {
     let fc = attr(model, "_modules", "policy.model")?
         .get("fc_layers")
         .ok_or_else(|| fmt_err("missing 'fc_layers' in policy.model._modules"))?;
-    expect_class(fc, "torch.nn.modules.container", "ModuleList", "policy.model.fc_layers")?;
+    expect_class(
+        fc,
+        "torch.nn.modules.container",
+        "ModuleList",
+        "policy.model.fc_layers",
+    )?;
     let mods = attr(fc, "_modules", "policy.model.fc_layers")?
         .as_dict()
         .ok_or_else(|| fmt_err("policy.model.fc_layers._modules is not a dict"))?;
@@ -328,35 +414,57 @@ pub fn policy_from_value(v: &Value) -> Result<PolicyWeights> {
     for (i, (k, lin)) in mods.iter().enumerate() {
         let path = format!("policy.model.fc_layers[{i}]");
         if k.as_str() != Some(i.to_string().as_str()) {
-            let key = k.as_str().map_or_else(|| k.describe(), |s| format!("'{s}'"));
-            return Err(fmt_err(format!("{path}: module key {key}, expected '{i}' (layers out of order?)")));
+            let key = k
+                .as_str()
+                .map_or_else(|| k.describe(), |s| format!("'{s}'"));
+            return Err(fmt_err(format!(
+                "{path}: module key {key}, expected '{i}' (layers out of order?)"
+            )));
         }
         expect_class(lin, "torch.nn.modules.linear", "Linear", &path)?;
         let params = attr(lin, "_parameters", &path)?;
-        let get = |name: &str| params.get(name).ok_or_else(|| fmt_err(format!("missing parameter '{name}' of {path}")));
+        let get = |name: &str| {
+            params
+                .get(name)
+                .ok_or_else(|| fmt_err(format!("missing parameter '{name}' of {path}")))
+        };
         let (ws, w) = tensor(get("weight")?, &format!("{path}.weight"))?;
         let (bs, b) = tensor(get("bias")?, &format!("{path}.bias"))?;
         let [out_dim, in_dim] = *ws else {
-            return Err(fmt_err(format!("{path}.weight: expected a 2-D tensor, got shape {ws:?}")));
+            return Err(fmt_err(format!(
+                "{path}.weight: expected a 2-D tensor, got shape {ws:?}"
+            )));
         };
         if bs != [out_dim] {
-            return Err(fmt_err(format!("{path}.bias: shape {bs:?}, the weight has {out_dim} outputs")));
+            return Err(fmt_err(format!(
+                "{path}.bias: shape {bs:?}, the weight has {out_dim} outputs"
+            )));
         }
         for (name, want) in [("in_features", in_dim), ("out_features", out_dim)] {
             if let Some(n) = lin.attr(name).and_then(Value::as_i64) {
                 if usize::try_from(n).ok() != Some(want) {
-                    return Err(fmt_err(format!("{path}: {name} is {n}, the weight says {want}")));
+                    return Err(fmt_err(format!(
+                        "{path}: {name} is {n}, the weight says {want}"
+                    )));
                 }
             }
         }
         if let Some(prev) = layers.last() {
             if prev.out_dim != in_dim {
-                return Err(fmt_err(format!("{path}: takes {in_dim} inputs, the previous layer gives {}", prev.out_dim)));
+                return Err(fmt_err(format!(
+                    "{path}: takes {in_dim} inputs, the previous layer gives {}",
+                    prev.out_dim
+                )));
             }
         }
         check_finite(w, in_dim, &format!("{path}.weight"))?;
         check_finite(b, 0, &format!("{path}.bias"))?;
-        layers.push(Layer { out_dim, in_dim, weight: w.to_vec(), bias: b.to_vec() });
+        layers.push(Layer {
+            out_dim,
+            in_dim,
+            weight: w.to_vec(),
+            bias: b.to_vec(),
+        });
     }
     let obs_dim = layers.first().map_or(0, |l| l.in_dim);
     let act_dim = layers.last().map_or(0, |l| l.out_dim);
@@ -364,14 +472,20 @@ pub fn policy_from_value(v: &Value) -> Result<PolicyWeights> {
     check_nonlinearity(model)?;
     let (ls_shape, log_std) = tensor(attr(v, "log_std", "policy")?, "policy.log_std")?;
     if ls_shape != [act_dim] {
-        return Err(fmt_err(format!("policy.log_std: shape {ls_shape:?}, the network has {act_dim} outputs")));
+        return Err(fmt_err(format!(
+            "policy.log_std: shape {ls_shape:?}, the network has {act_dim} outputs"
+        )));
     }
     check_finite(log_std, 0, "policy.log_std")?;
     let min_log_std = attr(v, "min_log_std", "policy")?
         .as_f64()
         .ok_or_else(|| fmt_err("policy.min_log_std is not a number"))?;
     if !min_log_std.is_finite() {
-        return Err(HandDapgError::NonFinite { what: "policy.min_log_std".into(), position: "index 0".into(), value: min_log_std });
+        return Err(HandDapgError::NonFinite {
+            what: "policy.min_log_std".into(),
+            position: "index 0".into(),
+            value: min_log_std,
+        });
     }
 
     let in_shift = transform(model, "in_shift", obs_dim, 0.0)?;
@@ -380,7 +494,9 @@ pub fn policy_from_value(v: &Value) -> Result<PolicyWeights> {
     let out_scale = transform(model, "out_scale", act_dim, 1.0)?;
 
     // Cross-check the sizes mjrl also records.
-    let sizes: Vec<usize> = std::iter::once(obs_dim).chain(layers.iter().map(|l| l.out_dim)).collect();
+    let sizes: Vec<usize> = std::iter::once(obs_dim)
+        .chain(layers.iter().map(|l| l.out_dim))
+        .collect();
     for (obj, name, path, want) in [
         (v, "n", "policy", obs_dim),
         (v, "m", "policy", act_dim),
@@ -389,7 +505,9 @@ pub fn policy_from_value(v: &Value) -> Result<PolicyWeights> {
     ] {
         if let Some(n) = obj.attr(name).and_then(Value::as_i64) {
             if usize::try_from(n).ok() != Some(want) {
-                return Err(fmt_err(format!("{path}.{name} is {n}, the layers say {want}")));
+                return Err(fmt_err(format!(
+                    "{path}.{name} is {n}, the layers say {want}"
+                )));
             }
         }
     }
@@ -397,11 +515,21 @@ pub fn policy_from_value(v: &Value) -> Result<PolicyWeights> {
         let ls: Vec<Option<i64>> = ls.iter().map(Value::as_i64).collect();
         let want: Vec<Option<i64>> = sizes.iter().map(|&s| i64::try_from(s).ok()).collect();
         if ls != want {
-            return Err(fmt_err(format!("policy.model.layer_sizes {ls:?} disagree with the layers {sizes:?}")));
+            return Err(fmt_err(format!(
+                "policy.model.layer_sizes {ls:?} disagree with the layers {sizes:?}"
+            )));
         }
     }
 
-    Ok(PolicyWeights { layers, log_std: log_std.to_vec(), min_log_std, in_shift, in_scale, out_shift, out_scale })
+    Ok(PolicyWeights {
+        layers,
+        log_std: log_std.to_vec(),
+        min_log_std,
+        in_shift,
+        in_scale,
+        out_shift,
+        out_scale,
+    })
 }
 
 /// A normalization vector: the `model.<name>` tensor mjrl's forward uses, else the numpy array
@@ -412,13 +540,21 @@ fn transform(model: &Value, name: &str, len: usize, default: f64) -> Result<Vec<
         Some(x) => (format!("policy.model.{name}"), Some(x)),
         None => (
             format!("policy.model.transformations['{name}']"),
-            model.attr("transformations").and_then(|t| t.get(name)).filter(|x| !matches!(x, Value::None)),
+            model
+                .attr("transformations")
+                .and_then(|t| t.get(name))
+                .filter(|x| !matches!(x, Value::None)),
         ),
     };
-    let Some(v) = v else { return Ok(vec![default; len]) };
+    let Some(v) = v else {
+        return Ok(vec![default; len]);
+    };
     let (_, data) = tensor(v, &what)?;
     if data.len() != len {
-        return Err(fmt_err(format!("{what} has {} values, expected {len}", data.len())));
+        return Err(fmt_err(format!(
+            "{what} has {} values, expected {len}",
+            data.len()
+        )));
     }
     check_finite(data, 0, &what)?;
     Ok(data.to_vec())
@@ -428,9 +564,13 @@ fn transform(model: &Value, name: &str, len: usize, default: f64) -> Result<Vec<
 /// struct describes tanh networks, so anything else is refused (absent means mjrl's default,
 /// tanh).
 fn check_nonlinearity(model: &Value) -> Result<()> {
-    let Some(nl) = model.attr("nonlinearity") else { return Ok(()) };
+    let Some(nl) = model.attr("nonlinearity") else {
+        return Ok(());
+    };
     let name = match nl {
-        Value::Reduce { callable, args, .. } if callable.as_global() == Some(("builtins", "getattr")) => {
+        Value::Reduce { callable, args, .. }
+            if callable.as_global() == Some(("builtins", "getattr")) =>
+        {
             args.as_seq().and_then(|a| a.get(1)).and_then(Value::as_str)
         }
         Value::Global { name, .. } => Some(name.as_str()),
@@ -438,7 +578,12 @@ fn check_nonlinearity(model: &Value) -> Result<()> {
     };
     match name {
         Some("tanh") => Ok(()),
-        Some(other) => Err(fmt_err(format!("policy.model.nonlinearity is '{other}'; only tanh networks are supported"))),
-        None => Err(fmt_err(format!("policy.model.nonlinearity: unrecognized {}", nl.describe()))),
+        Some(other) => Err(fmt_err(format!(
+            "policy.model.nonlinearity is '{other}'; only tanh networks are supported"
+        ))),
+        None => Err(fmt_err(format!(
+            "policy.model.nonlinearity: unrecognized {}",
+            nl.describe()
+        ))),
     }
 }

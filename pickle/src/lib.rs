@@ -53,7 +53,9 @@ mod vm;
 
 pub use dtype::{Dtype, ScalarKind};
 pub use error::PickleError;
-pub use hand_dapg::{read_demos, read_policy, Array2, DemoEpisode, HandDapgError, Layer, PolicyWeights};
+pub use hand_dapg::{
+    read_demos, read_policy, Array2, DemoEpisode, HandDapgError, Layer, PolicyWeights,
+};
 pub use limits::Limits;
 pub use value::{NdArray, Storage, Tensor, Value};
 
@@ -73,7 +75,10 @@ impl Default for Unpickler {
 impl Unpickler {
     /// Default limits and the default allow-list ([`globals::default_allow_list`]).
     pub fn new() -> Self {
-        Unpickler { limits: Limits::default(), allowed: globals::default_allow_list() }
+        Unpickler {
+            limits: Limits::default(),
+            allowed: globals::default_allow_list(),
+        }
     }
 
     pub fn with_limits(mut self, limits: Limits) -> Self {
@@ -82,8 +87,14 @@ impl Unpickler {
     }
 
     /// Replace the allow-list.
-    pub fn with_allowed_globals<M: Into<String>, N: Into<String>>(mut self, list: impl IntoIterator<Item = (M, N)>) -> Self {
-        self.allowed = list.into_iter().map(|(m, n)| (m.into(), n.into())).collect();
+    pub fn with_allowed_globals<M: Into<String>, N: Into<String>>(
+        mut self,
+        list: impl IntoIterator<Item = (M, N)>,
+    ) -> Self {
+        self.allowed = list
+            .into_iter()
+            .map(|(m, n)| (m.into(), n.into()))
+            .collect();
         self
     }
 

@@ -50,12 +50,23 @@ pub enum Value {
     /// Python. Keys may be any hashable value.
     Dict(Vec<(Value, Value)>),
     /// A reference to a module-level name (only names on the allow-list are accepted).
-    Global { module: String, name: String },
+    Global {
+        module: String,
+        name: String,
+    },
     /// `callable(*args)` recorded symbolically (REDUCE), with the state a later BUILD gave it.
-    Reduce { callable: Box<Value>, args: Box<Value>, state: Option<Box<Value>> },
+    Reduce {
+        callable: Box<Value>,
+        args: Box<Value>,
+        state: Option<Box<Value>>,
+    },
     /// `class.__new__(class, *args)` recorded symbolically (NEWOBJ), with its BUILD state
     /// (for ordinary Python objects, the `__dict__`).
-    Object { class: Box<Value>, args: Box<Value>, state: Option<Box<Value>> },
+    Object {
+        class: Box<Value>,
+        args: Box<Value>,
+        state: Option<Box<Value>>,
+    },
     /// A persistent id (BINPERSID) outside a torch stream, kept symbolic.
     PersistentId(Box<Value>),
     /// A `numpy.dtype`.
@@ -96,7 +107,10 @@ impl Value {
     /// torch.nn.modules.linear.Linear"), and the shape of arrays.
     pub fn describe(&self) -> String {
         match self {
-            Value::Object { class, .. } | Value::Reduce { callable: class, .. } => match class.as_global() {
+            Value::Object { class, .. }
+            | Value::Reduce {
+                callable: class, ..
+            } => match class.as_global() {
                 Some((m, n)) => format!("{} of {m}.{n}", self.kind()),
                 None => self.kind().to_string(),
             },
@@ -188,13 +202,20 @@ impl Value {
 
     /// The value stored under a string key of a dict.
     pub fn get(&self, key: &str) -> Option<&Value> {
-        self.as_dict()?.iter().rev().find(|(k, _)| k.as_str() == Some(key)).map(|(_, v)| v)
+        self.as_dict()?
+            .iter()
+            .rev()
+            .find(|(k, _)| k.as_str() == Some(key))
+            .map(|(_, v)| v)
     }
 
     /// The class (NEWOBJ) or callable (REDUCE) of a symbolic object, if it is a global.
     pub fn class_name(&self) -> Option<(&str, &str)> {
         match self {
-            Value::Object { class, .. } | Value::Reduce { callable: class, .. } => class.as_global(),
+            Value::Object { class, .. }
+            | Value::Reduce {
+                callable: class, ..
+            } => class.as_global(),
             _ => None,
         }
     }

@@ -56,13 +56,27 @@ pub(crate) enum Node<'a> {
     List(Vec<Id>),
     Tuple(Vec<Id>),
     Dict(Vec<(Id, Id)>),
-    Global { module: &'a str, name: &'a str },
-    Reduce { callable: Id, args: Id, state: Option<Id> },
-    Object { class: Id, args: Id, state: Option<Id> },
+    Global {
+        module: &'a str,
+        name: &'a str,
+    },
+    Reduce {
+        callable: Id,
+        args: Id,
+        state: Option<Id>,
+    },
+    Object {
+        class: Id,
+        args: Id,
+        state: Option<Id>,
+    },
     PersistentId(Id),
     Dtype(Dtype),
     /// `numpy.core.multiarray._reconstruct(...)` waiting for its BUILD.
-    PendingArray { callable: Id, args: Id },
+    PendingArray {
+        callable: Id,
+        args: Id,
+    },
     Array(NdArray),
     Storage(StorageNode<'a>),
     Tensor(TensorNode),
@@ -150,7 +164,10 @@ impl<'a, 'p> Ctx<'a, 'p> {
         if self.nodes.len() >= max {
             return Err(PickleError::limit(at, "number of objects", max));
         }
-        self.charge(std::mem::size_of::<Node>() + std::mem::size_of::<usize>() + heap, at)?;
+        self.charge(
+            std::mem::size_of::<Node>() + std::mem::size_of::<usize>() + heap,
+            at,
+        )?;
         let id = self.nodes.len() as Id;
         self.nodes.push(node);
         self.pos.push(at);
@@ -213,7 +230,14 @@ impl<'a, 'p> Ctx<'a, 'p> {
     }
 
     /// Items of a tuple whose length is in `min..=max` (copied: they are few).
-    pub(crate) fn small_tuple(&self, id: Id, min: usize, max: usize, what: &str, at: usize) -> Result<Vec<Id>> {
+    pub(crate) fn small_tuple(
+        &self,
+        id: Id,
+        min: usize,
+        max: usize,
+        what: &str,
+        at: usize,
+    ) -> Result<Vec<Id>> {
         match self.node(id) {
             Node::Tuple(v) if (min..=max).contains(&v.len()) => Ok(v.clone()),
             Node::Tuple(v) => Err(PickleError::invalid(
@@ -221,27 +245,53 @@ impl<'a, 'p> Ctx<'a, 'p> {
                 if min == max {
                     format!("{what}: expected a tuple of {min} items, got {}", v.len())
                 } else {
-                    format!("{what}: expected a tuple of {min} to {max} items, got {}", v.len())
+                    format!(
+                        "{what}: expected a tuple of {min} to {max} items, got {}",
+                        v.len()
+                    )
                 },
             )),
-            other => Err(PickleError::invalid(at, format!("{what}: expected a tuple, got {}", other.kind()))),
+            other => Err(PickleError::invalid(
+                at,
+                format!("{what}: expected a tuple, got {}", other.kind()),
+            )),
         }
     }
 
     /// A tuple of non-negative ints of at most `max_len` items (array shapes and strides).
-    pub(crate) fn usize_tuple(&self, id: Id, max_len: usize, what: &str, at: usize) -> Result<Vec<usize>> {
+    pub(crate) fn usize_tuple(
+        &self,
+        id: Id,
+        max_len: usize,
+        what: &str,
+        at: usize,
+    ) -> Result<Vec<usize>> {
         let items = match self.node(id) {
             Node::Tuple(v) | Node::List(v) if v.len() <= max_len => v,
             Node::Tuple(v) | Node::List(v) => {
-                return Err(PickleError::invalid(at, format!("{what}: {} dimensions (at most {max_len})", v.len())))
+                return Err(PickleError::invalid(
+                    at,
+                    format!("{what}: {} dimensions (at most {max_len})", v.len()),
+                ))
             }
-            other => return Err(PickleError::invalid(at, format!("{what}: expected a tuple, got {}", other.kind()))),
+            other => {
+                return Err(PickleError::invalid(
+                    at,
+                    format!("{what}: expected a tuple, got {}", other.kind()),
+                ))
+            }
         };
         items
             .iter()
             .map(|&i| {
                 self.usize_(i).ok_or_else(|| {
-                    PickleError::invalid(at, format!("{what}: expected non-negative ints, got {}", self.describe(i)))
+                    PickleError::invalid(
+                        at,
+                        format!(
+                            "{what}: expected non-negative ints, got {}",
+                            self.describe(i)
+                        ),
+                    )
                 })
             })
             .collect()
@@ -296,7 +346,13 @@ pub(crate) struct Machine<'a, 'c, 'p> {
 }
 
 impl<'a, 'c, 'p> Machine<'a, 'c, 'p> {
-    pub(crate) fn new(ctx: &'c mut Ctx<'a, 'p>, data: &'a [u8], base: usize, start: usize, mode: Mode) -> Self {
+    pub(crate) fn new(
+        ctx: &'c mut Ctx<'a, 'p>,
+        data: &'a [u8],
+        base: usize,
+        start: usize,
+        mode: Mode,
+    ) -> Self {
         Machine {
             ctx,
             data,
@@ -319,7 +375,12 @@ impl<'a, 'c, 'p> Machine<'a, 'c, 'p> {
                 self.pos += n;
                 Ok(s)
             }
-            _ => Err(PickleError::Truncated { offset: self.base + self.pos, what, needed: n, available }),
+            _ => Err(PickleError::Truncated {
+                offset: self.base + self.pos,
+                what,
+                needed: n,
+                available,
+            }),
         }
     }
 
@@ -328,15 +389,21 @@ impl<'a, 'c, 'p> Machine<'a, 'c, 'p> {
     }
 
     fn u16(&mut self, what: &'static str) -> Result<u16> {
-        Ok(u16::from_le_bytes(crate::dtype::bytes_n(self.take(2, what)?)))
+        Ok(u16::from_le_bytes(crate::dtype::bytes_n(
+            self.take(2, what)?,
+        )))
     }
 
     fn u32(&mut self, what: &'static str) -> Result<u32> {
-        Ok(u32::from_le_bytes(crate::dtype::bytes_n(self.take(4, what)?)))
+        Ok(u32::from_le_bytes(crate::dtype::bytes_n(
+            self.take(4, what)?,
+        )))
     }
 
     fn u64(&mut self, what: &'static str) -> Result<u64> {
-        Ok(u64::from_le_bytes(crate::dtype::bytes_n(self.take(8, what)?)))
+        Ok(u64::from_le_bytes(crate::dtype::bytes_n(
+            self.take(8, what)?,
+        )))
     }
 
     /// A newline-terminated UTF-8 line (GLOBAL arguments); short, as names are.
@@ -347,24 +414,38 @@ impl<'a, 'c, 'p> Machine<'a, 'c, 'p> {
         let window = &rest[..rest.len().min(MAX + 1)];
         let Some(n) = window.iter().position(|&b| b == b'\n') else {
             return if rest.len() <= MAX {
-                Err(PickleError::Truncated { offset: self.base + self.pos, what, needed: rest.len() as u64 + 1, available: rest.len() })
+                Err(PickleError::Truncated {
+                    offset: self.base + self.pos,
+                    what,
+                    needed: rest.len() as u64 + 1,
+                    available: rest.len(),
+                })
             } else {
-                Err(PickleError::invalid(self.base + self.pos, format!("{what}: line longer than {MAX} bytes")))
+                Err(PickleError::invalid(
+                    self.base + self.pos,
+                    format!("{what}: line longer than {MAX} bytes"),
+                ))
             };
         };
         let line = &rest[..n];
         let at = self.base + self.pos;
         self.pos += n + 1;
-        std::str::from_utf8(line).map_err(|_| PickleError::invalid(at, format!("{what} is not valid UTF-8")))
+        std::str::from_utf8(line)
+            .map_err(|_| PickleError::invalid(at, format!("{what} is not valid UTF-8")))
     }
 
     fn utf8(&self, b: &'a [u8], at: usize, what: &str) -> Result<&'a str> {
-        std::str::from_utf8(b).map_err(|e| PickleError::invalid(at, format!("{what}: invalid UTF-8 ({e})")))
+        std::str::from_utf8(b)
+            .map_err(|e| PickleError::invalid(at, format!("{what}: invalid UTF-8 ({e})")))
     }
 
     fn push(&mut self, id: Id, at: usize) -> Result<()> {
         if self.stack.len() >= self.ctx.limits.max_stack {
-            return Err(PickleError::limit(at, "stack size", self.ctx.limits.max_stack));
+            return Err(PickleError::limit(
+                at,
+                "stack size",
+                self.ctx.limits.max_stack,
+            ));
         }
         self.stack.push(id);
         Ok(())
@@ -384,19 +465,27 @@ impl<'a, 'c, 'p> Machine<'a, 'c, 'p> {
         if self.stack.len() <= self.floor() {
             return Err(PickleError::invalid(at, format!("stack underflow in {op}")));
         }
-        self.stack.pop().ok_or_else(|| PickleError::invalid(at, format!("stack underflow in {op}")))
+        self.stack
+            .pop()
+            .ok_or_else(|| PickleError::invalid(at, format!("stack underflow in {op}")))
     }
 
     fn top(&self, at: usize, op: &str) -> Result<Id> {
         if self.stack.len() <= self.floor() {
             return Err(PickleError::invalid(at, format!("stack underflow in {op}")));
         }
-        self.stack.last().copied().ok_or_else(|| PickleError::invalid(at, format!("stack underflow in {op}")))
+        self.stack
+            .last()
+            .copied()
+            .ok_or_else(|| PickleError::invalid(at, format!("stack underflow in {op}")))
     }
 
     fn pop_mark(&mut self, at: usize, op: &str) -> Result<Vec<Id>> {
         let Some(m) = self.marks.pop() else {
-            return Err(PickleError::invalid(at, format!("{op} without a preceding MARK")));
+            return Err(PickleError::invalid(
+                at,
+                format!("{op} without a preceding MARK"),
+            ));
         };
         Ok(self.stack.split_off(m.min(self.stack.len())))
     }
@@ -412,7 +501,11 @@ impl<'a, 'c, 'p> Machine<'a, 'c, 'p> {
     fn memo_put(&mut self, key: u32, at: usize) -> Result<()> {
         let top = self.top(at, "memo put")?;
         if !self.memo.contains_key(&key) && self.memo.len() >= self.ctx.limits.max_memo {
-            return Err(PickleError::limit(at, "memo size", self.ctx.limits.max_memo));
+            return Err(PickleError::limit(
+                at,
+                "memo size",
+                self.ctx.limits.max_memo,
+            ));
         }
         self.ctx.charge(16, at)?;
         self.memo.insert(key, top);
@@ -420,13 +513,20 @@ impl<'a, 'c, 'p> Machine<'a, 'c, 'p> {
     }
 
     fn memo_get(&mut self, key: u32, at: usize) -> Result<()> {
-        let id = *self.memo.get(&key).ok_or_else(|| PickleError::invalid(at, format!("memo key {key} was never stored")))?;
+        let id = *self
+            .memo
+            .get(&key)
+            .ok_or_else(|| PickleError::invalid(at, format!("memo key {key} was never stored")))?;
         self.push(id, at)
     }
 
     fn global(&mut self, module: &'a str, name: &'a str, at: usize) -> Result<Id> {
         if self.mode == Mode::Plain || !self.ctx.is_allowed(module, name) {
-            return Err(PickleError::GlobalNotAllowed { module: truncate(module, 200), name: truncate(name, 200), offset: at });
+            return Err(PickleError::GlobalNotAllowed {
+                module: truncate(module, 200),
+                name: truncate(name, 200),
+                offset: at,
+            });
         }
         self.ctx.add(Node::Global { module, name }, at)
     }
@@ -440,7 +540,10 @@ impl<'a, 'c, 'p> Machine<'a, 'c, 'p> {
                 0x80 => {
                     let p = self.u8("PROTO")?;
                     if p > 5 {
-                        return Err(PickleError::invalid(at, format!("unsupported pickle protocol {p}")));
+                        return Err(PickleError::invalid(
+                            at,
+                            format!("unsupported pickle protocol {p}"),
+                        ));
                     }
                 }
                 0x95 => {
@@ -448,7 +551,12 @@ impl<'a, 'c, 'p> Machine<'a, 'c, 'p> {
                     let n = self.u64("FRAME")?;
                     let available = self.data.len() - self.pos;
                     if n > available as u64 {
-                        return Err(PickleError::Truncated { offset: at, what: "FRAME", needed: n, available });
+                        return Err(PickleError::Truncated {
+                            offset: at,
+                            what: "FRAME",
+                            needed: n,
+                            available,
+                        });
                     }
                 }
                 b'c' => {
@@ -518,14 +626,21 @@ impl<'a, 'c, 'p> Machine<'a, 'c, 'p> {
                 b'u' => {
                     let items = self.pop_mark(at, "SETITEMS")?;
                     if items.len() % 2 != 0 {
-                        return Err(PickleError::invalid(at, "SETITEMS with an odd number of items"));
+                        return Err(PickleError::invalid(
+                            at,
+                            "SETITEMS with an odd number of items",
+                        ));
                     }
                     let dict = self.top(at, "SETITEMS")?;
                     self.set_items(dict, &items, at)?;
                 }
                 b'(' => {
                     if self.marks.len() >= self.ctx.limits.max_depth {
-                        return Err(PickleError::limit(at, "MARK nesting depth", self.ctx.limits.max_depth));
+                        return Err(PickleError::limit(
+                            at,
+                            "MARK nesting depth",
+                            self.ctx.limits.max_depth,
+                        ));
                     }
                     self.marks.push(self.stack.len());
                 }
@@ -596,17 +711,33 @@ impl<'a, 'c, 'p> Machine<'a, 'c, 'p> {
                     if !matches!(self.ctx.node(class), Node::Global { .. }) {
                         return Err(PickleError::invalid(
                             at,
-                            format!("NEWOBJ class must be a global, got {}", self.ctx.node(class).kind()),
+                            format!(
+                                "NEWOBJ class must be a global, got {}",
+                                self.ctx.node(class).kind()
+                            ),
                         ));
                     }
-                    self.add_push(Node::Object { class, args, state: None }, 0, at)?;
+                    self.add_push(
+                        Node::Object {
+                            class,
+                            args,
+                            state: None,
+                        },
+                        0,
+                        at,
+                    )?;
                 }
                 b'Q' => {
                     let pid = self.pop(at, "BINPERSID")?;
                     let id = match self.mode {
                         Mode::Main => self.ctx.add(Node::PersistentId(pid), at)?,
                         Mode::TorchObject => torch_legacy::persistent_load(self, pid, at)?,
-                        Mode::Plain => return Err(PickleError::invalid(at, "persistent id in a plain-data pickle")),
+                        Mode::Plain => {
+                            return Err(PickleError::invalid(
+                                at,
+                                "persistent id in a plain-data pickle",
+                            ))
+                        }
                     };
                     self.push(id, at)?;
                 }
@@ -615,11 +746,23 @@ impl<'a, 'c, 'p> Machine<'a, 'c, 'p> {
                         return Err(PickleError::invalid(at, "STOP with an unclosed MARK"));
                     }
                     if self.stack.len() != 1 {
-                        return Err(PickleError::invalid(at, format!("STOP with {} items on the stack (expected 1)", self.stack.len())));
+                        return Err(PickleError::invalid(
+                            at,
+                            format!(
+                                "STOP with {} items on the stack (expected 1)",
+                                self.stack.len()
+                            ),
+                        ));
                     }
                     return Ok((self.stack[0], self.pos));
                 }
-                _ => return Err(PickleError::UnsupportedOpcode { opcode: op, name: opcode_name(op), offset: at }),
+                _ => {
+                    return Err(PickleError::UnsupportedOpcode {
+                        opcode: op,
+                        name: opcode_name(op),
+                        offset: at,
+                    })
+                }
             }
         }
     }
@@ -633,15 +776,23 @@ impl<'a, 'c, 'p> Machine<'a, 'c, 'p> {
             }
             _ => {
                 let kind = self.ctx.node(list).kind();
-                Err(PickleError::invalid(at, format!("APPEND(S) to a {kind}, not a list")))
+                Err(PickleError::invalid(
+                    at,
+                    format!("APPEND(S) to a {kind}, not a list"),
+                ))
             }
         }
     }
 
     fn set_items(&mut self, dict: Id, kv: &[Id], at: usize) -> Result<()> {
         for k in kv.iter().step_by(2) {
-            if let Node::List(_) | Node::Dict(_) | Node::Array(_) | Node::PendingArray { .. } = self.ctx.node(*k) {
-                return Err(PickleError::invalid(at, format!("unhashable dict key ({})", self.ctx.node(*k).kind())));
+            if let Node::List(_) | Node::Dict(_) | Node::Array(_) | Node::PendingArray { .. } =
+                self.ctx.node(*k)
+            {
+                return Err(PickleError::invalid(
+                    at,
+                    format!("unhashable dict key ({})", self.ctx.node(*k).kind()),
+                ));
             }
         }
         self.ctx.charge(kv.len() * 4, at)?;
@@ -652,7 +803,10 @@ impl<'a, 'c, 'p> Machine<'a, 'c, 'p> {
             }
             _ => {
                 let kind = self.ctx.node(dict).kind();
-                Err(PickleError::invalid(at, format!("SETITEM(S) on a {kind}, not a dict")))
+                Err(PickleError::invalid(
+                    at,
+                    format!("SETITEM(S) on a {kind}, not a dict"),
+                ))
             }
         }
     }
@@ -661,32 +815,66 @@ impl<'a, 'c, 'p> Machine<'a, 'c, 'p> {
     /// globals are recorded as symbolic calls. Nothing is ever executed.
     fn reduce(&mut self, callable: Id, args: Id, at: usize) -> Result<Id> {
         if !matches!(self.ctx.node(args), Node::Tuple(_)) {
-            return Err(PickleError::invalid(at, format!("REDUCE arguments must be a tuple, got {}", self.ctx.node(args).kind())));
+            return Err(PickleError::invalid(
+                at,
+                format!(
+                    "REDUCE arguments must be a tuple, got {}",
+                    self.ctx.node(args).kind()
+                ),
+            ));
         }
         let (module, name) = match self.ctx.node(callable) {
             Node::Global { module, name } => (*module, *name),
-            _ => return self.ctx.add(Node::Reduce { callable, args, state: None }, at),
+            _ => {
+                return self.ctx.add(
+                    Node::Reduce {
+                        callable,
+                        args,
+                        state: None,
+                    },
+                    at,
+                )
+            }
         };
         match (module, name) {
             ("numpy.core.multiarray" | "numpy._core.multiarray", "_reconstruct") => {
                 numpy::reconstruct(self.ctx, callable, args, at)
             }
             ("numpy", "dtype") => numpy::dtype_new(self.ctx, args, at),
-            ("numpy.core.multiarray" | "numpy._core.multiarray", "scalar") => numpy::scalar(self.ctx, args, at),
+            ("numpy.core.multiarray" | "numpy._core.multiarray", "scalar") => {
+                numpy::scalar(self.ctx, args, at)
+            }
             ("collections", "OrderedDict") => {
-                self.ctx.small_tuple(args, 0, 0, "collections.OrderedDict arguments", at)?;
+                self.ctx
+                    .small_tuple(args, 0, 0, "collections.OrderedDict arguments", at)?;
                 self.ctx.add(Node::Dict(Vec::new()), at)
             }
-            ("torch._utils", "_rebuild_tensor_v2") => torch_legacy::rebuild_tensor(self.ctx, true, args, at),
-            ("torch._utils", "_rebuild_tensor") => torch_legacy::rebuild_tensor(self.ctx, false, args, at),
-            ("torch._utils", "_rebuild_parameter") => torch_legacy::rebuild_parameter(self.ctx, args, at),
+            ("torch._utils", "_rebuild_tensor_v2") => {
+                torch_legacy::rebuild_tensor(self.ctx, true, args, at)
+            }
+            ("torch._utils", "_rebuild_tensor") => {
+                torch_legacy::rebuild_tensor(self.ctx, false, args, at)
+            }
+            ("torch._utils", "_rebuild_parameter") => {
+                torch_legacy::rebuild_parameter(self.ctx, args, at)
+            }
             ("torch.storage", "_load_from_bytes") => {
                 if self.mode != Mode::Main {
-                    return Err(PickleError::invalid(at, "torch.storage._load_from_bytes nested inside a torch stream"));
+                    return Err(PickleError::invalid(
+                        at,
+                        "torch.storage._load_from_bytes nested inside a torch stream",
+                    ));
                 }
                 torch_legacy::call_load_from_bytes(self.ctx, args, at)
             }
-            _ => self.ctx.add(Node::Reduce { callable, args, state: None }, at),
+            _ => self.ctx.add(
+                Node::Reduce {
+                    callable,
+                    args,
+                    state: None,
+                },
+                at,
+            ),
         }
     }
 
@@ -695,13 +883,21 @@ impl<'a, 'c, 'p> Machine<'a, 'c, 'p> {
             Node::PendingArray { .. } => numpy::build_array(self.ctx, inst, state, at),
             Node::Dtype(_) => numpy::build_dtype(self.ctx, inst, state, at),
             Node::Object { state: None, .. } | Node::Reduce { state: None, .. } => {
-                if let Some(Node::Object { state: s, .. } | Node::Reduce { state: s, .. }) = self.ctx.node_mut(inst) {
+                if let Some(Node::Object { state: s, .. } | Node::Reduce { state: s, .. }) =
+                    self.ctx.node_mut(inst)
+                {
                     *s = Some(state);
                 }
                 Ok(())
             }
-            Node::Object { .. } | Node::Reduce { .. } => Err(PickleError::invalid(at, "BUILD applied twice to one object")),
-            other => Err(PickleError::invalid(at, format!("BUILD on a {} is not supported", other.kind()))),
+            Node::Object { .. } | Node::Reduce { .. } => Err(PickleError::invalid(
+                at,
+                "BUILD applied twice to one object",
+            )),
+            other => Err(PickleError::invalid(
+                at,
+                format!("BUILD on a {} is not supported", other.kind()),
+            )),
         }
     }
 }
@@ -758,16 +954,101 @@ fn opcode_name(op: u8) -> &'static str {
 }
 
 /// Converts the arena into an owned tree, copying shared values, under the depth and node
-/// limits (which catch cycles and exponential memo amplification).
+/// limits (which catch cycles and exponential memo amplification). Iterative, with an explicit
+/// stack, so the depth limit does not depend on the thread's stack size or the build profile.
 pub(crate) struct Materializer<'x, 'a, 'p> {
     ctx: &'x Ctx<'a, 'p>,
     nodes: usize,
     alloc: usize,
 }
 
+/// A container whose children are being converted.
+struct Frame<'x> {
+    kind: FrameKind,
+    children: Children<'x>,
+    next: usize,
+    done: Vec<Value>,
+}
+
+#[derive(Clone, Copy)]
+enum FrameKind {
+    List,
+    Tuple,
+    /// Children are key, value, key, value, ...
+    Dict,
+    /// Children are callable, args[, state].
+    Reduce,
+    /// Children are class, args[, state].
+    Object,
+    PersistentId,
+}
+
+enum Children<'x> {
+    Borrowed(&'x [Id]),
+    Owned(Vec<Id>),
+}
+
+impl Children<'_> {
+    fn as_slice(&self) -> &[Id] {
+        match self {
+            Children::Borrowed(s) => s,
+            Children::Owned(v) => v,
+        }
+    }
+}
+
+/// What one node turns into: a finished value, or a container to descend into.
+enum Step<'x> {
+    Leaf(Value),
+    Open(Frame<'x>),
+}
+
+impl Frame<'_> {
+    fn finish(self) -> Value {
+        let kind = self.kind;
+        let mut it = self.done.into_iter();
+        match kind {
+            FrameKind::List => Value::List(it.collect()),
+            FrameKind::Tuple => Value::Tuple(it.collect()),
+            FrameKind::Dict => {
+                let mut pairs = Vec::with_capacity(it.len() / 2);
+                while let (Some(k), Some(v)) = (it.next(), it.next()) {
+                    pairs.push((k, v));
+                }
+                Value::Dict(pairs)
+            }
+            FrameKind::Reduce | FrameKind::Object => {
+                let a = Box::new(it.next().unwrap_or(Value::None));
+                let b = Box::new(it.next().unwrap_or(Value::None));
+                let state = it.next().map(Box::new);
+                if matches!(kind, FrameKind::Reduce) {
+                    Value::Reduce {
+                        callable: a,
+                        args: b,
+                        state,
+                    }
+                } else {
+                    Value::Object {
+                        class: a,
+                        args: b,
+                        state,
+                    }
+                }
+            }
+            FrameKind::PersistentId => {
+                Value::PersistentId(Box::new(it.next().unwrap_or(Value::None)))
+            }
+        }
+    }
+}
+
 impl<'x, 'a, 'p> Materializer<'x, 'a, 'p> {
     pub(crate) fn new(ctx: &'x Ctx<'a, 'p>) -> Self {
-        Materializer { ctx, nodes: 0, alloc: 0 }
+        Materializer {
+            ctx,
+            nodes: 0,
+            alloc: 0,
+        }
     }
 
     fn charge(&mut self, bytes: usize, at: usize) -> Result<()> {
@@ -783,16 +1064,56 @@ impl<'x, 'a, 'p> Materializer<'x, 'a, 'p> {
         Ok(())
     }
 
-    pub(crate) fn value(&mut self, id: Id, depth: usize) -> Result<Value> {
-        let ctx = self.ctx;
-        let at = ctx.pos.get(id as usize).copied().unwrap_or(0);
-        if depth > ctx.limits.max_depth {
-            return Err(PickleError::limit(
-                at,
-                "nesting depth of the result (a cycle or a too deeply nested structure)",
-                ctx.limits.max_depth,
-            ));
+    /// The tree rooted at `id`.
+    pub(crate) fn value(&mut self, id: Id) -> Result<Value> {
+        let mut stack: Vec<Frame<'x>> = Vec::new();
+        let mut cur = id;
+        loop {
+            match self.step(cur)? {
+                Step::Open(f) => {
+                    if stack.len() >= self.ctx.limits.max_depth {
+                        return Err(PickleError::limit(
+                            self.at(cur),
+                            "nesting depth of the result (a cycle or a too deeply nested structure)",
+                            self.ctx.limits.max_depth,
+                        ));
+                    }
+                    stack.push(f);
+                }
+                Step::Leaf(v) => match stack.last_mut() {
+                    Some(top) => top.done.push(v),
+                    None => return Ok(v),
+                },
+            }
+            // Find the next unconverted child, closing finished containers on the way up.
+            loop {
+                let Some(top) = stack.last_mut() else {
+                    return Err(PickleError::invalid(
+                        0,
+                        "internal error: empty conversion stack",
+                    ));
+                };
+                if let Some(&child) = top.children.as_slice().get(top.next) {
+                    top.next += 1;
+                    cur = child;
+                    break;
+                }
+                let done = stack.pop().map_or(Value::None, Frame::finish);
+                match stack.last_mut() {
+                    Some(parent) => parent.done.push(done),
+                    None => return Ok(done),
+                }
+            }
         }
+    }
+
+    fn at(&self, id: Id) -> usize {
+        self.ctx.pos.get(id as usize).copied().unwrap_or(0)
+    }
+
+    fn step(&mut self, id: Id) -> Result<Step<'x>> {
+        let ctx = self.ctx;
+        let at = self.at(id);
         self.nodes += 1;
         if self.nodes > ctx.limits.max_nodes {
             return Err(PickleError::limit(
@@ -802,95 +1123,97 @@ impl<'x, 'a, 'p> Materializer<'x, 'a, 'p> {
             ));
         }
         self.charge(std::mem::size_of::<Value>(), at)?;
-        let d = depth + 1;
+        let open = |kind, children| {
+            Step::Open(Frame {
+                kind,
+                children,
+                next: 0,
+                done: Vec::new(),
+            })
+        };
+        let with_state =
+            |a: Id, b: Id, s: Option<Id>| Children::Owned([a, b].into_iter().chain(s).collect());
         Ok(match ctx.node(id) {
-            Node::None => Value::None,
-            Node::Bool(b) => Value::Bool(*b),
-            Node::Int(i) => Value::Int(*i),
+            Node::None => Step::Leaf(Value::None),
+            Node::Bool(b) => Step::Leaf(Value::Bool(*b)),
+            Node::Int(i) => Step::Leaf(Value::Int(*i)),
             Node::BigInt(b) => {
                 self.charge(b.len(), at)?;
-                Value::BigInt(b.to_vec())
+                Step::Leaf(Value::BigInt(b.to_vec()))
             }
-            Node::Float(f) => Value::Float(*f),
+            Node::Float(f) => Step::Leaf(Value::Float(*f)),
             Node::Str(s) => {
                 self.charge(s.len(), at)?;
-                Value::Str((*s).to_string())
+                Step::Leaf(Value::Str((*s).to_string()))
             }
             Node::Bytes(b) => {
                 self.charge(b.len(), at)?;
-                Value::Bytes(b.to_vec())
+                Step::Leaf(Value::Bytes(b.to_vec()))
             }
-            Node::List(v) => Value::List(self.seq(v, d)?),
-            Node::Tuple(v) => Value::Tuple(self.seq(v, d)?),
+            Node::List(v) => open(FrameKind::List, Children::Borrowed(v)),
+            Node::Tuple(v) => open(FrameKind::Tuple, Children::Borrowed(v)),
             Node::Dict(pairs) => {
-                let pairs = dedup_keys(ctx, pairs);
-                let mut out = Vec::with_capacity(pairs.len());
-                for (k, v) in pairs {
-                    out.push((self.value(k, d)?, self.value(v, d)?));
-                }
-                Value::Dict(out)
+                let flat: Vec<Id> = dedup_keys(ctx, pairs)
+                    .into_iter()
+                    .flat_map(|(k, v)| [k, v])
+                    .collect();
+                open(FrameKind::Dict, Children::Owned(flat))
             }
             Node::Global { module, name } => {
                 self.charge(module.len() + name.len(), at)?;
-                Value::Global { module: (*module).to_string(), name: (*name).to_string() }
+                Step::Leaf(Value::Global {
+                    module: (*module).to_string(),
+                    name: (*name).to_string(),
+                })
             }
-            Node::Reduce { callable, args, state } => Value::Reduce {
-                callable: Box::new(self.value(*callable, d)?),
-                args: Box::new(self.value(*args, d)?),
-                state: self.opt(*state, d)?,
-            },
-            Node::Object { class, args, state } => Value::Object {
-                class: Box::new(self.value(*class, d)?),
-                args: Box::new(self.value(*args, d)?),
-                state: self.opt(*state, d)?,
-            },
-            Node::PendingArray { callable, args } => Value::Reduce {
-                callable: Box::new(self.value(*callable, d)?),
-                args: Box::new(self.value(*args, d)?),
-                state: None,
-            },
-            Node::PersistentId(p) => Value::PersistentId(Box::new(self.value(*p, d)?)),
-            Node::Dtype(t) => Value::Dtype(*t),
+            Node::Reduce {
+                callable,
+                args,
+                state,
+            } => open(FrameKind::Reduce, with_state(*callable, *args, *state)),
+            Node::Object { class, args, state } => {
+                open(FrameKind::Object, with_state(*class, *args, *state))
+            }
+            Node::PendingArray { callable, args } => {
+                open(FrameKind::Reduce, with_state(*callable, *args, None))
+            }
+            Node::PersistentId(p) => open(FrameKind::PersistentId, Children::Owned(vec![*p])),
+            Node::Dtype(t) => Step::Leaf(Value::Dtype(*t)),
             Node::Array(a) => {
                 self.charge(a.data.len() * 8 + a.shape.len() * 8, at)?;
-                Value::Array(a.clone())
+                Step::Leaf(Value::Array(a.clone()))
             }
             Node::Tensor(t) => {
                 let (dtype, bytes, base, _) = storage_data(ctx, t.storage, at)?;
                 let n = crate::dtype::checked_numel(&t.shape).unwrap_or(0);
-                self.charge(n * 8 + t.shape.len() * 8, at)?;
+                self.charge(n.saturating_mul(8).saturating_add(t.shape.len() * 8), at)?;
                 let data = gather(dtype, bytes, base + t.offset, &t.shape, &t.strides);
-                Value::Tensor(Tensor {
+                Step::Leaf(Value::Tensor(Tensor {
                     dtype,
                     shape: t.shape.clone(),
                     data,
                     requires_grad: t.requires_grad,
                     is_parameter: t.is_parameter,
-                })
+                }))
             }
             Node::Storage(_) => {
                 let (dtype, bytes, base, len) = storage_data(ctx, id, at)?;
-                self.charge(len * 8, at)?;
-                Value::Storage(Storage { dtype, data: gather(dtype, bytes, base, &[len], &[1]) })
+                self.charge(len.saturating_mul(8), at)?;
+                Step::Leaf(Value::Storage(Storage {
+                    dtype,
+                    data: gather(dtype, bytes, base, &[len], &[1]),
+                }))
             }
         })
-    }
-
-    fn seq(&mut self, ids: &[Id], depth: usize) -> Result<Vec<Value>> {
-        let mut out = Vec::with_capacity(ids.len());
-        for &i in ids {
-            out.push(self.value(i, depth)?);
-        }
-        Ok(out)
-    }
-
-    fn opt(&mut self, id: Option<Id>, depth: usize) -> Result<Option<Box<Value>>> {
-        id.map(|i| self.value(i, depth).map(Box::new)).transpose()
     }
 }
 
 /// Data of a storage node: dtype, root bytes, element offset into them, element count.
-fn storage_data<'a>(ctx: &Ctx<'a, '_>, id: Id, at: usize) -> Result<(Dtype, &'a [u8], usize, usize)> {
+fn storage_data<'a>(
+    ctx: &Ctx<'a, '_>,
+    id: Id,
+    at: usize,
+) -> Result<(Dtype, &'a [u8], usize, usize)> {
     let Node::Storage(s) = ctx.node(id) else {
         return Err(PickleError::invalid(at, "tensor without a storage"));
     };
@@ -902,7 +1225,10 @@ fn storage_data<'a>(ctx: &Ctx<'a, '_>, id: Id, at: usize) -> Result<(Dtype, &'a 
         None => s,
     };
     let Some(data) = root.data else {
-        return Err(PickleError::invalid(at, format!("torch storage {:?} has no data", truncate(root.key, 64))));
+        return Err(PickleError::invalid(
+            at,
+            format!("torch storage {:?} has no data", truncate(root.key, 64)),
+        ));
     };
     Ok((s.dtype, data, s.offset, s.len))
 }
@@ -949,12 +1275,18 @@ fn dedup_keys(ctx: &Ctx<'_, '_>, pairs: &[(Id, Id)]) -> Vec<(Id, Id)> {
 /// Decode one complete pickle from `data` (all of it) into a value.
 pub(crate) fn load(data: &[u8], limits: Limits, allowed: &[(String, String)]) -> Result<Value> {
     if data.len() > limits.max_input_bytes {
-        return Err(PickleError::InputTooLarge { len: data.len(), limit: limits.max_input_bytes });
+        return Err(PickleError::InputTooLarge {
+            len: data.len(),
+            limit: limits.max_input_bytes,
+        });
     }
     let mut ctx = Ctx::new(data, limits, allowed);
     let (id, end) = Machine::new(&mut ctx, data, 0, 0, Mode::Main).run()?;
     if end != data.len() {
-        return Err(PickleError::invalid(end, format!("{} trailing bytes after STOP", data.len() - end)));
+        return Err(PickleError::invalid(
+            end,
+            format!("{} trailing bytes after STOP", data.len() - end),
+        ));
     }
-    Materializer::new(&ctx).value(id, 0)
+    Materializer::new(&ctx).value(id)
 }

@@ -22,7 +22,11 @@ fn all_readers(b: &[u8]) {
 }
 
 fn runner(cases: u32) -> TestRunner {
-    TestRunner::new(Config { cases, failure_persistence: None, ..Config::default() })
+    TestRunner::new(Config {
+        cases,
+        failure_persistence: None,
+        ..Config::default()
+    })
 }
 
 /// Bytes that look like pickle opcodes more often than uniform noise would.
@@ -85,7 +89,9 @@ fn mutations(base: Vec<u8>) -> impl Strategy<Value = Vec<u8>> {
 
 #[test]
 fn mutated_demo_prefix() {
-    let Some(bytes) = common::read(common::DOOR_DEMOS) else { return };
+    let Some(bytes) = common::read(common::DOOR_DEMOS) else {
+        return;
+    };
     let prefix = bytes[..65536].to_vec();
     runner(256)
         .run(&mutations(prefix), |b| {
@@ -100,7 +106,9 @@ fn mutated_demo_prefix() {
 
 #[test]
 fn mutated_policy() {
-    let Some(bytes) = common::read(&common::policy_path("door")) else { return };
+    let Some(bytes) = common::read(&common::policy_path("door")) else {
+        return;
+    };
     runner(384)
         .run(&mutations(bytes), |b| {
             let t = Instant::now();

@@ -76,13 +76,19 @@ impl W {
         self.op(b'G').raw(&f.to_be_bytes())
     }
     pub fn str_(&mut self, s: &str) -> &mut Self {
-        self.op(b'X').raw(&(s.len() as u32).to_le_bytes()).raw(s.as_bytes())
+        self.op(b'X')
+            .raw(&(s.len() as u32).to_le_bytes())
+            .raw(s.as_bytes())
     }
     pub fn bytes(&mut self, b: &[u8]) -> &mut Self {
         self.op(b'B').raw(&(b.len() as u32).to_le_bytes()).raw(b)
     }
     pub fn global(&mut self, module: &str, name: &str) -> &mut Self {
-        self.op(b'c').raw(module.as_bytes()).op(b'\n').raw(name.as_bytes()).op(b'\n')
+        self.op(b'c')
+            .raw(module.as_bytes())
+            .op(b'\n')
+            .raw(name.as_bytes())
+            .op(b'\n')
     }
     pub fn put(&mut self, i: u32) -> &mut Self {
         self.op(b'r').raw(&i.to_le_bytes())
@@ -127,7 +133,14 @@ impl W {
     }
 
     /// A numpy array the way numpy pickles it.
-    pub fn np_array(&mut self, code: &str, order: &str, shape: &[usize], fortran: bool, raw: &[u8]) -> &mut Self {
+    pub fn np_array(
+        &mut self,
+        code: &str,
+        order: &str,
+        shape: &[usize],
+        fortran: bool,
+        raw: &[u8],
+    ) -> &mut Self {
         self.global("numpy.core.multiarray", "_reconstruct")
             .global("numpy", "ndarray")
             .int(0)
@@ -143,8 +156,23 @@ impl W {
     }
 
     pub fn np_dtype(&mut self, code: &str, order: &str) -> &mut Self {
-        self.global("numpy", "dtype").str_(code).int(0).int(1).tuple_n(3).reduce();
-        self.mark().int(3).str_(order).none().none().none().int(-1).int(-1).int(0).tuple().build()
+        self.global("numpy", "dtype")
+            .str_(code)
+            .int(0)
+            .int(1)
+            .tuple_n(3)
+            .reduce();
+        self.mark()
+            .int(3)
+            .str_(order)
+            .none()
+            .none()
+            .none()
+            .int(-1)
+            .int(-1)
+            .int(0)
+            .tuple()
+            .build()
     }
 
     pub fn np_f64(&mut self, shape: &[usize], data: &[f64]) -> &mut Self {
@@ -161,9 +189,19 @@ impl W {
 /// refers to storages by persistent ids), the key list, then each storage's data.
 pub fn torch_stream(object: impl FnOnce(&mut W), storages: &[(&str, u64, &[u8])]) -> Vec<u8> {
     let mut w = W::default();
-    w.raw(&[0x80, 2, 0x8a, 10, 0x6c, 0xfc, 0x9c, 0x46, 0xf9, 0x20, 0x6a, 0xa8, 0x50, 0x19, b'.']);
+    w.raw(&[
+        0x80, 2, 0x8a, 10, 0x6c, 0xfc, 0x9c, 0x46, 0xf9, 0x20, 0x6a, 0xa8, 0x50, 0x19, b'.',
+    ]);
     w.raw(&[0x80, 2]).int(1001).stop();
-    w.raw(&[0x80, 2]).empty_dict().mark().str_("protocol_version").int(1001).str_("little_endian").bool(true).setitems().stop();
+    w.raw(&[0x80, 2])
+        .empty_dict()
+        .mark()
+        .str_("protocol_version")
+        .int(1001)
+        .str_("little_endian")
+        .bool(true)
+        .setitems()
+        .stop();
     w.raw(&[0x80, 2]);
     object(&mut w);
     w.stop();
@@ -179,8 +217,19 @@ pub fn torch_stream(object: impl FnOnce(&mut W), storages: &[(&str, u64, &[u8])]
 }
 
 /// Push a storage persistent id `('storage', torch.<ty>, key, 'cpu', numel, view)`.
-pub fn storage_pid(w: &mut W, ty: &str, key: &str, numel: usize, view: Option<(&str, usize, usize)>) {
-    w.mark().str_("storage").global("torch", ty).str_(key).str_("cpu").int(numel as i64);
+pub fn storage_pid(
+    w: &mut W,
+    ty: &str,
+    key: &str,
+    numel: usize,
+    view: Option<(&str, usize, usize)>,
+) {
+    w.mark()
+        .str_("storage")
+        .global("torch", ty)
+        .str_(key)
+        .str_("cpu")
+        .int(numel as i64);
     match view {
         None => w.none(),
         Some((k, o, n)) => w.str_(k).int(o as i64).int(n as i64).tuple_n(3),
@@ -189,10 +238,20 @@ pub fn storage_pid(w: &mut W, ty: &str, key: &str, numel: usize, view: Option<(&
 }
 
 /// Push `_rebuild_tensor_v2(<storage pushed by f>, offset, size, stride, requires_grad, OrderedDict())`.
-pub fn rebuild_tensor(w: &mut W, storage: impl FnOnce(&mut W), offset: usize, size: &[usize], stride: &[usize], grad: bool) {
+pub fn rebuild_tensor(
+    w: &mut W,
+    storage: impl FnOnce(&mut W),
+    offset: usize,
+    size: &[usize],
+    stride: &[usize],
+    grad: bool,
+) {
     w.global("torch._utils", "_rebuild_tensor_v2").mark();
     storage(w);
-    w.int(offset as i64).usize_tuple(size).usize_tuple(stride).bool(grad);
+    w.int(offset as i64)
+        .usize_tuple(size)
+        .usize_tuple(stride)
+        .bool(grad);
     w.global("collections", "OrderedDict").tuple_n(0).reduce();
     w.tuple().reduce();
 }
