@@ -7,7 +7,8 @@ use serde::{Deserialize, Serialize};
 ///
 /// One step with gradient g (PyTorch, non-AMSGrad): `g ← g + wd·θ` (classic L2, every
 /// parameter including biases), `m ← β₁m + (1−β₁)g`, `v ← β₂v + (1−β₂)g²`,
-/// `θ ← θ − (lr/(1−β₁ᵗ)) · m / (√v/√(1−β₂ᵗ) + ε)`.
+/// `θ ← θ − (lr/(1−β₁ᵗ)) · m / (√v/√(1−β₂ᵗ) + ε)` (the division by √(1−β₂ᵗ) is done as a
+/// multiplication by its reciprocal: ≤ 1 ulp from PyTorch's rounding, one division fewer).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Adam {
     /// Learning rate.
@@ -28,7 +29,16 @@ pub struct Adam {
 impl Adam {
     /// Adam for `num_params` parameters with betas (0.9, 0.999), ε = 1e-8, no weight decay.
     pub fn new(num_params: usize, lr: f64) -> Self {
-        Self { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0, m: vec![0.0; num_params], v: vec![0.0; num_params], t: 0 }
+        Self {
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 0.0,
+            m: vec![0.0; num_params],
+            v: vec![0.0; num_params],
+            t: 0,
+        }
     }
 
     /// Set the L2 weight decay.
@@ -71,14 +81,16 @@ impl Adam {
         self.t += 1;
         let t = self.t as i32;
         let bc1 = 1.0 - self.beta1.powi(t);
-        let bc2_sqrt = (1.0 - self.beta2.powi(t)).sqrt();
+        let inv_bc2_sqrt = 1.0 / (1.0 - self.beta2.powi(t)).sqrt();
         let step = self.lr / bc1;
-        let (b1, b2, wd, eps) = (self.beta1, self.beta2, self.weight_decay, self.eps);
-        for (((p, &g0), m), v) in params.iter_mut().zip(grad).zip(&mut self.m).zip(&mut self.v) {
-            let g = if wd != 0.0 { g0 + wd * *p } else { g0 };
-            *m = b1 * *m + (1.0 - b1) * g;
-            *v = b2 * *v + (1.0 - b2) * g * g;
-            *p -= step * *m / (v.sqrt() / bc2_sqrt + eps);
-        }
+        let hyper = [
+            self.beta1,
+            self.beta2,
+            self.weight_decay,
+            self.eps,
+            step,
+            inv_bc2_sqrt,
+        ];
+        crate::kernels::adam_update(params, grad, &mut self.m, &mut self.v, hyper);
     }
 }

@@ -1,16 +1,17 @@
 //! Low-level row-major f64 kernels shared by [`crate::mlp`] and [`crate::policy`].
 //!
-//! Two matrix-multiply paths exist (see the measurements in [`crate::mlp`]):
+//! Two matrix-multiply paths exist (measurements and the choice are in [`crate::mlp`]):
 //! * `Gemm`: nalgebra strided views and `Matrix::gemm`, which hands dynamic-size f64 products
 //!   with all dims > 5 to `matrixmultiply::dgemm` (packed, register-blocked, runtime-detected
 //!   AVX2/FMA/AVX-512 micro-kernel; single-threaded since the `threading` feature is off).
-//!   matrixmultiply allocates its packing buffer inside every call; that is outside our control.
-//! * `Loops`: plain axpy-ordered loops (contiguous inner loop, no reductions, so they
-//!   auto-vectorise), compiled twice: baseline x86-64 and `avx2,fma`, chosen at run time.
+//!   matrixmultiply allocates its packing buffer inside every call.
+//! * `Loops`: [`blocked`], unpacked register tiles (4 rows × 32 columns with AVX-512
+//!   intrinsics, or a portable 4 × 8 tile compiled for AVX2/FMA and for baseline x86-64).
 //!
-//! The elementwise `tanh` is a branch-free rational/exponential approximation (max error
-//! ≈ 2 ulp against `f64::tanh` over [−30, 30]) that vectorises; libm's `tanh` costs about
-//! 18 ns per call here, which made activations the biggest cost of a 40 000-sample pass.
+//! Elementwise kernels (`dispatch!`) are compiled three times (AVX-512, AVX2+FMA, baseline)
+//! and chosen at run time. The `tanh` is a branch-free rational/exponential approximation
+//! (max error ≈ 2 ulp against `f64::tanh` over [−40, 40]) that vectorises; libm's `tanh` costs
+//! about 18 ns per call here, which made activations the largest cost of a 40 000-sample pass.
 
 use nalgebra::{Dyn, MatrixView, MatrixViewMut};
 
@@ -144,7 +145,8 @@ fn tanh_generic<const FMA: bool>(x: f64) -> f64 {
     (num / den).copysign(x)
 }
 
-/// Scalar tanh with the same numerics as [`tanh_inplace`] (baseline, non-FMA build).
+/// Scalar tanh with the numerics of the batched activation (baseline, non-FMA build; within
+/// 1 ulp of the vectorised one).
 #[inline]
 pub fn tanh(x: f64) -> f64 {
     tanh_generic::<false>(x)
@@ -202,57 +204,123 @@ fn use_loops(path: MatmulPath, m: usize, k: usize, n: usize) -> bool {
     }
 }
 
-/// Row stride for padded copies: a multiple of 8 (whole vectors), avoiding multiples of 64
-/// doubles (512 B), whose cache-set aliasing made 128-wide products ≈ 20 % slower.
-fn pad_stride(n: usize) -> usize {
-    let s = n.div_ceil(LANES) * LANES;
-    if s % 64 == 0 {
-        s + LANES
+/// Row stride for copies of B operands: `n`, unless that is a multiple of 64 doubles (512 B),
+/// whose cache-set aliasing made 128-wide products ≈ 20 % slower; then `n + 8`.
+pub(crate) fn alias_free_stride(n: usize) -> usize {
+    if n.is_multiple_of(64) {
+        n + 8
     } else {
-        s
+        n
     }
 }
 
-/// `C (m×n) += A (m×k) · Wᵀ` where `W` is (n×k). Layer forward pass and JVP.
+/// Length of a transposed (k × n) copy of an (n × k) weight, rows at [`alias_free_stride`].
+pub(crate) fn transposed_len(n: usize, k: usize) -> usize {
+    k * alias_free_stride(n)
+}
+
+dispatch! {
+    /// `dst (k × n, row stride alias_free_stride(n)) = wᵀ` for `w` (n × k) row-major; full 8×8
+    /// blocks go through a register tile, edges element by element.
+    pub(crate) fn transpose_into(w: &[f64], n: usize, k: usize, dst: &mut [f64]) {
+        const B: usize = 8;
+        let ps = alias_free_stride(n);
+        assert_eq!(w.len(), n * k);
+        assert!(dst.len() >= k * ps);
+        let (nf, kf) = (n - n % B, k - k % B);
+        for j0 in (0..nf).step_by(B) {
+            for p0 in (0..kf).step_by(B) {
+                let mut t = [[0.0f64; B]; B];
+                for (jj, src) in w[j0 * k..].chunks(k).take(B).enumerate() {
+                    let src: &[f64; B] = src[p0..p0 + B].try_into().unwrap();
+                    for pp in 0..B {
+                        t[pp][jj] = src[pp];
+                    }
+                }
+                for (pp, row) in t.iter().enumerate() {
+                    let o = (p0 + pp) * ps + j0;
+                    dst[o..o + B].copy_from_slice(row);
+                }
+            }
+        }
+        for j in 0..n {
+            let (lo, row) = (if j < nf { kf } else { 0 }, &w[j * k..(j + 1) * k]);
+            for p in lo..k {
+                dst[p * ps + j] = row[p];
+            }
+        }
+    }
+}
+
+/// With `bias = Some(b)`: `C (m×n) = A (m×k) · Wᵀ + 1 bᵀ`; with `None`: `C += A · Wᵀ`.
+/// `W` is (n×k); `wt` is its transpose from [`transpose_into`] (used by the loop path).
+/// Layer forward pass and JVP.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn mm_abt_acc(
+pub(crate) fn mm_abt(
     path: MatmulPath,
     m: usize,
     k: usize,
     n: usize,
     a: &[f64],
     w: &[f64],
+    wt: &[f64],
+    bias: Option<&[f64]>,
     c: &mut [f64],
-    scratch: &mut Vec<f64>,
+    post: Post<'_>,
 ) {
     assert_eq!(a.len(), m * k);
     assert_eq!(w.len(), n * k);
     assert_eq!(c.len(), m * n);
-    if m == 0 || n == 0 || k == 0 {
+    if let Some(b) = bias {
+        assert_eq!(b.len(), n);
+    }
+    if m == 0 || n == 0 {
         return;
     }
-    if !use_loops(path, m, k, n) {
-        // A: rs = k, cs = 1. Wᵀ (k×n): element (p, j) = w[j*k + p] → rs = 1, cs = k.
-        gemm(m, k, n, a, (k, 1), w, (1, k), c, (n, 1));
-    } else if n == 1 {
-        dot_rows_acc(a, w, c);
-    } else {
-        // B = Wᵀ, padded rows
-        let ps = pad_stride(n);
-        scratch.clear();
-        scratch.resize(k * ps, 0.0);
-        for j in 0..n {
-            for p in 0..k {
-                scratch[p * ps + j] = w[j * k + p];
+    let loops = use_loops(path, m, k, n);
+    if k == 0 || !loops || n == 1 {
+        if let Some(b) = bias {
+            for row in c.chunks_exact_mut(n) {
+                row.copy_from_slice(b);
             }
         }
-        blocked(m, k, n, a, (k, 1), scratch, ps, c, n, true);
+    }
+    if k == 0 {
+        post.apply(c);
+        return;
+    }
+    if !loops {
+        // A: rs = k, cs = 1. Wᵀ (k×n): element (p, j) = w[j*k + p] → rs = 1, cs = k.
+        gemm(m, k, n, a, (k, 1), w, (1, k), c, (n, 1));
+        post.apply(c);
+    } else if n == 1 {
+        dot_rows_acc(a, w, c);
+        post.apply(c);
+    } else {
+        let init = match bias {
+            Some(b) => Init::Bias(b),
+            None => Init::Accumulate,
+        };
+        blocked(
+            m,
+            k,
+            n,
+            a,
+            (k, 1),
+            wt,
+            alias_free_stride(n),
+            c,
+            n,
+            init,
+            post,
+        );
     }
 }
 
-/// `G (n×k) += Dᵀ · H` with `D` (m×n), `H` (m×k). Weight gradient of a layer.
+/// `G (n×k) += Dᵀ · H` (or `=` when `accumulate` is false) with `D` (m×n), `H` (m×k).
+/// Weight gradient of a layer.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn mm_atb_acc(
+pub(crate) fn mm_atb(
     path: MatmulPath,
     m: usize,
     n: usize,
@@ -260,31 +328,43 @@ pub(crate) fn mm_atb_acc(
     d: &[f64],
     h: &[f64],
     g: &mut [f64],
+    accumulate: bool,
     scratch: &mut Vec<f64>,
 ) {
     assert_eq!(d.len(), m * n);
     assert_eq!(h.len(), m * k);
     assert_eq!(g.len(), n * k);
     if m == 0 || n == 0 || k == 0 {
+        if !accumulate {
+            g.fill(0.0);
+        }
         return;
     }
+    let init = if accumulate {
+        Init::Accumulate
+    } else {
+        Init::Overwrite
+    };
     if !use_loops(path, n, m, k) {
+        if !accumulate {
+            g.fill(0.0);
+        }
         // Dᵀ (n×m): element (j, i) = d[i*n + j] → rs = 1, cs = n.
         gemm(n, m, k, d, (1, n), h, (k, 1), g, (k, 1));
-    } else if k % LANES == 0 {
-        blocked(n, m, k, d, (1, n), h, k, g, k, true);
+    } else if alias_free_stride(k) == k {
+        blocked(n, m, k, d, (1, n), h, k, g, k, init, Post::None);
     } else {
-        let ps = pad_stride(k);
+        let ps = alias_free_stride(k);
         scratch.clear();
         scratch.resize(m * ps, 0.0);
         for (dst, src) in scratch.chunks_exact_mut(ps).zip(h.chunks_exact(k)) {
             dst[..k].copy_from_slice(src);
         }
-        blocked(n, m, k, d, (1, n), scratch, ps, g, k, true);
+        blocked(n, m, k, d, (1, n), scratch, ps, g, k, init, Post::None);
     }
 }
 
-/// `O (m×k) = D (m×n) · W (n×k)`. Input gradient of a layer.
+/// `O (m×k) = (D (m×n) · W (n×k)) ⊙ post`. Input gradient of a layer.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn mm_ab(
     path: MatmulPath,
@@ -294,6 +374,7 @@ pub(crate) fn mm_ab(
     d: &[f64],
     w: &[f64],
     o: &mut [f64],
+    post: Post<'_>,
     scratch: &mut Vec<f64>,
 ) {
     assert_eq!(d.len(), m * n);
@@ -306,16 +387,17 @@ pub(crate) fn mm_ab(
     if !use_loops(path, m, n, k) {
         o.fill(0.0);
         gemm(m, n, k, d, (n, 1), w, (k, 1), o, (k, 1));
-    } else if k % LANES == 0 {
-        blocked(m, n, k, d, (n, 1), w, k, o, k, false);
+        post.apply(o);
+    } else if alias_free_stride(k) == k {
+        blocked(m, n, k, d, (n, 1), w, k, o, k, Init::Overwrite, post);
     } else {
-        let ps = pad_stride(k);
+        let ps = alias_free_stride(k);
         scratch.clear();
         scratch.resize(n * ps, 0.0);
         for (dst, src) in scratch.chunks_exact_mut(ps).zip(w.chunks_exact(k)) {
             dst[..k].copy_from_slice(src);
         }
-        blocked(m, n, k, d, (n, 1), scratch, ps, o, k, false);
+        blocked(m, n, k, d, (n, 1), scratch, ps, o, k, Init::Overwrite, post);
     }
 }
 
@@ -339,13 +421,46 @@ fn gemm(
     cv.gemm(1.0, &av, &bv, 1.0);
 }
 
-/// Lanes of one "vector" in the blocked kernel.
+/// Lanes of one vector in the blocked kernel.
 const LANES: usize = 8;
 
-/// `C (m×n) (+)= A (m×k) · B (k×n)` without packing: A element (r, p) is `a[r*rsa + p*csa]`;
-/// B is row-major with row stride `rsb`, and every row must be readable up to
-/// `round_up(n, 8)` columns (the padding values are ignored); C is row-major with stride `rsc`.
-/// `accumulate = false` overwrites C.
+/// How [`blocked`] combines the product with C.
+#[derive(Clone, Copy)]
+enum Init<'a> {
+    /// C += A·B
+    Accumulate,
+    /// C = A·B
+    Overwrite,
+    /// C = A·B + 1 bᵀ (b has n entries)
+    Bias(&'a [f64]),
+}
+
+/// Elementwise factor applied to a product when it is stored: `C ← C ⊙ act'(h)` with `h` laid
+/// out like C (the activation derivative written in terms of the activation output).
+#[derive(Clone, Copy)]
+pub(crate) enum Post<'a> {
+    /// Nothing.
+    None,
+    /// `⊙ (1 − h²)`.
+    Tanh(&'a [f64]),
+    /// `⊙ [h > 0]`.
+    Relu(&'a [f64]),
+}
+
+impl Post<'_> {
+    /// The same factor as a separate pass (paths that do not fuse it).
+    fn apply(self, c: &mut [f64]) {
+        match self {
+            Post::None => {}
+            Post::Tanh(h) => mul_tanh_deriv(&h[..c.len()], c),
+            Post::Relu(h) => mul_relu_deriv(&h[..c.len()], c),
+        }
+    }
+}
+
+/// `C (m×n) ∘= A (m×k) · B (k×n)` without packing ("Loops" path): A element (r, p) is
+/// `a[r*rsa + p*csa]`; B and C are row-major with row strides `rsb`, `rsc`; `init` says how
+/// C is combined. Register tiles of 4 rows × 32 columns (AVX-512), or a portable 4 × 8 tile.
 #[allow(clippy::too_many_arguments)]
 fn blocked(
     m: usize,
@@ -357,48 +472,35 @@ fn blocked(
     rsb: usize,
     c: &mut [f64],
     rsc: usize,
-    accumulate: bool,
+    init: Init<'_>,
+    post: Post<'_>,
 ) {
     if m == 0 || n == 0 {
         return;
     }
-    let n_pad = n.div_ceil(LANES) * LANES;
-    // Bounds for the unchecked accesses in `tile`.
-    assert!(k > 0 && rsb >= n_pad && rsc >= n);
+    if let Init::Bias(b) = init {
+        assert!(b.len() >= n);
+    }
+    if let Post::Tanh(h) | Post::Relu(h) = post {
+        assert!(h.len() >= (m - 1) * rsc + n, "post factor shaped like C");
+    }
+    // Bounds for the unchecked accesses below.
+    assert!(k > 0 && rsb >= n && rsc >= n);
     assert!(a.len() > (m - 1) * rsa + (k - 1) * csa);
-    assert!(b.len() >= (k - 1) * rsb + n_pad);
+    assert!(b.len() >= (k - 1) * rsb + n);
     assert!(c.len() >= (m - 1) * rsc + n);
     #[cfg(target_arch = "x86_64")]
     {
         if has_avx512() {
-            // SAFETY: the CPU supports the features the function was compiled for.
-            return unsafe { blocked_avx512(m, k, n, a, (rsa, csa), b, rsb, c, rsc, accumulate) };
+            // SAFETY: the CPU supports AVX-512F; bounds checked above.
+            return unsafe { avx512::blocked(m, k, n, a, (rsa, csa), b, rsb, c, rsc, init, post) };
         }
         if has_avx2_fma() {
-            // SAFETY: as above.
-            return unsafe { blocked_avx2(m, k, n, a, (rsa, csa), b, rsb, c, rsc, accumulate) };
+            // SAFETY: the CPU supports the features the function was compiled for.
+            return unsafe { blocked_avx2(m, k, n, a, (rsa, csa), b, rsb, c, rsc, init, post) };
         }
     }
-    blocked_generic::<2, 1, false>(m, k, n, a, (rsa, csa), b, rsb, c, rsc, accumulate)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx2,fma")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn blocked_avx512(
-    m: usize,
-    k: usize,
-    n: usize,
-    a: &[f64],
-    st: (usize, usize),
-    b: &[f64],
-    rsb: usize,
-    c: &mut [f64],
-    rsc: usize,
-    acc: bool,
-) {
-    // 4 rows × 32 columns: 16 zmm accumulators.
-    blocked_generic::<4, 4, true>(m, k, n, a, st, b, rsb, c, rsc, acc)
+    blocked_portable::<false>(m, k, n, a, (rsa, csa), b, rsb, c, rsc, init, post)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -414,15 +516,16 @@ unsafe fn blocked_avx2(
     rsb: usize,
     c: &mut [f64],
     rsc: usize,
-    acc: bool,
+    init: Init<'_>,
+    post: Post<'_>,
 ) {
-    // 4 rows × 8 columns: 8 ymm accumulators.
-    blocked_generic::<4, 1, true>(m, k, n, a, st, b, rsb, c, rsc, acc)
+    blocked_portable::<true>(m, k, n, a, st, b, rsb, c, rsc, init, post)
 }
 
+/// Portable blocked kernel: 4 rows × 8 columns per tile, safe indexing.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn blocked_generic<const R: usize, const NV: usize, const FMA: bool>(
+fn blocked_portable<const FMA: bool>(
     m: usize,
     k: usize,
     n: usize,
@@ -432,28 +535,111 @@ fn blocked_generic<const R: usize, const NV: usize, const FMA: bool>(
     rsb: usize,
     c: &mut [f64],
     rsc: usize,
-    acc: bool,
+    init: Init<'_>,
+    post: Post<'_>,
 ) {
-    let panel = NV * LANES;
+    const R: usize = 4;
     let mut j = 0;
     while j < n {
-        let cols = panel.min(n - j);
-        let nv = cols.div_ceil(LANES);
+        let cols = LANES.min(n - j);
         let mut i = 0;
         while i < m {
             let rows = R.min(m - i);
-            // SAFETY (all arms): `blocked` checked that rows i..i+rows of A (k columns), rows
-            // 0..k of B (columns j..j+nv·8 ≤ round_up(n, 8)) and rows i..i+rows of C
-            // (columns j..j+cols) are in bounds.
-            unsafe {
+            let mut acc = [[0.0f64; LANES]; R];
+            if let Init::Bias(bias) = init {
+                for accr in &mut acc {
+                    accr[..cols].copy_from_slice(&bias[j..j + cols]);
+                }
+            }
+            for p in 0..k {
+                let brow = &b[p * rsb + j..p * rsb + j + cols];
+                let mut bv = [0.0f64; LANES];
+                bv[..cols].copy_from_slice(brow);
+                for (r, accr) in acc.iter_mut().enumerate().take(rows) {
+                    let ar = a[(i + r) * rsa + p * csa];
+                    for (x, &y) in accr.iter_mut().zip(&bv) {
+                        *x = fmadd::<FMA>(ar, y, *x);
+                    }
+                }
+            }
+            for (r, accr) in acc.iter().enumerate().take(rows) {
+                let dst = &mut c[(i + r) * rsc + j..(i + r) * rsc + j + cols];
+                let accumulate = matches!(init, Init::Accumulate);
+                for (d, &x) in dst.iter_mut().zip(accr) {
+                    *d = if accumulate { *d + x } else { x };
+                }
+                let o = (i + r) * rsc + j;
+                match post {
+                    Post::None => {}
+                    Post::Tanh(h) => mul_tanh_deriv(&h[o..o + cols], dst),
+                    Post::Relu(h) => mul_relu_deriv(&h[o..o + cols], dst),
+                }
+            }
+            i += rows;
+        }
+        j += LANES;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::{Init, Post, LANES};
+    use std::arch::x86_64::{
+        __m512d, __mmask8, _mm512_add_pd, _mm512_fmadd_pd, _mm512_mask_cmp_pd_mask,
+        _mm512_mask_storeu_pd, _mm512_maskz_loadu_pd, _mm512_maskz_mov_pd, _mm512_mul_pd,
+        _mm512_set1_pd, _mm512_setzero_pd, _mm512_sub_pd, _CMP_GT_OQ,
+    };
+
+    /// See [`super::blocked`]; the caller checked the bounds and the CPU features.
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn blocked(
+        m: usize,
+        k: usize,
+        n: usize,
+        a: &[f64],
+        (rsa, csa): (usize, usize),
+        b: &[f64],
+        rsb: usize,
+        c: &mut [f64],
+        rsc: usize,
+        init: Init<'_>,
+        post: Post<'_>,
+    ) {
+        const R: usize = 4;
+        const PANEL: usize = 4 * LANES;
+        let (ap, bp, cp) = (a.as_ptr(), b.as_ptr(), c.as_mut_ptr());
+        let mut j = 0;
+        while j < n {
+            let cols = PANEL.min(n - j);
+            let mut i = 0;
+            while i < m {
+                let rows = R.min(m - i);
                 macro_rules! go {
                     ($r:tt, $i:expr) => {{
-                        let (ar, cr) = ($i * rsa, $i * rsc + j);
-                        match nv {
-                            1 => tile::<$r, 1, FMA>(k, a, ar, rsa, csa, b, j, rsb, c, cr, rsc, cols, acc),
-                            2 if NV >= 2 => tile::<$r, 2, FMA>(k, a, ar, rsa, csa, b, j, rsb, c, cr, rsc, cols, acc),
-                            3 if NV >= 3 => tile::<$r, 3, FMA>(k, a, ar, rsa, csa, b, j, rsb, c, cr, rsc, cols, acc),
-                            _ => tile::<$r, NV, FMA>(k, a, ar, rsa, csa, b, j, rsb, c, cr, rsc, cols, acc),
+                        let (a0, c0) = (ap.add($i * rsa), cp.add($i * rsc + j));
+                        let b0 = bp.add(j);
+                        let (mode, bias) = match init {
+                            Init::Accumulate => (Mode::Accumulate, std::ptr::null()),
+                            Init::Overwrite => (Mode::Overwrite, std::ptr::null()),
+                            Init::Bias(b) => (Mode::Bias, b.as_ptr().add(j)),
+                        };
+                        let (pm, ph) = match post {
+                            Post::None => (PostMode::None, std::ptr::null()),
+                            Post::Tanh(h) => (PostMode::Tanh, h.as_ptr().add($i * rsc + j)),
+                            Post::Relu(h) => (PostMode::Relu, h.as_ptr().add($i * rsc + j)),
+                        };
+                        let st = Store {
+                            mode,
+                            bias,
+                            post: pm,
+                            h: ph,
+                        };
+                        match cols.div_ceil(LANES) {
+                            1 => tile::<$r, 1>(k, a0, rsa, csa, b0, rsb, c0, rsc, cols, st),
+                            2 => tile::<$r, 2>(k, a0, rsa, csa, b0, rsb, c0, rsc, cols, st),
+                            3 => tile::<$r, 3>(k, a0, rsa, csa, b0, rsb, c0, rsc, cols, st),
+                            _ => tile::<$r, 4>(k, a0, rsa, csa, b0, rsb, c0, rsc, cols, st),
                         }
                     }};
                 }
@@ -464,65 +650,112 @@ fn blocked_generic<const R: usize, const NV: usize, const FMA: bool>(
                         go!(1, ii);
                     }
                 }
+                i += rows;
             }
-            i += rows;
+            j += PANEL;
         }
-        j += panel;
     }
-}
 
-/// One register tile: rows (R) × (V·8) columns of C, over the whole reduction length k.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-unsafe fn tile<const R: usize, const V: usize, const FMA: bool>(
-    k: usize,
-    a: &[f64],
-    a0: usize,
-    rsa: usize,
-    csa: usize,
-    b: &[f64],
-    b0: usize,
-    rsb: usize,
-    c: &mut [f64],
-    c0: usize,
-    rsc: usize,
-    cols: usize,
-    accumulate: bool,
-) {
-    let mut acc = [[[0.0f64; LANES]; V]; R];
-    for p in 0..k {
-        let bp = b0 + p * rsb;
-        let mut bv = [[0.0f64; LANES]; V];
-        for (v, bvv) in bv.iter_mut().enumerate() {
-            for (l, x) in bvv.iter_mut().enumerate() {
-                *x = *b.get_unchecked(bp + v * LANES + l);
-            }
-        }
-        for (r, accr) in acc.iter_mut().enumerate() {
-            let ar = *a.get_unchecked(a0 + r * rsa + p * csa);
-            for (accv, bvv) in accr.iter_mut().zip(&bv) {
-                for (x, &y) in accv.iter_mut().zip(bvv) {
-                    *x = fmadd::<FMA>(ar, y, *x);
-                }
-            }
-        }
+    #[derive(Clone, Copy, PartialEq)]
+    enum Mode {
+        Accumulate,
+        Overwrite,
+        Bias,
     }
-    for (r, accr) in acc.iter().enumerate() {
-        let cr = c0 + r * rsc;
-        if cols == V * LANES {
-            for (v, accv) in accr.iter().enumerate() {
-                for (l, &x) in accv.iter().enumerate() {
-                    let dst = c.get_unchecked_mut(cr + v * LANES + l);
-                    *dst = if accumulate { *dst + x } else { x };
+
+    #[derive(Clone, Copy, PartialEq)]
+    enum PostMode {
+        None,
+        Tanh,
+        Relu,
+    }
+
+    /// How a tile starts and is stored: `bias` points at the panel's first bias entry,
+    /// `h` at the tile's first element of the post factor (laid out like C).
+    #[derive(Clone, Copy)]
+    struct Store {
+        mode: Mode,
+        bias: *const f64,
+        post: PostMode,
+        h: *const f64,
+    }
+
+    /// R rows × V vectors of C over the whole reduction; the last vector is masked to `cols`.
+    /// With `Mode::Bias`, `bias` points at the panel's first bias entry.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn tile<const R: usize, const V: usize>(
+        k: usize,
+        a: *const f64,
+        rsa: usize,
+        csa: usize,
+        b: *const f64,
+        rsb: usize,
+        c: *mut f64,
+        rsc: usize,
+        cols: usize,
+        st: Store,
+    ) {
+        let Store {
+            mode,
+            bias,
+            post,
+            h,
+        } = st;
+        let tail = cols - (V - 1) * LANES; // 1..=8 columns in the last vector
+        let last: __mmask8 = if tail == LANES {
+            0xFF
+        } else {
+            ((1u32 << tail) - 1) as __mmask8
+        };
+        let mask = |v: usize| if v + 1 == V { last } else { 0xFF };
+        let mut acc: [[__m512d; V]; R] = [[_mm512_setzero_pd(); V]; R];
+        if mode == Mode::Bias {
+            for v in 0..V {
+                let bv = _mm512_maskz_loadu_pd(mask(v), bias.add(v * LANES));
+                for accr in acc.iter_mut() {
+                    accr[v] = bv;
                 }
             }
-        } else {
-            let mut flat = [[0.0f64; LANES]; V];
-            flat.copy_from_slice(accr);
-            let flat = flat.as_flattened();
-            let dst = c.get_unchecked_mut(cr..cr + cols);
-            for (d, &x) in dst.iter_mut().zip(&flat[..cols]) {
-                *d = if accumulate { *d + x } else { x };
+        }
+        for p in 0..k {
+            let brow = b.add(p * rsb);
+            let mut bv: [__m512d; V] = [_mm512_setzero_pd(); V];
+            for (v, x) in bv.iter_mut().enumerate() {
+                *x = _mm512_maskz_loadu_pd(mask(v), brow.add(v * LANES));
+            }
+            for (r, accr) in acc.iter_mut().enumerate() {
+                let ar = _mm512_set1_pd(*a.add(r * rsa + p * csa));
+                for (x, &y) in accr.iter_mut().zip(&bv) {
+                    *x = _mm512_fmadd_pd(ar, y, *x);
+                }
+            }
+        }
+        for (r, accr) in acc.iter().enumerate() {
+            for (v, &x) in accr.iter().enumerate() {
+                let dst = c.add(r * rsc + v * LANES);
+                let mut val = if mode == Mode::Accumulate {
+                    _mm512_add_pd(_mm512_maskz_loadu_pd(mask(v), dst), x)
+                } else {
+                    x
+                };
+                if post != PostMode::None {
+                    let hv = _mm512_maskz_loadu_pd(mask(v), h.add(r * rsc + v * LANES));
+                    val = if post == PostMode::Tanh {
+                        // x · (1 − h·h), rounded like `mul_tanh_deriv`
+                        _mm512_mul_pd(
+                            val,
+                            _mm512_sub_pd(_mm512_set1_pd(1.0), _mm512_mul_pd(hv, hv)),
+                        )
+                    } else {
+                        _mm512_maskz_mov_pd(
+                            _mm512_mask_cmp_pd_mask::<_CMP_GT_OQ>(mask(v), hv, _mm512_setzero_pd()),
+                            val,
+                        )
+                    };
+                }
+                _mm512_mask_storeu_pd(dst, mask(v), val);
             }
         }
     }
@@ -550,6 +783,12 @@ dispatch! {
     }
 }
 
+/// `acc (n) = Σ_i d[i,:]` (overwrite variant of [`add_rows`]).
+pub(crate) fn sum_rows(n: usize, d: &[f64], acc: &mut [f64]) {
+    acc.fill(0.0);
+    add_rows(n, d, acc);
+}
+
 dispatch! {
     /// `acc (n) += Σ_i d[i,:]` for `d` (m×n): bias gradients (column sums).
     pub(crate) fn add_rows(n: usize, d: &[f64], acc: &mut [f64]) {
@@ -561,11 +800,86 @@ dispatch! {
     }
 }
 
-/// Single-vector layer: `z = W x + b` (W is out×in row-major). Plain loops (the rollout path).
+dispatch! {
+    /// One Adam update (see [`crate::Adam::step`]); vectorised.
+    pub(crate) fn adam_update(
+        params: &mut [f64],
+        grad: &[f64],
+        m: &mut [f64],
+        v: &mut [f64],
+        hyper: [f64; 6], // β₁, β₂, weight decay, ε, lr/(1−β₁ᵗ), 1/√(1−β₂ᵗ)
+    ) {
+        let [b1, b2, wd, eps, step, inv_bc2_sqrt] = hyper;
+        let n = params.len();
+        let (grad, m, v) = (&grad[..n], &mut m[..n], &mut v[..n]);
+        for i in 0..n {
+            let p = params[i];
+            let g = grad[i] + wd * p;
+            let mi = b1 * m[i] + (1.0 - b1) * g;
+            let vi = b2 * v[i] + (1.0 - b2) * g * g;
+            m[i] = mi;
+            v[i] = vi;
+            params[i] = p - step * mi / (vi.sqrt() * inv_bc2_sqrt + eps);
+        }
+    }
+}
+
+dispatch! {
+    /// Rows of `x = (s − shift) ⊘ div` (the policy input transform, spec §1.1).
+    pub(crate) fn input_transform(obs: &[f64], shift: &[f64], div: &[f64], out: &mut [f64]) {
+        let n = shift.len();
+        for (xr, sr) in out.chunks_exact_mut(n).zip(obs.chunks_exact(n)) {
+            for j in 0..n {
+                xr[j] = (sr[j] - shift[j]) / div[j];
+            }
+        }
+    }
+}
+
+dispatch! {
+    /// Rows of `z ← scale ⊙ z + shift` (the policy output transform).
+    pub(crate) fn output_transform(z: &mut [f64], scale: &[f64], shift: &[f64]) {
+        let m = scale.len();
+        for row in z.chunks_exact_mut(m) {
+            for j in 0..m {
+                row[j] = scale[j] * row[j] + shift[j];
+            }
+        }
+    }
+}
+
+dispatch! {
+    /// Score-function pieces of Σ_i w_i ∇ log π (spec §1.5): for μ = scale ⊙ z + shift,
+    /// `dout_ij = w_i (a_ij − μ_ij) σ_j⁻² scale_j` and `gl_j += w_i ((a_ij − μ_ij)² σ_j⁻² − 1)`.
+    pub(crate) fn score_terms(
+        z: &[f64],
+        act: &[f64],
+        weights: &[f64],
+        scale: &[f64],
+        shift: &[f64],
+        inv_var: &[f64],
+        dout: &mut [f64],
+        gl: &mut [f64],
+    ) {
+        let m = scale.len();
+        for (((drow, zrow), arow), &w) in dout.chunks_exact_mut(m).zip(z.chunks_exact(m)).zip(act.chunks_exact(m)).zip(weights) {
+            for j in 0..m {
+                let mu = scale[j] * zrow[j] + shift[j];
+                let d = arow[j] - mu;
+                drow[j] = w * d * inv_var[j] * scale[j];
+                gl[j] += w * (d * d * inv_var[j] - 1.0);
+            }
+        }
+    }
+}
+
+/// Single-vector layer: `z = W x + b` (W is out×in row-major). Plain loops (the rollout path;
+/// ≈ 1 µs for the 39-32-32-28 policy, negligible next to a simulator step).
 #[inline]
 pub(crate) fn matvec_bias(w: &[f64], b: &[f64], x: &[f64], z: &mut [f64]) {
     let k = x.len();
-    debug_assert_eq!(w.len(), b.len() * k);
+    assert_eq!(w.len(), b.len() * k);
+    assert_eq!(z.len(), b.len());
     for ((zj, &bj), wrow) in z.iter_mut().zip(b).zip(w.chunks_exact(k)) {
         let mut s = [0.0f64; 4];
         let mut it = wrow.chunks_exact(4).zip(x.chunks_exact(4));
@@ -602,7 +916,14 @@ mod tests {
             x += 1.3e-4 * (1.0 + x.abs());
         }
         assert!(worst < 5e-16, "worst relative error {worst:e}");
-        let mut special = [0.0, 1e-300, -1e-300, f64::INFINITY, f64::NEG_INFINITY, f64::NAN];
+        let mut special = [
+            0.0,
+            1e-300,
+            -1e-300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+        ];
         tanh_inplace(&mut special);
         assert_eq!(&special[..5], &[0.0, 1e-300, -1e-300, 1.0, -1.0]);
         assert!(special[5].is_nan());
@@ -618,46 +939,184 @@ mod tests {
         c
     }
 
+    /// The AVX2 and portable builds of the blocked kernel (used on CPUs without AVX-512) agree
+    /// with the dispatched one for every store mode.
+    #[test]
+    fn blocked_fallbacks_agree() {
+        for (m, k, n) in [(13, 9, 7), (37, 43, 70), (5, 128, 33), (9, 3, 2), (4, 8, 8)] {
+            let a: Vec<f64> = (0..m * k)
+                .map(|i| ((i * 7 % 11) as f64 - 5.0) / 3.0)
+                .collect();
+            let b: Vec<f64> = (0..k * n)
+                .map(|i| ((i * 5 % 13) as f64 - 6.0) / 4.0)
+                .collect();
+            let bias: Vec<f64> = (0..n).map(|j| j as f64 * 0.1).collect();
+            let h: Vec<f64> = (0..m * n)
+                .map(|i| ((i * 3 % 7) as f64 - 3.0) / 4.0)
+                .collect();
+            let inits = [Init::Accumulate, Init::Overwrite, Init::Bias(&bias)];
+            let posts = [Post::None, Post::Tanh(&h), Post::Relu(&h)];
+            for (ii, init) in inits.iter().enumerate() {
+                for (pi, post) in posts.iter().enumerate() {
+                    let run = |which: usize| {
+                        let mut c: Vec<f64> = (0..m * n).map(|i| i as f64 * 0.01).collect();
+                        match which {
+                            0 => blocked(m, k, n, &a, (k, 1), &b, n, &mut c, n, *init, *post),
+                            1 => blocked_portable::<false>(
+                                m,
+                                k,
+                                n,
+                                &a,
+                                (k, 1),
+                                &b,
+                                n,
+                                &mut c,
+                                n,
+                                *init,
+                                *post,
+                            ),
+                            _ => {
+                                #[cfg(target_arch = "x86_64")]
+                                if has_avx2_fma() {
+                                    // SAFETY: feature checked.
+                                    unsafe {
+                                        blocked_avx2(
+                                            m,
+                                            k,
+                                            n,
+                                            &a,
+                                            (k, 1),
+                                            &b,
+                                            n,
+                                            &mut c,
+                                            n,
+                                            *init,
+                                            *post,
+                                        )
+                                    };
+                                    return c;
+                                }
+                                blocked_portable::<false>(
+                                    m,
+                                    k,
+                                    n,
+                                    &a,
+                                    (k, 1),
+                                    &b,
+                                    n,
+                                    &mut c,
+                                    n,
+                                    *init,
+                                    *post,
+                                )
+                            }
+                        }
+                        c
+                    };
+                    let (want, p, f) = (run(0), run(1), run(2));
+                    for q in 0..m * n {
+                        let tol = 1e-12 * want[q].abs().max(1.0);
+                        assert!(
+                            (p[q] - want[q]).abs() < tol,
+                            "portable init {ii} post {pi} m={m} k={k} n={n}"
+                        );
+                        assert!(
+                            (f[q] - want[q]).abs() < tol,
+                            "avx2 init {ii} post {pi} m={m} k={k} n={n}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn products_agree_across_paths() {
-        for (m, k, n) in [(13, 9, 7), (37, 43, 70), (5, 128, 33), (64, 39, 32), (9, 3, 2), (7, 16, 64), (3, 5, 1)] {
-            let a: Vec<f64> = (0..m * k).map(|i| ((i * 7 % 11) as f64 - 5.0) / 3.0).collect();
-            let w: Vec<f64> = (0..n * k).map(|i| ((i * 5 % 13) as f64 - 6.0) / 4.0).collect();
+        for (m, k, n) in [
+            (13, 9, 7),
+            (37, 43, 70),
+            (5, 128, 33),
+            (64, 39, 32),
+            (9, 3, 2),
+            (7, 16, 64),
+            (3, 5, 1),
+        ] {
+            let a: Vec<f64> = (0..m * k)
+                .map(|i| ((i * 7 % 11) as f64 - 5.0) / 3.0)
+                .collect();
+            let w: Vec<f64> = (0..n * k)
+                .map(|i| ((i * 5 % 13) as f64 - 6.0) / 4.0)
+                .collect();
             let want = naive_abt(m, k, n, &a, &w);
             for path in [MatmulPath::Gemm, MatmulPath::Loops, MatmulPath::Auto] {
                 let what = format!("{path:?} m={m} k={k} n={n}");
+                let mut wt = vec![0.0; transposed_len(n, k)];
+                transpose_into(&w, n, k, &mut wt);
                 let mut c = vec![0.5; m * n];
-                mm_abt_acc(path, m, k, n, &a, &w, &mut c, &mut Vec::new());
+                mm_abt(path, m, k, n, &a, &w, &wt, None, &mut c, Post::None);
                 for (x, y) in c.iter().zip(&want) {
                     assert!((x - 0.5 - y).abs() < 1e-11, "A·Wᵀ {what}");
                 }
+                let bias: Vec<f64> = (0..n).map(|j| j as f64 * 0.25 - 1.0).collect();
+                let mut cb = vec![f64::NAN; m * n];
+                mm_abt(path, m, k, n, &a, &w, &wt, Some(&bias), &mut cb, Post::None);
+                for (q, (x, y)) in cb.iter().zip(&want).enumerate() {
+                    assert!((x - bias[q % n] - y).abs() < 1e-11, "A·Wᵀ + b {what}");
+                }
                 // Aᵀ (k×m) · C (m×n) accumulated onto 1
+                let mut g0 = vec![f64::NAN; k * n];
+                mm_atb(path, m, k, n, &a, &c, &mut g0, false, &mut Vec::new());
                 let mut g = vec![1.0; k * n];
-                mm_atb_acc(path, m, k, n, &a, &c, &mut g, &mut Vec::new());
+                mm_atb(path, m, k, n, &a, &c, &mut g, true, &mut Vec::new());
+                for (x, y) in g.iter().zip(&g0) {
+                    assert!(
+                        (x - 1.0 - y).abs() < 1e-9 * y.abs().max(1.0),
+                        "Dᵀ·H overwrite {what}"
+                    );
+                }
                 for j in 0..k {
                     for q in 0..n {
                         let e: f64 = 1.0 + (0..m).map(|i| a[i * k + j] * c[i * n + q]).sum::<f64>();
-                        assert!((g[j * n + q] - e).abs() < 1e-9 * e.abs().max(1.0), "Dᵀ·H {what}");
+                        assert!(
+                            (g[j * n + q] - e).abs() < 1e-9 * e.abs().max(1.0),
+                            "Dᵀ·H {what}"
+                        );
                     }
                 }
                 // C (m×n) · Wn (n×k), overwriting
                 let mut o = vec![7.0; m * k];
-                mm_ab(path, m, n, k, &c, &w, &mut o, &mut Vec::new());
+                mm_ab(path, m, n, k, &c, &w, &mut o, Post::None, &mut Vec::new());
                 for i in 0..m {
                     for q in 0..k {
                         let e: f64 = (0..n).map(|j| c[i * n + j] * w[j * k + q]).sum();
-                        assert!((o[i * k + q] - e).abs() < 1e-9 * e.abs().max(1.0), "D·W {what}");
+                        assert!(
+                            (o[i * k + q] - e).abs() < 1e-9 * e.abs().max(1.0),
+                            "D·W {what}"
+                        );
                     }
                 }
             }
         }
         let (m, k) = (13, 9);
-        let a: Vec<f64> = (0..m * k).map(|i| ((i * 7 % 11) as f64 - 5.0) / 3.0).collect();
+        let a: Vec<f64> = (0..m * k)
+            .map(|i| ((i * 7 % 11) as f64 - 5.0) / 3.0)
+            .collect();
         let w: Vec<f64> = (0..k).map(|i| ((i * 5 % 13) as f64 - 6.0) / 4.0).collect();
         // single output column
         let w1 = &w[..k];
         let mut c = vec![0.5; m];
-        mm_abt_acc(MatmulPath::Auto, m, k, 1, &a, w1, &mut c, &mut Vec::new());
+        mm_abt(
+            MatmulPath::Auto,
+            m,
+            k,
+            1,
+            &a,
+            w1,
+            &[],
+            None,
+            &mut c,
+            Post::None,
+        );
         for i in 0..m {
             let e: f64 = 0.5 + (0..k).map(|p| a[i * k + p] * w1[p]).sum::<f64>();
             assert!((c[i] - e).abs() < 1e-12);

@@ -5,6 +5,29 @@
 //! * [`policy`]: [`GaussianPolicy`] (§1), likelihoods, KL, ∇ log π, Fisher-vector product (§5.2),
 //!   BC gradients (§6.2), the expert JSON format.
 //! * [`value`]: an MSE regression step for an [`Mlp`].
+//!
+//! All numbers are f64; batches are row-major (samples × features).
+//!
+//! ```
+//! use rand::SeedableRng;
+//! use soil_nn::GaussianPolicy;
+//!
+//! let mut rng = rand_pcg::Pcg64::seed_from_u64(123);
+//! // §1.2 initialisation: tanh (32, 32), last layer ×0.01, ℓ = 0, identity transforms
+//! let policy = GaussianPolicy::new(39, 28, &[32, 32], 0.0, &mut rng);
+//! let obs = vec![0.1; 5 * 39]; // 5 samples
+//! let act = vec![0.0; 5 * 28];
+//! let w = vec![1.0; 5];
+//! // score-function gradient Σ_i w_i ∇θ log π(a_i|s_i) (§5.1)
+//! let g = policy.grad_log_likelihood(&obs, &act, &w);
+//! // Fisher-vector products for CG (§5.2): one forward pass, then one JVP + backprop per call
+//! let mut fisher = policy.fisher(&obs);
+//! let mut fg = vec![0.0; policy.num_params()];
+//! fisher.apply(&g, &mut fg);
+//! // rollout: a = μ(s) + σ ⊙ ε, allocation-free
+//! let mut a = [0.0; 28];
+//! policy.sample(&obs[..39], &mut rng, &mut a);
+//! ```
 
 pub mod adam;
 mod kernels;
@@ -14,7 +37,7 @@ pub mod value;
 
 pub use adam::Adam;
 pub use mlp::{Activation, LayerView, MatmulPath, Mlp, MlpError, MlpLayout, MlpWorkspace};
-pub use policy::{FisherOperator, GaussianPolicy, LayerJson, PolicyError, PolicyJson};
+pub use policy::{FisherOperator, GaussianPolicy, LayerJson, LayerParts, PolicyError, PolicyJson};
 pub use value::{mse_grad, mse_step, MseReduction, MseWorkspace};
 
 /// Vectorised tanh used by the networks (≈ 2 ulp from `f64::tanh`).

@@ -11,35 +11,55 @@
 //!
 //! # Matrix-multiply path: measurements
 //!
+//! Two implementations of every product ([`MatmulPath`]):
+//! * `Gemm`: nalgebra strided matrix views and `Matrix::gemm`, which hands f64 products with all
+//!   dimensions > 5 to `matrixmultiply::dgemm` (packs both operands, then a register-blocked
+//!   AVX-512/AVX2 micro-kernel; single-threaded);
+//! * `Loops`: plain Rust loops without packing — register tiles of 4 rows × 32 columns written
+//!   with AVX-512 intrinsics (masked loads/stores for edges, bias and activation-derivative
+//!   factors fused into the store), with a portable/AVX2 build of the same loops as fallback.
+//!
 //! `cargo run --release -p soil-nn --example bench_mlp` on the development machine (2 shared
-//! cores of an Intel Xeon, Sapphire Rapids, KVM; single thread; milliseconds per call, best of
-//! several runs; `fwd` = forward, `bwd` = backward accumulating dθ without dL/dinput,
-//! `jvp` = forward-mode tangent):
+//! cores of an Intel Xeon Sapphire Rapids VM, other jobs running; single thread; best of 7;
+//! milliseconds per call; `bwd` accumulates dθ without dL/dinput; batches are processed in
+//! blocks of [`CHUNK_ROWS`] rows, which alone was 1.7–2× faster than whole-batch products):
 //!
 //! | shape | path | fwd | bwd | jvp |
 //! |---|---|---|---|---|
-//! | policy 39→32→32→28 tanh, batch 40 000 | Gemm (nalgebra → matrixmultiply) | 16.3 | 16.2 | 14.5 |
-//! | | Loops (AVX2/FMA axpy loops) | 21.0 | 32.7 | 23.1 |
-//! | value 43→128→128→1 ReLU, batch 64 | Gemm | 0.059 | 0.089 | — |
-//! | | Loops | 0.108 | 0.134 | — |
-//! | value 43→128→128→1 ReLU, batch 40 000 | Gemm | 31.1 | — | — |
-//! | | Loops | 61.6 | — | — |
+//! | policy 39→32→32→28 tanh, batch 40 000 | Gemm (nalgebra → matrixmultiply) | 16.4 | 12.1 | 12.8 |
+//! | | Loops | 8.3 | 9.1 | 7.0 |
+//! | value 43→128→128→1 ReLU, minibatch 64 | Gemm | 0.068 | 0.097 | — |
+//! | | Loops | 0.048 | 0.083 | — |
+//! | value 43→128→128→1 ReLU, full batch 40 000 | Gemm | 50.5 | 68.2 | — |
+//! | | Loops | 38.8 | 75.8 | — |
 //!
-//! matrixmultiply is faster for every product of these shapes, so [`MatmulPath::Auto`] uses it
-//! whenever all three dimensions exceed 5 and the batch exceeds 8; single-output layers
-//! (the value head) and tiny batches use the loops (nalgebra itself falls back to its own
-//! loops below that size). Single observations ([`MlpLayout::forward_single`], the rollout
-//! path) always use plain, allocation-free matrix-vector loops.
-//! Before the vectorised tanh (see `kernels`), libm `tanh` alone cost ≈ 46 ms per policy
-//! forward pass at batch 40 000.
+//! (Before these kernels, with whole-batch products and libm `tanh`, the policy forward took
+//! 19.5 ms with Gemm and 26.5 ms with naive axpy loops; libm `tanh` alone cost ≈ 46 ms per
+//! 40 000-sample forward pass, hence the vectorised tanh in `kernels`.)
+//!
+//! Choice ([`MatmulPath::Auto`], the default): `Loops` for every product when the CPU has
+//! AVX-512 — it is faster for every operation the training loop runs (the one exception above,
+//! the value-net backward over 40 000 rows, is not used: the baseline is fitted at batch 64);
+//! without AVX-512, `Gemm` (matrixmultiply's tuned AVX2 kernel; our AVX2 build was not
+//! benchmarked). Single-output layers (the value head) use dot-product loops, and single
+//! observations ([`MlpLayout::forward_single`], the rollout path) allocation-free
+//! matrix-vector loops (≈ 1 µs for the 39-32-32-28 policy).
+//!
+//! Whole NPG update on door-sized data (N = 40 000 policy + M = 6 729 demo samples), as the
+//! example times it: ∇ log π on N+M 23 ms, Fisher forward 9 ms, 10 Fisher-vector products
+//! 143 ms (14.3 ms each), KL/log π after the step 13 ms, value fit (1 248 Adam steps at
+//! batch 64, ≈ 36 µs of them per step in Adam's sqrt/division) 253 ms, one full-batch value
+//! prediction 30 ms: ≈ 475–495 ms over three runs. matrixmultiply allocates a packing buffer
+//! inside each call on the `Gemm` path; the `Loops` path does not allocate once the workspace
+//! has grown.
 
 use rand::distr::{Distribution, Uniform};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
 
-use crate::kernels::{self, mm_ab, mm_abt_acc, mm_atb_acc};
 pub use crate::kernels::MatmulPath;
+use crate::kernels::{self, mm_ab, mm_abt, mm_atb, Post};
 
 /// Hidden-layer nonlinearity.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -85,15 +105,6 @@ impl Activation {
             Activation::Relu => kernels::relu_inplace(xs),
         }
     }
-
-    /// `d ← d ⊙ act'(z)`, with the derivative written in terms of the output `h = act(z)`.
-    #[inline]
-    pub(crate) fn mul_deriv(self, h: &[f64], d: &mut [f64]) {
-        match self {
-            Activation::Tanh => kernels::mul_tanh_deriv(h, d),
-            Activation::Relu => kernels::mul_relu_deriv(h, d),
-        }
-    }
 }
 
 /// Errors building a network.
@@ -135,6 +146,9 @@ pub struct MlpLayout {
     /// Offset of `Wˡ` in the flat vector; `bˡ` follows it.
     offsets: Vec<usize>,
     num_params: usize,
+    /// Offsets of the transposed weights in `Bufs::wt` and their total length.
+    t_offsets: Vec<usize>,
+    t_len: usize,
     path: MatmulPath,
 }
 
@@ -150,7 +164,21 @@ impl MlpLayout {
             offsets.push(off);
             off += w[0] * w[1] + w[1];
         }
-        Ok(Self { sizes: sizes.to_vec(), activation, offsets, num_params: off, path: MatmulPath::Auto })
+        let mut t_offsets = Vec::with_capacity(sizes.len() - 1);
+        let mut t_len = 0;
+        for w in sizes.windows(2) {
+            t_offsets.push(t_len);
+            t_len += kernels::transposed_len(w[1], w[0]);
+        }
+        Ok(Self {
+            sizes: sizes.to_vec(),
+            activation,
+            offsets,
+            num_params: off,
+            t_offsets,
+            t_len,
+            path: MatmulPath::Auto,
+        })
     }
 
     /// Layer sizes, input first.
@@ -207,12 +235,21 @@ impl MlpLayout {
     }
 
     fn max_hidden_width(&self) -> usize {
-        self.sizes[1..self.sizes.len() - 1].iter().copied().max().unwrap_or(0)
+        self.sizes[1..self.sizes.len() - 1]
+            .iter()
+            .copied()
+            .max()
+            .unwrap_or(0)
     }
 
     /// PyTorch `nn.Linear` default init: every `W` and `b` ~ U(−1/√fan_in, 1/√fan_in), drawn in
     /// flat order; then the last layer (W and b) is multiplied by `last_layer_scale` (spec §1.2).
-    pub fn init_params<R: Rng + ?Sized>(&self, params: &mut [f64], last_layer_scale: f64, rng: &mut R) {
+    pub fn init_params<R: Rng + ?Sized>(
+        &self,
+        params: &mut [f64],
+        last_layer_scale: f64,
+        rng: &mut R,
+    ) {
         assert_eq!(params.len(), self.num_params, "parameter vector length");
         let nl = self.num_layers();
         for l in 0..nl {
@@ -232,9 +269,9 @@ impl MlpLayout {
     }
 
     /// Forward pass for one input vector, writing the network output into `out`.
-    /// Allocation-free when every hidden layer has at most 512 units.
+    /// Allocation-free when every hidden layer has at most 256 units (the stack scratch).
     pub fn forward_single(&self, params: &[f64], input: &[f64], out: &mut [f64]) {
-        const STACK: usize = 512;
+        const STACK: usize = 256;
         assert_eq!(params.len(), self.num_params, "parameter vector length");
         assert_eq!(input.len(), self.input_dim(), "input length");
         assert_eq!(out.len(), self.output_dim(), "output length");
@@ -250,7 +287,14 @@ impl MlpLayout {
         }
     }
 
-    fn single_impl(&self, params: &[f64], input: &[f64], out: &mut [f64], a: &mut [f64], b: &mut [f64]) {
+    fn single_impl(
+        &self,
+        params: &[f64],
+        input: &[f64],
+        out: &mut [f64],
+        a: &mut [f64],
+        b: &mut [f64],
+    ) {
         let nl = self.num_layers();
         if nl == 1 {
             let lv = self.layer(params, 0);
@@ -274,9 +318,19 @@ impl MlpLayout {
     /// Batched forward pass over `input` (batch × n_in, row-major). Keeps every layer's output
     /// in `ws` for [`MlpLayout::backward`] / [`MlpLayout::jvp`] and returns the network output
     /// (batch × n_out). Reuses the workspace buffers (no allocation once they are large enough).
-    pub fn forward<'w>(&self, params: &[f64], input: &[f64], ws: &'w mut MlpWorkspace) -> &'w [f64] {
+    pub fn forward<'w>(
+        &self,
+        params: &[f64],
+        input: &[f64],
+        ws: &'w mut MlpWorkspace,
+    ) -> &'w [f64] {
         let n0 = self.input_dim();
-        assert_eq!(input.len() % n0, 0, "input length {} is not a multiple of {n0}", input.len());
+        assert_eq!(
+            input.len() % n0,
+            0,
+            "input length {} is not a multiple of {n0}",
+            input.len()
+        );
         let batch = input.len() / n0;
         ws.input_mut(self, batch).copy_from_slice(input);
         self.forward_prepared(params, ws)
@@ -288,30 +342,126 @@ impl MlpLayout {
     /// block's activations are still in cache when the next layer reads them.
     pub fn forward_prepared<'w>(&self, params: &[f64], ws: &'w mut MlpWorkspace) -> &'w [f64] {
         assert_eq!(params.len(), self.num_params, "parameter vector length");
-        assert!(ws.sizes == self.sizes, "workspace was prepared for another layout");
+        assert!(
+            ws.sizes == self.sizes,
+            "workspace was prepared for another layout"
+        );
         let bsz = ws.batch;
         let nl = self.num_layers();
+        let mut bufs = ws.take_bufs(0);
+        self.transpose_all(params, &mut bufs.wt);
         for (r0, rows) in chunks(bsz) {
             for l in 0..nl {
                 let lv = self.layer(params, l);
                 let (prev, rest) = ws.acts.split_at_mut(l + 1);
                 let h = &prev[l][r0 * lv.n_in..(r0 + rows) * lv.n_in];
                 let z = &mut rest[0][r0 * lv.n_out..(r0 + rows) * lv.n_out];
-                for row in z.chunks_exact_mut(lv.n_out) {
-                    row.copy_from_slice(lv.bias);
-                }
-                mm_abt_acc(self.path, rows, lv.n_in, lv.n_out, h, lv.weight, z, &mut ws.bufs.wt);
+                let wt = &bufs.wt[self.t_offsets[l]..];
+                mm_abt(
+                    self.path,
+                    rows,
+                    lv.n_in,
+                    lv.n_out,
+                    h,
+                    lv.weight,
+                    wt,
+                    Some(lv.bias),
+                    z,
+                    Post::None,
+                );
                 if l + 1 < nl {
                     self.activation.apply_inplace(z);
                 }
             }
         }
+        ws.put_bufs(bufs);
         ws.forward_done = true;
         ws.output()
     }
 
+    /// Inference-only batched forward: writes the network output (batch × n_out) into `out`
+    /// without keeping activations (block-sized scratch only). Use when no backward pass follows.
+    pub fn predict(&self, params: &[f64], input: &[f64], out: &mut [f64], ws: &mut MlpWorkspace) {
+        let n0 = self.input_dim();
+        assert_eq!(
+            input.len() % n0,
+            0,
+            "input length {} is not a multiple of {n0}",
+            input.len()
+        );
+        let batch = input.len() / n0;
+        self.predict_with(params, batch, out, ws, |r0, block| {
+            block.copy_from_slice(&input[r0 * n0..r0 * n0 + block.len()]);
+        });
+    }
+
+    /// As [`MlpLayout::predict`], with the input produced block by block: `fill(first_row,
+    /// block)` must write rows `first_row..first_row + block.len()/n_in` of the input.
+    pub fn predict_with(
+        &self,
+        params: &[f64],
+        batch: usize,
+        out: &mut [f64],
+        ws: &mut MlpWorkspace,
+        mut fill: impl FnMut(usize, &mut [f64]),
+    ) {
+        assert_eq!(params.len(), self.num_params, "parameter vector length");
+        let (n0, nout) = (self.input_dim(), self.output_dim());
+        assert_eq!(out.len(), batch * nout, "output length");
+        let nl = self.num_layers();
+        let mut bufs = ws.take_bufs(batch.min(CHUNK_ROWS) * self.max_width());
+        self.transpose_all(params, &mut bufs.wt);
+        for (r0, rows) in chunks(batch) {
+            fill(r0, &mut bufs.c[..rows * n0]);
+            let (mut cur, mut nxt) = (&mut bufs.a, &mut bufs.b);
+            for l in 0..nl {
+                let lv = self.layer(params, l);
+                let h: &[f64] = if l == 0 {
+                    &bufs.c[..rows * n0]
+                } else {
+                    &cur[..rows * lv.n_in]
+                };
+                let z: &mut [f64] = if l + 1 == nl {
+                    &mut out[r0 * nout..(r0 + rows) * nout]
+                } else {
+                    &mut nxt[..rows * lv.n_out]
+                };
+                let wt = &bufs.wt[self.t_offsets[l]..];
+                mm_abt(
+                    self.path,
+                    rows,
+                    lv.n_in,
+                    lv.n_out,
+                    h,
+                    lv.weight,
+                    wt,
+                    Some(lv.bias),
+                    z,
+                    Post::None,
+                );
+                if l + 1 < nl {
+                    self.activation.apply_inplace(z);
+                    std::mem::swap(&mut cur, &mut nxt);
+                }
+            }
+        }
+        ws.put_bufs(bufs);
+    }
+
+    /// Transposes of every layer's weight (`Wˡᵀ`, see `kernels::transpose_into`) into `dst`.
+    fn transpose_all(&self, params: &[f64], dst: &mut Vec<f64>) {
+        grow(dst, self.t_len);
+        for l in 0..self.num_layers() {
+            let lv = self.layer(params, l);
+            kernels::transpose_into(lv.weight, lv.n_out, lv.n_in, &mut dst[self.t_offsets[l]..]);
+        }
+    }
+
     fn check_pass(&self, params: &[f64], ws: &MlpWorkspace, what: &str) {
-        assert!(ws.forward_done && ws.sizes == self.sizes, "{what} needs a forward pass of this layout in the workspace");
+        assert!(
+            ws.forward_done && ws.sizes == self.sizes,
+            "{what} needs a forward pass of this layout in the workspace"
+        );
         assert_eq!(params.len(), self.num_params, "parameter vector length");
     }
 
@@ -324,7 +474,31 @@ impl MlpLayout {
         ws: &mut MlpWorkspace,
         dout: &[f64],
         grad: &mut [f64],
+        dinput: Option<&mut [f64]>,
+    ) {
+        self.backward_impl(params, ws, dout, grad, dinput, true);
+    }
+
+    /// As [`MlpLayout::backward`], but OVERWRITES `grad` with dL/dθ (saves zeroing it).
+    pub fn backward_overwrite(
+        &self,
+        params: &[f64],
+        ws: &mut MlpWorkspace,
+        dout: &[f64],
+        grad: &mut [f64],
+        dinput: Option<&mut [f64]>,
+    ) {
+        self.backward_impl(params, ws, dout, grad, dinput, false);
+    }
+
+    fn backward_impl(
+        &self,
+        params: &[f64],
+        ws: &mut MlpWorkspace,
+        dout: &[f64],
+        grad: &mut [f64],
         mut dinput: Option<&mut [f64]>,
+        accumulate: bool,
     ) {
         self.check_pass(params, ws, "backward");
         assert_eq!(grad.len(), self.num_params, "gradient vector length");
@@ -334,10 +508,29 @@ impl MlpLayout {
         if let Some(dx) = dinput.as_deref() {
             assert_eq!(dx.len(), bsz * n0, "dinput length");
         }
+        if bsz == 0 {
+            if !accumulate {
+                grad.fill(0.0);
+            }
+            return;
+        }
         let mut bufs = ws.take_bufs(bsz.min(CHUNK_ROWS) * self.max_width());
         for (r0, rows) in chunks(bsz) {
-            let dx = dinput.as_deref_mut().map(|d| &mut d[r0 * n0..(r0 + rows) * n0]);
-            self.backward_block(params, &ws.acts, r0, rows, &dout[r0 * nout..(r0 + rows) * nout], grad, dx, &mut bufs);
+            let dx = dinput
+                .as_deref_mut()
+                .map(|d| &mut d[r0 * n0..(r0 + rows) * n0]);
+            let acc = accumulate || r0 > 0;
+            self.backward_block(
+                params,
+                &ws.acts,
+                r0,
+                rows,
+                &dout[r0 * nout..(r0 + rows) * nout],
+                grad,
+                acc,
+                dx,
+                &mut bufs,
+            );
         }
         ws.put_bufs(bufs);
     }
@@ -353,8 +546,18 @@ impl MlpLayout {
         let nout = self.output_dim();
         assert_eq!(out.len(), bsz * nout, "out length");
         let mut bufs = ws.take_bufs(bsz.min(CHUNK_ROWS) * self.max_width());
+        self.transpose_all(params, &mut bufs.wt);
+        self.transpose_all(tangent, &mut bufs.vt);
         for (r0, rows) in chunks(bsz) {
-            self.jvp_block(params, &ws.acts, r0, rows, tangent, &mut out[r0 * nout..(r0 + rows) * nout], &mut bufs);
+            self.jvp_block(
+                params,
+                &ws.acts,
+                r0,
+                rows,
+                tangent,
+                &mut out[r0 * nout..(r0 + rows) * nout],
+                &mut bufs,
+            );
         }
         ws.put_bufs(bufs);
     }
@@ -377,21 +580,50 @@ impl MlpLayout {
         let bsz = ws.batch;
         let nout = self.output_dim();
         let mut bufs = ws.take_bufs(bsz.min(CHUNK_ROWS) * self.max_width());
+        self.transpose_all(params, &mut bufs.wt);
+        self.transpose_all(tangent, &mut bufs.vt);
         for (r0, rows) in chunks(bsz) {
             let mut q = std::mem::take(&mut bufs.c);
-            self.jvp_block(params, &ws.acts, r0, rows, tangent, &mut q[..rows * nout], &mut bufs);
+            self.jvp_block(
+                params,
+                &ws.acts,
+                r0,
+                rows,
+                tangent,
+                &mut q[..rows * nout],
+                &mut bufs,
+            );
             scale(r0, &mut q[..rows * nout]);
-            self.backward_block(params, &ws.acts, r0, rows, &q[..rows * nout], grad, None, &mut bufs);
+            self.backward_block(
+                params,
+                &ws.acts,
+                r0,
+                rows,
+                &q[..rows * nout],
+                grad,
+                true,
+                None,
+                &mut bufs,
+            );
             bufs.c = q;
         }
         ws.put_bufs(bufs);
+    }
+
+    /// The activation derivative at outputs `h`, as a store-time factor.
+    fn post<'h>(&self, h: &'h [f64]) -> Post<'h> {
+        match self.activation {
+            Activation::Tanh => Post::Tanh(h),
+            Activation::Relu => Post::Relu(h),
+        }
     }
 
     fn max_width(&self) -> usize {
         self.sizes.iter().copied().max().unwrap()
     }
 
-    /// Backward for rows r0..r0+rows; `dout` and `dinput` are those rows only.
+    /// Backward for rows r0..r0+rows; `dout` and `dinput` are those rows only. `accumulate`
+    /// false overwrites `grad`.
     #[allow(clippy::too_many_arguments)]
     fn backward_block(
         &self,
@@ -401,12 +633,13 @@ impl MlpLayout {
         rows: usize,
         dout: &[f64],
         grad: &mut [f64],
+        accumulate: bool,
         dinput: Option<&mut [f64]>,
         bufs: &mut Bufs,
     ) {
         let nl = self.num_layers();
         let (a, b) = (&mut bufs.a, &mut bufs.b);
-        let wt = &mut bufs.wt;
+        let scratch = &mut bufs.scratch;
         // Which buffer holds δ of the current layer: None = dout, Some(true) = a, Some(false) = b.
         let mut cur: Option<bool> = None;
         let mut dinput = dinput;
@@ -419,20 +652,55 @@ impl MlpLayout {
             };
             let h = &acts[l][r0 * n_in..(r0 + rows) * n_in];
             let wr = self.weight_range(l);
-            mm_atb_acc(self.path, rows, n_out, n_in, delta, h, &mut grad[wr.clone()], wt);
-            kernels::add_rows(n_out, delta, &mut grad[self.bias_range(l)]);
+            mm_atb(
+                self.path,
+                rows,
+                n_out,
+                n_in,
+                delta,
+                h,
+                &mut grad[wr.clone()],
+                accumulate,
+                scratch,
+            );
+            if accumulate {
+                kernels::add_rows(n_out, delta, &mut grad[self.bias_range(l)]);
+            } else {
+                kernels::sum_rows(n_out, delta, &mut grad[self.bias_range(l)]);
+            }
             if l > 0 {
+                // δˡ⁻¹ = (δˡ Wˡ) ⊙ act'(hˡ⁻¹), the factor fused into the product's store
                 let prev = &mut other[..rows * n_in];
-                mm_ab(self.path, rows, n_out, n_in, delta, &params[wr], prev, wt);
-                self.activation.mul_deriv(h, prev);
+                mm_ab(
+                    self.path,
+                    rows,
+                    n_out,
+                    n_in,
+                    delta,
+                    &params[wr],
+                    prev,
+                    self.post(h),
+                    scratch,
+                );
                 cur = Some(!matches!(cur, Some(true)));
             } else if let Some(dx) = dinput.as_deref_mut() {
-                mm_ab(self.path, rows, n_out, n_in, delta, &params[wr], dx, wt);
+                mm_ab(
+                    self.path,
+                    rows,
+                    n_out,
+                    n_in,
+                    delta,
+                    &params[wr],
+                    dx,
+                    Post::None,
+                    scratch,
+                );
             }
         }
     }
 
-    /// JVP for rows r0..r0+rows into `out` (those rows only).
+    /// JVP for rows r0..r0+rows into `out` (those rows only); `bufs.wt`/`bufs.vt` hold the
+    /// transposed weights of `params`/`tangent`.
     #[allow(clippy::too_many_arguments)]
     fn jvp_block(
         &self,
@@ -450,17 +718,47 @@ impl MlpLayout {
             let (n_in, n_out) = (self.sizes[l], self.sizes[l + 1]);
             let tv = self.layer(tangent, l);
             let h = &acts[l][r0 * n_in..(r0 + rows) * n_in];
-            let target: &mut [f64] = if l + 1 == nl { &mut out[..] } else { &mut next[..rows * n_out] };
-            for row in target.chunks_exact_mut(n_out) {
-                row.copy_from_slice(tv.bias);
-            }
-            mm_abt_acc(self.path, rows, n_in, n_out, h, tv.weight, target, &mut bufs.wt);
+            let target: &mut [f64] = if l + 1 == nl {
+                &mut out[..]
+            } else {
+                &mut next[..rows * n_out]
+            };
+            let off = self.t_offsets[l];
+            // dhˡ = act'(zˡ) ⊙ dzˡ (hidden layers), fused into the store of the last product
+            let post = if l + 1 < nl {
+                self.post(&acts[l + 1][r0 * n_out..(r0 + rows) * n_out])
+            } else {
+                Post::None
+            };
+            let first_post = if l == 0 { post } else { Post::None };
+            mm_abt(
+                self.path,
+                rows,
+                n_in,
+                n_out,
+                h,
+                tv.weight,
+                &bufs.vt[off..],
+                Some(tv.bias),
+                target,
+                first_post,
+            );
             if l > 0 {
                 let w = &params[self.weight_range(l)];
-                mm_abt_acc(self.path, rows, n_in, n_out, &dh_prev[..rows * n_in], w, target, &mut bufs.wt);
+                mm_abt(
+                    self.path,
+                    rows,
+                    n_in,
+                    n_out,
+                    &dh_prev[..rows * n_in],
+                    w,
+                    &bufs.wt[off..],
+                    None,
+                    target,
+                    post,
+                );
             }
             if l + 1 < nl {
-                self.activation.mul_deriv(&acts[l + 1][r0 * n_out..(r0 + rows) * n_out], target);
                 std::mem::swap(&mut dh_prev, &mut next);
             }
         }
@@ -473,7 +771,9 @@ impl MlpLayout {
 pub const CHUNK_ROWS: usize = 256;
 
 fn chunks(bsz: usize) -> impl Iterator<Item = (usize, usize)> {
-    (0..bsz).step_by(CHUNK_ROWS).map(move |r0| (r0, CHUNK_ROWS.min(bsz - r0)))
+    (0..bsz)
+        .step_by(CHUNK_ROWS)
+        .map(move |r0| (r0, CHUNK_ROWS.min(bsz - r0)))
 }
 
 /// Block-sized scratch buffers.
@@ -482,7 +782,12 @@ struct Bufs {
     a: Vec<f64>,
     b: Vec<f64>,
     c: Vec<f64>,
+    /// Transposed weights of the pass's parameters.
     wt: Vec<f64>,
+    /// Transposed weights of the JVP tangent.
+    vt: Vec<f64>,
+    /// Alias-free copies of B operands.
+    scratch: Vec<f64>,
 }
 
 fn grow(v: &mut Vec<f64>, n: usize) {
@@ -580,7 +885,11 @@ impl TryFrom<MlpRepr> for Mlp {
 
 impl From<Mlp> for MlpRepr {
     fn from(m: Mlp) -> Self {
-        MlpRepr { sizes: m.layout.sizes, activation: m.layout.activation, params: m.params }
+        MlpRepr {
+            sizes: m.layout.sizes,
+            activation: m.layout.activation,
+            params: m.params,
+        }
     }
 }
 
@@ -605,10 +914,18 @@ impl Mlp {
     }
 
     /// Network with the given flat parameters (spec flattening order).
-    pub fn from_params(sizes: &[usize], activation: Activation, params: Vec<f64>) -> Result<Self, MlpError> {
+    pub fn from_params(
+        sizes: &[usize],
+        activation: Activation,
+        params: Vec<f64>,
+    ) -> Result<Self, MlpError> {
         let layout = MlpLayout::new(sizes, activation)?;
         if params.len() != layout.num_params() {
-            return Err(MlpError::ParamLen { sizes: sizes.to_vec(), expected: layout.num_params(), got: params.len() });
+            return Err(MlpError::ParamLen {
+                sizes: sizes.to_vec(),
+                expected: layout.num_params(),
+                got: params.len(),
+            });
         }
         Ok(Self { layout, params })
     }
@@ -680,7 +997,7 @@ impl Mlp {
         self.layout.set_matmul_path(path);
     }
 
-    /// Single input → output, allocation-free for hidden widths ≤ 512.
+    /// Single input → output, allocation-free for hidden widths ≤ 256.
     pub fn forward_single(&self, input: &[f64], out: &mut [f64]) {
         self.layout.forward_single(&self.params, input, out);
     }
@@ -688,8 +1005,29 @@ impl Mlp {
     pub fn forward<'w>(&self, input: &[f64], ws: &'w mut MlpWorkspace) -> &'w [f64] {
         self.layout.forward(&self.params, input, ws)
     }
+    /// Inference-only batched forward into `out` (see [`MlpLayout::predict`]).
+    pub fn predict(&self, input: &[f64], out: &mut [f64], ws: &mut MlpWorkspace) {
+        self.layout.predict(&self.params, input, out, ws);
+    }
+    /// Batched backward, overwriting `grad` (see [`MlpLayout::backward_overwrite`]).
+    pub fn backward_overwrite(
+        &self,
+        ws: &mut MlpWorkspace,
+        dout: &[f64],
+        grad: &mut [f64],
+        dinput: Option<&mut [f64]>,
+    ) {
+        self.layout
+            .backward_overwrite(&self.params, ws, dout, grad, dinput);
+    }
     /// Batched backward, accumulating into `grad` (see [`MlpLayout::backward`]).
-    pub fn backward(&self, ws: &mut MlpWorkspace, dout: &[f64], grad: &mut [f64], dinput: Option<&mut [f64]>) {
+    pub fn backward(
+        &self,
+        ws: &mut MlpWorkspace,
+        dout: &[f64],
+        grad: &mut [f64],
+        dinput: Option<&mut [f64]>,
+    ) {
         self.layout.backward(&self.params, ws, dout, grad, dinput);
     }
     /// Forward-mode JVP (see [`MlpLayout::jvp`]).

@@ -7,7 +7,7 @@
 
 mod json;
 
-pub use json::{LayerJson, PolicyError, PolicyJson};
+pub use json::{LayerJson, LayerParts, PolicyError, PolicyJson};
 
 use json::{check_finite, check_layer_sizes, check_len};
 use rand::Rng;
@@ -15,6 +15,7 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 use std::sync::Mutex;
 
+use crate::kernels;
 use crate::mlp::{Activation, MatmulPath, MlpLayout, MlpWorkspace};
 
 /// Added to `in_scale` in the input transform (spec §1.1).
@@ -26,7 +27,8 @@ pub const DEFAULT_MIN_LOG_STD: f64 = -3.0;
 /// Last-layer initialisation scale (spec §1.2).
 pub const LAST_LAYER_INIT_SCALE: f64 = 0.01;
 
-const STACK: usize = 512;
+/// Observation sizes up to this use stack scratch in the single-observation path.
+const STACK: usize = 128;
 
 #[derive(Default)]
 struct PolicyWorkspace {
@@ -112,14 +114,24 @@ impl GaussianPolicy {
     /// New policy with the spec §1.2 initialisation: tanh hidden layers `hidden`, PyTorch default
     /// U(±1/√fan_in) weights and biases, last layer ×0.01, ℓ = `init_log_std` (clamped at −3),
     /// identity transforms. Panics on a zero dimension.
-    pub fn new<R: Rng + ?Sized>(obs_dim: usize, act_dim: usize, hidden: &[usize], init_log_std: f64, rng: &mut R) -> Self {
+    pub fn new<R: Rng + ?Sized>(
+        obs_dim: usize,
+        act_dim: usize,
+        hidden: &[usize],
+        init_log_std: f64,
+        rng: &mut R,
+    ) -> Self {
         let mut sizes = Vec::with_capacity(hidden.len() + 2);
         sizes.push(obs_dim);
         sizes.extend_from_slice(hidden);
         sizes.push(act_dim);
         let layout = MlpLayout::new(&sizes, Activation::Tanh).expect("positive layer sizes");
         let mut theta = vec![init_log_std; layout.num_params() + act_dim];
-        layout.init_params(&mut theta[..layout.num_params()], LAST_LAYER_INIT_SCALE, rng);
+        layout.init_params(
+            &mut theta[..layout.num_params()],
+            LAST_LAYER_INIT_SCALE,
+            rng,
+        );
         Self::assemble(
             layout,
             theta,
@@ -168,7 +180,7 @@ impl GaussianPolicy {
     #[allow(clippy::too_many_arguments)]
     pub fn from_parts(
         layer_sizes: &[usize],
-        layers: Vec<(Vec<f64>, Vec<f64>)>,
+        layers: Vec<LayerParts>,
         log_std: Vec<f64>,
         min_log_std: f64,
         in_shift: Vec<f64>,
@@ -190,7 +202,7 @@ impl GaussianPolicy {
     fn from_parts_with(
         layer_sizes: &[usize],
         activation: Activation,
-        layers: Vec<(Vec<f64>, Vec<f64>)>,
+        layers: Vec<LayerParts>,
         log_std: Vec<f64>,
         min_log_std: f64,
         [in_shift, in_scale, out_shift, out_scale]: [Vec<f64>; 4],
@@ -210,10 +222,19 @@ impl GaussianPolicy {
         for (l, (w, b)) in layers.iter().enumerate() {
             let (n_in, n_out) = (layer_sizes[l], layer_sizes[l + 1]);
             if w.len() != n_in * n_out {
-                return Err(PolicyError::WeightLen { layer: l + 1, len: w.len(), rows: n_out, cols: n_in });
+                return Err(PolicyError::WeightLen {
+                    layer: l + 1,
+                    len: w.len(),
+                    rows: n_out,
+                    cols: n_in,
+                });
             }
             if b.len() != n_out {
-                return Err(PolicyError::BiasLen { layer: l + 1, len: b.len(), expected: n_out });
+                return Err(PolicyError::BiasLen {
+                    layer: l + 1,
+                    len: b.len(),
+                    expected: n_out,
+                });
             }
             if let Some(i) = w.iter().position(|x| !x.is_finite()) {
                 return Err(PolicyError::NonFinite {
@@ -227,14 +248,26 @@ impl GaussianPolicy {
         }
         check_len("log_std", &log_std, m, "action dims")?;
         if !min_log_std.is_finite() {
-            return Err(PolicyError::NonFinite { field: "min_log_std".into(), value: min_log_std });
+            return Err(PolicyError::NonFinite {
+                field: "min_log_std".into(),
+                value: min_log_std,
+            });
         }
         check_len("in_shift", &in_shift, n, "observation dims")?;
         check_len("in_scale", &in_scale, n, "observation dims")?;
         check_len("out_shift", &out_shift, m, "action dims")?;
         check_len("out_scale", &out_scale, m, "action dims")?;
         theta.extend_from_slice(&log_std);
-        Ok(Self::assemble(layout, theta, min_log_std, in_shift, in_scale, out_shift, out_scale, task))
+        Ok(Self::assemble(
+            layout,
+            theta,
+            min_log_std,
+            in_shift,
+            in_scale,
+            out_shift,
+            out_scale,
+            task,
+        ))
     }
 
     /// Build from a parsed [`PolicyJson`] (validated).
@@ -247,7 +280,12 @@ impl GaussianPolicy {
             layers,
             j.log_std.clone(),
             j.min_log_std,
-            [j.in_shift.clone(), j.in_scale.clone(), j.out_shift.clone(), j.out_scale.clone()],
+            [
+                j.in_shift.clone(),
+                j.in_scale.clone(),
+                j.out_shift.clone(),
+                j.out_scale.clone(),
+            ],
             j.task.clone(),
         )
     }
@@ -258,7 +296,9 @@ impl GaussianPolicy {
     }
 
     /// Read and validate a policy JSON file.
-    pub fn from_json_file(path: impl AsRef<std::path::Path>) -> Result<Self, Box<dyn std::error::Error + Send + Sync>> {
+    pub fn from_json_file(
+        path: impl AsRef<std::path::Path>,
+    ) -> Result<Self, Box<dyn std::error::Error + Send + Sync>> {
         let s = std::fs::read_to_string(path.as_ref())
             .map_err(|e| format!("reading {}: {e}", path.as_ref().display()))?;
         Ok(Self::from_json_str(&s)?)
@@ -271,7 +311,11 @@ impl GaussianPolicy {
             .map(|l| {
                 let lv = self.layout.layer(self.net_params(), l);
                 LayerJson {
-                    weight: lv.weight.chunks_exact(lv.n_in).map(<[f64]>::to_vec).collect(),
+                    weight: lv
+                        .weight
+                        .chunks_exact(lv.n_in)
+                        .map(<[f64]>::to_vec)
+                        .collect(),
                     bias: lv.bias.to_vec(),
                 }
             })
@@ -347,7 +391,11 @@ impl GaussianPolicy {
     }
     /// Write θ; ℓ is clamped at `min_log_std` and σ refreshed (§1.6). Panics on a length mismatch.
     pub fn set_params(&mut self, params: &[f64]) {
-        assert_eq!(params.len(), self.theta.len(), "policy parameter vector length");
+        assert_eq!(
+            params.len(),
+            self.theta.len(),
+            "policy parameter vector length"
+        );
         self.theta.copy_from_slice(params);
         self.after_write();
     }
@@ -411,10 +459,16 @@ impl GaussianPolicy {
     /// Check the policy fits a task's observation and action sizes.
     pub fn check_dims(&self, obs_dim: usize, act_dim: usize) -> Result<(), PolicyError> {
         if obs_dim != self.obs_dim() {
-            return Err(PolicyError::ObsDim { expected: self.obs_dim(), got: obs_dim });
+            return Err(PolicyError::ObsDim {
+                expected: self.obs_dim(),
+                got: obs_dim,
+            });
         }
         if act_dim != self.act_dim() {
-            return Err(PolicyError::ActDim { expected: self.act_dim(), got: act_dim });
+            return Err(PolicyError::ActDim {
+                expected: self.act_dim(),
+                got: act_dim,
+            });
         }
         Ok(())
     }
@@ -448,7 +502,12 @@ impl GaussianPolicy {
 
     fn batch_len(&self, obs: &[f64]) -> usize {
         let n = self.obs_dim();
-        assert_eq!(obs.len() % n, 0, "observation batch length {} is not a multiple of {n}", obs.len());
+        assert_eq!(
+            obs.len() % n,
+            0,
+            "observation batch length {} is not a multiple of {n}",
+            obs.len()
+        );
         obs.len() / n
     }
 
@@ -458,19 +517,16 @@ impl GaussianPolicy {
         let bsz = self.batch_len(obs);
         let n = self.obs_dim();
         let x = ws.input_mut(&self.layout, bsz);
-        for (xr, sr) in x.chunks_exact_mut(n).zip(obs.chunks_exact(n)) {
-            for j in 0..n {
-                xr[j] = (sr[j] - self.in_shift[j]) / self.in_div[j];
-            }
-        }
+        debug_assert_eq!(x.len(), bsz * n);
+        kernels::input_transform(obs, &self.in_shift, &self.in_div, x);
         self.layout.forward_prepared(net, ws);
         bsz
     }
 
     // ------------------------------------------------------------------ acting (§1.4)
 
-    /// Mean action μ(s) for one observation (§1.1). Allocation-free (observation and hidden
-    /// widths ≤ 512).
+    /// Mean action μ(s) for one observation (§1.1). Allocation-free for observations of up to
+    /// 128 and hidden layers of up to 256 dimensions.
     pub fn mean(&self, obs: &[f64], out: &mut [f64]) {
         let n = self.obs_dim();
         assert_eq!(obs.len(), n, "observation length");
@@ -510,15 +566,25 @@ impl GaussianPolicy {
         self.return_ws(ws);
     }
 
+    /// Means at network parameters `net` (this policy's transforms), inference-only forward.
     fn means_with(&self, net: &[f64], obs: &[f64], mlp: &mut MlpWorkspace, out: &mut [f64]) {
-        let bsz = self.forward_net(net, obs, mlp);
-        let m = self.act_dim();
+        let bsz = self.batch_len(obs);
+        let (n, m) = (self.obs_dim(), self.act_dim());
         assert_eq!(out.len(), bsz * m, "output length");
-        for (orow, zrow) in out.chunks_exact_mut(m).zip(mlp.output().chunks_exact(m)) {
-            for j in 0..m {
-                orow[j] = self.out_scale[j] * zrow[j] + self.out_shift[j];
-            }
-        }
+        self.layout.predict_with(net, bsz, out, mlp, |r0, block| {
+            kernels::input_transform(
+                &obs[r0 * n..r0 * n + block.len()],
+                &self.in_shift,
+                &self.in_div,
+                block,
+            );
+        });
+        self.apply_out_transform(out);
+    }
+
+    /// z ← out_scale ⊙ z + out_shift, row by row.
+    fn apply_out_transform(&self, z: &mut [f64]) {
+        kernels::output_transform(z, &self.out_scale, &self.out_shift);
     }
 
     // ------------------------------------------------------------------ likelihoods (§1.5)
@@ -532,31 +598,50 @@ impl GaussianPolicy {
 
     /// As [`GaussianPolicy::log_likelihood`], into `out` (length N).
     pub fn log_likelihood_into(&self, obs: &[f64], act: &[f64], out: &mut [f64]) {
+        let bsz = self.batch_len(obs);
         let m = self.act_dim();
         let mut ws = self.take_ws();
-        let bsz = self.forward_net(self.net_params(), obs, &mut ws.mlp);
-        assert_eq!(act.len(), bsz * m, "action batch length");
-        assert_eq!(out.len(), bsz, "output length");
+        grow(&mut ws.buf, bsz * m);
+        self.means_with(self.net_params(), obs, &mut ws.mlp, &mut ws.buf[..bsz * m]);
+        self.log_likelihood_from_means(&ws.buf[..bsz * m], act, out);
+        self.return_ws(ws);
+    }
+
+    /// log π(a_i|s_i) from precomputed means μ(s_i) (N × m) with this policy's σ, into `out`.
+    pub fn log_likelihood_from_means(&self, means: &[f64], act: &[f64], out: &mut [f64]) {
+        let m = self.act_dim();
+        assert_eq!(means.len(), act.len(), "means and actions differ in length");
+        assert_eq!(means.len(), out.len() * m, "output length");
         let sum_l: f64 = self.log_std().iter().sum();
         let c = sum_l + 0.5 * m as f64 * (2.0 * std::f64::consts::PI).ln();
-        for ((o, zrow), arow) in out.iter_mut().zip(ws.mlp.output().chunks_exact(m)).zip(act.chunks_exact(m)) {
+        for ((o, murow), arow) in out
+            .iter_mut()
+            .zip(means.chunks_exact(m))
+            .zip(act.chunks_exact(m))
+        {
             let mut q = 0.0;
             for j in 0..m {
-                let mu = self.out_scale[j] * zrow[j] + self.out_shift[j];
-                let u = (arow[j] - mu) / self.sigma[j];
+                let u = (arow[j] - murow[j]) / self.sigma[j];
                 q += u * u;
             }
             *o = -0.5 * q - c;
         }
-        self.return_ws(ws);
     }
 
     /// mean_kl = (1/N) Σ_i KL(π_old(·|s_i) ‖ π_self(·|s_i)) with the spec §1.5 formula
     /// Σ_j [((μ_old − μ_new)² + σ_old² − σ_new²)/(2σ_new² + 1e-8) + ℓ_new − ℓ_old].
     /// `old` uses its own parameters and transforms.
     pub fn mean_kl(&self, old: &GaussianPolicy, obs: &[f64]) -> f64 {
-        assert_eq!(old.obs_dim(), self.obs_dim(), "KL between policies of different observation sizes");
-        assert_eq!(old.act_dim(), self.act_dim(), "KL between policies of different action sizes");
+        assert_eq!(
+            old.obs_dim(),
+            self.obs_dim(),
+            "KL between policies of different observation sizes"
+        );
+        assert_eq!(
+            old.act_dim(),
+            self.act_dim(),
+            "KL between policies of different action sizes"
+        );
         let bsz = self.batch_len(obs);
         let m = self.act_dim();
         let mut mu_old = vec![0.0; bsz * m];
@@ -567,40 +652,69 @@ impl GaussianPolicy {
     /// As [`GaussianPolicy::mean_kl`] with π_old = this policy's architecture and transforms at
     /// θ_old = `old_params` (whose ℓ part is clamped like a write would).
     pub fn mean_kl_from_params(&self, old_params: &[f64], obs: &[f64]) -> f64 {
-        assert_eq!(old_params.len(), self.theta.len(), "policy parameter vector length");
+        assert_eq!(
+            old_params.len(),
+            self.theta.len(),
+            "policy parameter vector length"
+        );
         let bsz = self.batch_len(obs);
         let m = self.act_dim();
         let net = self.num_net_params();
         let mut mu_old = vec![0.0; bsz * m];
         let mut mlp = MlpWorkspace::new();
         self.means_with(&old_params[..net], obs, &mut mlp, &mut mu_old);
-        let l_old: Vec<f64> = old_params[net..].iter().map(|&l| l.max(self.min_log_std)).collect();
+        let l_old: Vec<f64> = old_params[net..]
+            .iter()
+            .map(|&l| l.max(self.min_log_std))
+            .collect();
         self.kl_against(&mu_old, &l_old, obs)
     }
 
     fn kl_against(&self, mu_old: &[f64], l_old: &[f64], obs: &[f64]) -> f64 {
+        let bsz = self.batch_len(obs);
         let m = self.act_dim();
         let mut ws = self.take_ws();
-        let bsz = self.forward_net(self.net_params(), obs, &mut ws.mlp);
+        grow(&mut ws.buf, bsz * m);
+        self.means_with(self.net_params(), obs, &mut ws.mlp, &mut ws.buf[..bsz * m]);
+        let kl = self.mean_kl_from_means(mu_old, l_old, &ws.buf[..bsz * m]);
+        self.return_ws(ws);
+        kl
+    }
+
+    /// mean_kl (§1.5) from precomputed means: π_old = N(`old_means`, exp(`old_log_std`)²),
+    /// π_new = N(`new_means`, σ²) with this policy's σ. Means are (N × m).
+    pub fn mean_kl_from_means(
+        &self,
+        old_means: &[f64],
+        old_log_std: &[f64],
+        new_means: &[f64],
+    ) -> f64 {
+        let m = self.act_dim();
+        assert_eq!(old_log_std.len(), m, "old log-std length");
+        assert_eq!(old_means.len(), new_means.len(), "means differ in length");
+        assert_eq!(
+            new_means.len() % m,
+            0,
+            "means length is not a multiple of {m}"
+        );
+        let bsz = new_means.len() / m;
         if bsz == 0 {
-            self.return_ws(ws);
             return 0.0;
         }
         let l_new = self.log_std();
-        // per-dimension constants
-        let var_old: Vec<f64> = l_old.iter().map(|l| l.exp() * l.exp()).collect(); // σ² as σ·σ, like σ_new
+        // σ² as σ·σ on both sides, so that KL(θ‖θ) is exactly 0
+        let var_old: Vec<f64> = old_log_std.iter().map(|l| l.exp() * l.exp()).collect();
         let mut total = 0.0;
-        for (zrow, morow) in ws.mlp.output().chunks_exact(m).zip(mu_old.chunks_exact(m)) {
+        for (mnrow, morow) in new_means.chunks_exact(m).zip(old_means.chunks_exact(m)) {
             let mut kl = 0.0;
             for j in 0..m {
-                let mu_new = self.out_scale[j] * zrow[j] + self.out_shift[j];
                 let var_new = self.sigma[j] * self.sigma[j];
-                let d = morow[j] - mu_new;
-                kl += (d * d + var_old[j] - var_new) / (2.0 * var_new + KL_EPS) + l_new[j] - l_old[j];
+                let d = morow[j] - mnrow[j];
+                kl += (d * d + var_old[j] - var_new) / (2.0 * var_new + KL_EPS) + l_new[j]
+                    - old_log_std[j];
             }
             total += kl;
         }
-        self.return_ws(ws);
         total / bsz as f64
     }
 
@@ -613,7 +727,13 @@ impl GaussianPolicy {
     }
 
     /// As [`GaussianPolicy::grad_log_likelihood`], ADDING into `grad` (length `num_params`).
-    pub fn accumulate_grad_log_likelihood(&self, obs: &[f64], act: &[f64], weights: &[f64], grad: &mut [f64]) {
+    pub fn accumulate_grad_log_likelihood(
+        &self,
+        obs: &[f64],
+        act: &[f64],
+        weights: &[f64],
+        grad: &mut [f64],
+    ) {
         assert_eq!(grad.len(), self.num_params(), "gradient length");
         let m = self.act_dim();
         let net = self.num_net_params();
@@ -624,21 +744,23 @@ impl GaussianPolicy {
         grow(&mut ws.buf, bsz * m);
         ws.small.clear();
         ws.small.resize(m, 0.0);
-        let dout = &mut ws.buf[..bsz * m];
-        for (((drow, zrow), arow), &w) in dout
-            .chunks_exact_mut(m)
-            .zip(ws.mlp.output().chunks_exact(m))
-            .zip(act.chunks_exact(m))
-            .zip(weights)
-        {
-            for j in 0..m {
-                let mu = self.out_scale[j] * zrow[j] + self.out_shift[j];
-                let d = arow[j] - mu;
-                drow[j] = w * d * self.inv_var[j] * self.out_scale[j];
-                ws.small[j] += w * (d * d * self.inv_var[j] - 1.0);
-            }
-        }
-        self.layout.backward(self.net_params(), &mut ws.mlp, &ws.buf[..bsz * m], &mut grad[..net], None);
+        kernels::score_terms(
+            ws.mlp.output(),
+            act,
+            weights,
+            &self.out_scale,
+            &self.out_shift,
+            &self.inv_var,
+            &mut ws.buf[..bsz * m],
+            &mut ws.small,
+        );
+        self.layout.backward(
+            self.net_params(),
+            &mut ws.mlp,
+            &ws.buf[..bsz * m],
+            &mut grad[..net],
+            None,
+        );
         for (g, s) in grad[net..].iter_mut().zip(&ws.small) {
             *g += s;
         }
@@ -669,14 +791,24 @@ impl GaussianPolicy {
         let scale = 1.0 / (bsz * m) as f64;
         let mut loss = 0.0;
         let dout = &mut ws.buf[..bsz * m];
-        for ((drow, zrow), trow) in dout.chunks_exact_mut(m).zip(ws.mlp.output().chunks_exact(m)).zip(targets.chunks_exact(m)) {
+        for ((drow, zrow), trow) in dout
+            .chunks_exact_mut(m)
+            .zip(ws.mlp.output().chunks_exact(m))
+            .zip(targets.chunks_exact(m))
+        {
             for j in 0..m {
                 let d = self.out_scale[j] * zrow[j] + self.out_shift[j] - trow[j];
                 loss += d * d;
                 drow[j] = 2.0 * d * scale * self.out_scale[j];
             }
         }
-        self.layout.backward(self.net_params(), &mut ws.mlp, &ws.buf[..bsz * m], &mut grad[..net], None);
+        self.layout.backward(
+            self.net_params(),
+            &mut ws.mlp,
+            &ws.buf[..bsz * m],
+            &mut grad[..net],
+            None,
+        );
         self.return_ws(ws);
         loss * scale
     }
@@ -689,9 +821,20 @@ impl GaussianPolicy {
         let mut ws = self.take_ws();
         let n = self.forward_net(self.net_params(), obs, &mut ws.mlp);
         let coef = (0..self.act_dim())
-            .map(|j| if n == 0 { 0.0 } else { self.out_scale[j] * self.out_scale[j] * self.inv_var[j] / n as f64 })
+            .map(|j| {
+                if n == 0 {
+                    0.0
+                } else {
+                    self.out_scale[j] * self.out_scale[j] * self.inv_var[j] / n as f64
+                }
+            })
             .collect();
-        FisherOperator { policy: self, ws: Some(ws), n, coef }
+        FisherOperator {
+            policy: self,
+            ws: Some(ws),
+            n,
+            coef,
+        }
     }
 
     /// F v (§5.2) on the samples `obs`, without damping (the caller adds β v).
@@ -724,6 +867,14 @@ impl FisherOperator<'_> {
         self.n
     }
 
+    /// The means μ(s_i) at the operator's θ (N × m), from its cached forward pass — e.g. the
+    /// θ_old means for [`GaussianPolicy::mean_kl_from_means`] after the step.
+    pub fn means_into(&self, out: &mut [f64]) {
+        let ws = self.ws.as_ref().expect("workspace present until drop");
+        out.copy_from_slice(ws.mlp.output());
+        self.policy.apply_out_transform(out);
+    }
+
     /// `out = F v` (both of length `num_params`): (a) forward-mode JVP dz = J_z v_net,
     /// (b) q = out_scale ⊙ dμ ⊘ σ² / N with dμ = out_scale ⊙ dz, (c) backprop q; ℓ block 2 v_ℓ.
     pub fn apply(&mut self, v: &[f64], out: &mut [f64]) {
@@ -736,13 +887,19 @@ impl FisherOperator<'_> {
         out.fill(0.0);
         if self.n > 0 {
             let coef = &self.coef;
-            p.layout.jvp_backward(p.net_params(), &mut ws.mlp, &v[..net], &mut out[..net], |_, block| {
-                for row in block.chunks_exact_mut(m) {
-                    for (q, c) in row.iter_mut().zip(coef) {
-                        *q *= c;
+            p.layout.jvp_backward(
+                p.net_params(),
+                &mut ws.mlp,
+                &v[..net],
+                &mut out[..net],
+                |_, block| {
+                    for row in block.chunks_exact_mut(m) {
+                        for (q, c) in row.iter_mut().zip(coef) {
+                            *q *= c;
+                        }
                     }
-                }
-            });
+                },
+            );
         }
         for (o, vl) in out[net..].iter_mut().zip(&v[net..]) {
             *o = 2.0 * vl;

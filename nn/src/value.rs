@@ -35,7 +35,13 @@ impl MseWorkspace {
 
 /// Loss of `net` on (`input` batch × n_in, `targets` batch × n_out) and its gradient, written
 /// (not accumulated) into `ws.grad()`.
-pub fn mse_grad(net: &Mlp, input: &[f64], targets: &[f64], reduction: MseReduction, ws: &mut MseWorkspace) -> f64 {
+pub fn mse_grad(
+    net: &Mlp,
+    input: &[f64],
+    targets: &[f64],
+    reduction: MseReduction,
+    ws: &mut MseWorkspace,
+) -> f64 {
     let bsz = input.len() / net.input_dim().max(1);
     let out = net.forward(input, &mut ws.mlp);
     assert_eq!(out.len(), targets.len(), "target length");
@@ -55,9 +61,8 @@ pub fn mse_grad(net: &Mlp, input: &[f64], targets: &[f64], reduction: MseReducti
         loss += d * d;
         ws.dout.push(2.0 * d / denom);
     }
-    ws.grad.clear();
     ws.grad.resize(net.num_params(), 0.0);
-    net.backward(&mut ws.mlp, &ws.dout, &mut ws.grad, None);
+    net.backward_overwrite(&mut ws.mlp, &ws.dout, &mut ws.grad, None);
     loss / denom
 }
 

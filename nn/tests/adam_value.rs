@@ -33,7 +33,9 @@ fn adam_first_steps_follow_the_pytorch_formula() {
     let want1: Vec<f64> = [1.0, -2.0, 0.5]
         .iter()
         .zip(&g1)
-        .map(|(p, g): (&f64, &f64)| p - lr * 0.1 * g / 0.1 / ((0.001 * g * g).sqrt() / 0.001f64.sqrt() + 1e-8))
+        .map(|(p, g): (&f64, &f64)| {
+            p - lr * 0.1 * g / 0.1 / ((0.001 * g * g).sqrt() / 0.001f64.sqrt() + 1e-8)
+        })
         .collect();
     for i in 0..3 {
         assert!((p[i] - want1[i]).abs() < 1e-15, "{} vs {}", p[i], want1[i]);
@@ -60,7 +62,10 @@ fn weight_decay_shrinks_parameters() {
     for _ in 0..20 {
         opt.step(&mut p, &zero);
         for i in 0..4 {
-            assert!(p[i].abs() < prev[i].abs() && p[i].signum() == start[i].signum(), "param {i} did not shrink");
+            assert!(
+                p[i].abs() < prev[i].abs() && p[i].signum() == start[i].signum(),
+                "param {i} did not shrink"
+            );
         }
         prev.copy_from_slice(&p);
     }
@@ -101,7 +106,10 @@ fn adam_state_round_trips_through_serde() {
 
 #[test]
 fn mse_gradient_matches_finite_differences() {
-    for (red, out) in [(MseReduction::MeanOverElements, 1usize), (MseReduction::MeanOverBatch, 3)] {
+    for (red, out) in [
+        (MseReduction::MeanOverElements, 1usize),
+        (MseReduction::MeanOverBatch, 3),
+    ] {
         let mut r = rng(301);
         let mut net = Mlp::new(&[5, 7, out], Activation::Relu, &mut r);
         let p = uniform_vec(&mut r, net.num_params(), -1.0, 1.0);
@@ -122,9 +130,17 @@ fn mse_gradient_matches_finite_differences() {
         let mut direct = 0.0;
         for i in 0..9 {
             net.forward_single(&x[i * 5..(i + 1) * 5], &mut y);
-            direct += y.iter().zip(&t[i * out..(i + 1) * out]).map(|(a, b)| (a - b) * (a - b)).sum::<f64>();
+            direct += y
+                .iter()
+                .zip(&t[i * out..(i + 1) * out])
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum::<f64>();
         }
-        let denom = if red == MseReduction::MeanOverElements { (9 * out) as f64 } else { 9.0 };
+        let denom = if red == MseReduction::MeanOverElements {
+            (9 * out) as f64
+        } else {
+            9.0
+        };
         assert!((loss - direct / denom).abs() < 1e-14);
     }
 }
@@ -135,12 +151,22 @@ fn mse_steps_fit_a_smooth_function() {
     let mut net = Mlp::new(&[2, 32, 32, 1], Activation::Relu, &mut r);
     let mut opt = Adam::new(net.num_params(), 3e-3).with_weight_decay(1e-4);
     let x = uniform_vec(&mut r, 256 * 2, -1.0, 1.0);
-    let t: Vec<f64> = x.chunks_exact(2).map(|v| (2.0 * v[0]).sin() + v[1] * v[1]).collect();
+    let t: Vec<f64> = x
+        .chunks_exact(2)
+        .map(|v| (2.0 * v[0]).sin() + v[1] * v[1])
+        .collect();
     let mut ws = MseWorkspace::new();
     let first = mse_grad(&net, &x, &t, MseReduction::MeanOverElements, &mut ws);
     let mut last = first;
     for _ in 0..1500 {
-        last = mse_step(&mut net, &mut opt, &x, &t, MseReduction::MeanOverElements, &mut ws);
+        last = mse_step(
+            &mut net,
+            &mut opt,
+            &x,
+            &t,
+            MseReduction::MeanOverElements,
+            &mut ws,
+        );
     }
     assert!(last < 0.05 * first, "loss {first} → {last}");
 }

@@ -2,7 +2,7 @@
 
 mod common;
 use common::*;
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use soil_nn::{GaussianPolicy, MatmulPath};
 
@@ -20,7 +20,8 @@ fn random_policy(n: usize, hidden: &[usize], m: usize, seed: u64) -> GaussianPol
     let in_scale = uniform_vec(&mut r, n, 0.5, 2.0);
     let out_shift = uniform_vec(&mut r, m, -0.3, 0.3);
     let out_scale = uniform_vec(&mut r, m, 0.5, 1.5);
-    p.set_transforms(&in_shift, &in_scale, &out_shift, &out_scale).unwrap();
+    p.set_transforms(&in_shift, &in_scale, &out_shift, &out_scale)
+        .unwrap();
     p
 }
 
@@ -51,11 +52,21 @@ fn grad_log_likelihood_matches_finite_differences() {
         let g = p.grad_log_likelihood(&obs, &act, &w);
         let theta = p.params().to_vec();
         let fd = fd_grad(&theta, 1e-6, |t| {
-            at(&p, t).log_likelihood(&obs, &act).iter().zip(&w).map(|(l, w)| l * w).sum()
+            at(&p, t)
+                .log_likelihood(&obs, &act)
+                .iter()
+                .zip(&w)
+                .map(|(l, w)| l * w)
+                .sum()
         });
         let net = p.num_net_params();
         assert_close(&format!("net part {path:?}"), &g[..net], &fd[..net], 1e-6);
-        assert_close(&format!("log-std part {path:?}"), &g[net..], &fd[net..], 1e-6);
+        assert_close(
+            &format!("log-std part {path:?}"),
+            &g[net..],
+            &fd[net..],
+            1e-6,
+        );
         // accumulate adds
         let mut acc = g.clone();
         p.accumulate_grad_log_likelihood(&obs, &act, &w, &mut acc);
@@ -78,7 +89,11 @@ fn log_likelihood_is_the_diagonal_gaussian_density() {
             let d = act[i * 3 + j] - mu[i * 3 + j];
             want += -d * d / (2.0 * s * s) - s.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln();
         }
-        assert!((ll[i] - want).abs() < 1e-12 * want.abs().max(1.0), "{} vs {want}", ll[i]);
+        assert!(
+            (ll[i] - want).abs() < 1e-12 * want.abs().max(1.0),
+            "{} vs {want}",
+            ll[i]
+        );
     }
 }
 
@@ -89,7 +104,12 @@ fn grad_mse_matches_finite_differences_and_ignores_log_std() {
     let (loss, g) = p.grad_mse(&obs, &targets);
     let mut mu = vec![0.0; targets.len()];
     p.means(&obs, &mut mu);
-    let want_loss: f64 = mu.iter().zip(&targets).map(|(a, b)| (a - b) * (a - b)).sum::<f64>() / targets.len() as f64;
+    let want_loss: f64 = mu
+        .iter()
+        .zip(&targets)
+        .map(|(a, b)| (a - b) * (a - b))
+        .sum::<f64>()
+        / targets.len() as f64;
     assert!((loss - want_loss).abs() < 1e-14);
     let theta = p.params().to_vec();
     let fd = fd_grad(&theta, 1e-6, |t| at(&p, t).grad_mse(&obs, &targets).0);
@@ -127,7 +147,10 @@ fn fvp_matches_finite_difference_hessian_of_mean_kl() {
 
 #[test]
 fn fvp_matches_explicit_jacobian_fisher() {
-    for (n, hidden, m, n_samples) in [(3usize, &[3usize][..], 2usize, 4usize), (7, &[9, 8][..], 6, 20)] {
+    for (n, hidden, m, n_samples) in [
+        (3usize, &[3usize][..], 2usize, 4usize),
+        (7, &[9, 8][..], 6, 20),
+    ] {
         let p = random_policy(n, hidden, m, 141);
         let (obs, _, _) = batch(&p, n_samples, 142);
         let net = p.num_net_params();
@@ -174,11 +197,21 @@ fn fvp_matches_explicit_jacobian_fisher() {
             let mut fisher = pp.fisher(&obs);
             for _ in 0..2 {
                 let v = uniform_vec(&mut r, d, -1.0, 1.0);
-                let want: Vec<f64> = (0..d).map(|a| (0..d).map(|b| f[a * d + b] * v[b]).sum()).collect();
+                let want: Vec<f64> = (0..d)
+                    .map(|a| (0..d).map(|b| f[a * d + b] * v[b]).sum())
+                    .collect();
                 let mut got = vec![0.0; d];
                 fisher.apply(&v, &mut got);
-                assert_close(&format!("F v vs explicit Fisher {path:?} {hidden:?}"), &got, &want, 1e-6);
-                assert_eq!(&got[net..], &v[net..].iter().map(|x| 2.0 * x).collect::<Vec<_>>()[..]);
+                assert_close(
+                    &format!("F v vs explicit Fisher {path:?} {hidden:?}"),
+                    &got,
+                    &want,
+                    1e-6,
+                );
+                assert_eq!(
+                    &got[net..],
+                    &v[net..].iter().map(|x| 2.0 * x).collect::<Vec<_>>()[..]
+                );
             }
         }
     }
@@ -198,7 +231,11 @@ fn kl_of_a_policy_with_itself_is_zero() {
 fn kl_matches_textbook_gaussian_kl() {
     let old = random_policy(6, &[5, 4], 3, 161);
     let mut r = rng(162);
-    let theta: Vec<f64> = old.params().iter().map(|t| t + r.random_range(-0.2..0.2)).collect();
+    let theta: Vec<f64> = old
+        .params()
+        .iter()
+        .map(|t| t + r.random_range(-0.2..0.2))
+        .collect();
     let new = at(&old, &theta);
     let (obs, _, _) = batch(&old, 30, 163);
     let (mut mo, mut mn) = (vec![0.0; 90], vec![0.0; 90]);
@@ -215,10 +252,12 @@ fn kl_matches_textbook_gaussian_kl() {
     want /= 30.0;
     let got = new.mean_kl(&old, &obs);
     assert!(want > 1e-3, "non-trivial KL");
-    assert!(((got - want) / want).abs() < 1e-6, "{got} vs textbook {want}");
+    assert!(
+        ((got - want) / want).abs() < 1e-6,
+        "{got} vs textbook {want}"
+    );
     let got2 = new.mean_kl_from_params(old.params(), &obs);
     assert!((got2 - got).abs() < 1e-15);
-    use rand::Rng;
 }
 
 #[test]
@@ -243,8 +282,15 @@ fn sample_statistics_match_mean_and_std() {
         let mean = s1[j] / n as f64;
         let std = (s2[j] / n as f64 - mean * mean).sqrt();
         let sigma = p.std()[j];
-        assert!((mean - mu[j]).abs() < 5.0 * sigma / (n as f64).sqrt(), "dim {j}: mean {mean} vs μ {}", mu[j]);
-        assert!((std / sigma - 1.0).abs() < 0.01, "dim {j}: std {std} vs σ {sigma}");
+        assert!(
+            (mean - mu[j]).abs() < 5.0 * sigma / (n as f64).sqrt(),
+            "dim {j}: mean {mean} vs μ {}",
+            mu[j]
+        );
+        assert!(
+            (std / sigma - 1.0).abs() < 0.01,
+            "dim {j}: std {std} vs σ {sigma}"
+        );
     }
     // deterministic for a seed, different across seeds
     let draw = |seed: u64| {
@@ -287,11 +333,17 @@ fn new_follows_spec_initialisation() {
     // last layer ×0.01: |μ| ≤ 0.01·(1 + 32)/√32 · … small
     let mut mu = [0.0; 28];
     p.mean(&[0.5; 39], &mut mu);
-    assert!(mu.iter().all(|m| m.abs() < 0.01 * (1.0 + 32.0) / 32f64.sqrt()));
+    assert!(mu
+        .iter()
+        .all(|m| m.abs() < 0.01 * (1.0 + 32.0) / 32f64.sqrt()));
     let b = 1.0 / 32f64.sqrt() * 0.01;
     let lv = p.layout().layer(p.net_params(), 2);
     assert!(lv.weight.iter().chain(lv.bias).all(|w| w.abs() <= b));
-    for (sizes, count) in [([39, 32, 32, 30], 3356), ([46, 32, 32, 26], 3444), ([45, 32, 32, 24], 3344)] {
+    for (sizes, count) in [
+        ([39, 32, 32, 30], 3356),
+        ([46, 32, 32, 26], 3444),
+        ([45, 32, 32, 24], 3344),
+    ] {
         let q = GaussianPolicy::new(sizes[0], sizes[3], &sizes[1..3], -0.5, &mut rng(1));
         assert_eq!(q.num_params(), count);
     }
@@ -325,9 +377,65 @@ fn policy_is_shareable_across_threads() {
     let (obs, act, w) = batch(&p, 50, 212);
     let want = p.grad_log_likelihood(&obs, &act, &w);
     std::thread::scope(|s| {
-        let hs: Vec<_> = (0..4).map(|_| s.spawn(|| p.grad_log_likelihood(&obs, &act, &w))).collect();
+        let hs: Vec<_> = (0..4)
+            .map(|_| s.spawn(|| p.grad_log_likelihood(&obs, &act, &w)))
+            .collect();
         for h in hs {
             assert_eq!(h.join().unwrap(), want);
         }
     });
+}
+
+#[test]
+fn means_based_helpers_agree_with_the_direct_methods() {
+    let old = random_policy(6, &[5, 4], 3, 221);
+    let mut r = rng(222);
+    let theta: Vec<f64> = old
+        .params()
+        .iter()
+        .map(|t| t + r.random_range(-0.1..0.1))
+        .collect();
+    let new = at(&old, &theta);
+    let n = 2 * 256 + 11; // several blocks
+    let (obs, act, _) = batch(&old, n, 223);
+    let (mut mo, mut mn) = (vec![0.0; n * 3], vec![0.0; n * 3]);
+    old.means(&obs, &mut mo);
+    new.means(&obs, &mut mn);
+    let fisher = old.fisher(&obs);
+    let mut mf = vec![0.0; n * 3];
+    fisher.means_into(&mut mf);
+    drop(fisher);
+    for (a, b) in mf.iter().zip(&mo) {
+        assert!((a - b).abs() < 1e-13, "Fisher's cached means");
+    }
+    let kl = new.mean_kl(&old, &obs);
+    assert!((new.mean_kl_from_means(&mo, old.log_std(), &mn) - kl).abs() < 1e-15);
+    let mut ll = vec![0.0; n];
+    new.log_likelihood_from_means(&mn, &act, &mut ll);
+    assert_eq!(ll, new.log_likelihood(&obs, &act));
+    for i in [0, 300, n - 1] {
+        let mut one = [0.0; 3];
+        new.mean(&obs[i * 6..(i + 1) * 6], &mut one);
+        for j in 0..3 {
+            assert!((one[j] - mn[i * 3 + j]).abs() < 1e-13);
+        }
+    }
+}
+
+#[test]
+fn fvp_on_several_blocks_matches_small_batches() {
+    let p = random_policy(7, &[9, 8], 6, 231);
+    let n = 600;
+    let (obs, _, _) = batch(&p, n, 232);
+    let v = uniform_vec(&mut rng(233), p.num_params(), -1.0, 1.0);
+    let fv = p.fvp(&obs, &v);
+    // F is a mean over samples: F_all = Σ_b (N_b/N) F_b
+    let mut want = vec![0.0; v.len()];
+    for b in 0..6 {
+        let part = p.fvp(&obs[b * 100 * 7..(b + 1) * 100 * 7], &v);
+        for (w, x) in want.iter_mut().zip(&part) {
+            *w += x / 6.0;
+        }
+    }
+    assert_close("block-split FVP", &fv, &want, 1e-12);
 }

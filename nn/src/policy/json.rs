@@ -122,6 +122,9 @@ pub enum PolicyError {
     },
 }
 
+/// One layer as `(weight (out×in) row-major, bias)`, the form [`crate::GaussianPolicy::from_parts`] takes.
+pub type LayerParts = (Vec<f64>, Vec<f64>);
+
 /// One layer of [`PolicyJson`]: `weight` is `[out][in]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LayerJson {
@@ -142,7 +145,7 @@ pub struct PolicyJson {
     /// `relocate-v0`, `pen-v0`, `door-v0`, `hammer-v0` (empty when unknown).
     #[serde(default)]
     pub task: String,
-    /// Observation dimension (= layer_sizes[0]).
+    /// Observation dimension (= `layer_sizes[0]`).
     pub obs_dim: usize,
     /// Action dimension (= last layer size).
     pub act_dim: usize,
@@ -174,14 +177,27 @@ pub struct PolicyJson {
 
 pub(crate) fn check_finite(field: &str, v: &[f64]) -> Result<(), PolicyError> {
     match v.iter().position(|x| !x.is_finite()) {
-        Some(i) => Err(PolicyError::NonFinite { field: format!("{field}[{i}]"), value: v[i] }),
+        Some(i) => Err(PolicyError::NonFinite {
+            field: format!("{field}[{i}]"),
+            value: v[i],
+        }),
         None => Ok(()),
     }
 }
 
-pub(crate) fn check_len(field: &'static str, v: &[f64], expected: usize, what: &'static str) -> Result<(), PolicyError> {
+pub(crate) fn check_len(
+    field: &'static str,
+    v: &[f64],
+    expected: usize,
+    what: &'static str,
+) -> Result<(), PolicyError> {
     if v.len() != expected {
-        return Err(PolicyError::VectorLen { field, len: v.len(), expected, what });
+        return Err(PolicyError::VectorLen {
+            field,
+            len: v.len(),
+            expected,
+            what,
+        });
     }
     check_finite(field, v)
 }
@@ -195,7 +211,7 @@ pub(crate) fn check_layer_sizes(sizes: &[usize]) -> Result<(), PolicyError> {
 
 impl PolicyJson {
     /// Check shapes and finiteness; on success returns the flat row-major layers.
-    pub(crate) fn validated_layers(&self) -> Result<Vec<(Vec<f64>, Vec<f64>)>, PolicyError> {
+    pub(crate) fn validated_layers(&self) -> Result<Vec<LayerParts>, PolicyError> {
         if crate::Activation::from_name(&self.nonlinearity).is_none() {
             return Err(PolicyError::UnknownNonlinearity(self.nonlinearity.clone()));
         }
@@ -248,7 +264,11 @@ impl PolicyJson {
                 });
             }
             if layer.bias.len() != n_out {
-                return Err(PolicyError::BiasLen { layer: l + 1, len: layer.bias.len(), expected: n_out });
+                return Err(PolicyError::BiasLen {
+                    layer: l + 1,
+                    len: layer.bias.len(),
+                    expected: n_out,
+                });
             }
             for (r, row) in layer.weight.iter().enumerate() {
                 if let Some(c) = row.iter().position(|x| !x.is_finite()) {
@@ -263,7 +283,10 @@ impl PolicyJson {
         }
         check_len("log_std", &self.log_std, last, "action dims")?;
         if !self.min_log_std.is_finite() {
-            return Err(PolicyError::NonFinite { field: "min_log_std".into(), value: self.min_log_std });
+            return Err(PolicyError::NonFinite {
+                field: "min_log_std".into(),
+                value: self.min_log_std,
+            });
         }
         check_len("in_shift", &self.in_shift, sizes[0], "observation dims")?;
         check_len("in_scale", &self.in_scale, sizes[0], "observation dims")?;
@@ -311,7 +334,9 @@ fn quote_nonfinite_tokens(s: &str) -> Option<String> {
             i += 1;
             continue;
         }
-        let tok = ["-Infinity", "Infinity", "NaN"].into_iter().find(|t| b[i..].starts_with(t.as_bytes()));
+        let tok = ["-Infinity", "Infinity", "NaN"]
+            .into_iter()
+            .find(|t| b[i..].starts_with(t.as_bytes()));
         if let Some(t) = tok {
             out.push_str(&s[last..i]);
             out.push('"');
@@ -386,6 +411,10 @@ mod lenient {
     }
 
     pub fn mat<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<Vec<f64>>, D::Error> {
-        Vec::<Vec<F>>::deserialize(d).map(|m| m.into_iter().map(|r| r.into_iter().map(|f| f.0).collect()).collect())
+        Vec::<Vec<F>>::deserialize(d).map(|m| {
+            m.into_iter()
+                .map(|r| r.into_iter().map(|f| f.0).collect())
+                .collect()
+        })
     }
 }

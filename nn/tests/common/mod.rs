@@ -32,9 +32,18 @@ pub fn fd_grad(x: &[f64], h: f64, mut f: impl FnMut(&[f64]) -> f64) -> Vec<f64> 
 /// Relative error max(‖a − b‖₂/‖b‖₂, ‖a − b‖∞/‖b‖∞).
 pub fn rel_err(a: &[f64], b: &[f64]) -> f64 {
     assert_eq!(a.len(), b.len());
-    let d2: f64 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
+    let d2: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f64>()
+        .sqrt();
     let n2: f64 = b.iter().map(|y| y * y).sum::<f64>().sqrt();
-    let dinf = a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+    let dinf = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
     let ninf = b.iter().map(|y| y.abs()).fold(0.0, f64::max);
     assert!(n2 > 0.0, "reference vector is zero");
     (d2 / n2).max(dinf / ninf)
@@ -42,7 +51,12 @@ pub fn rel_err(a: &[f64], b: &[f64]) -> f64 {
 
 pub fn assert_close(what: &str, got: &[f64], want: &[f64], tol: f64) {
     let e = rel_err(got, want);
-    assert!(e < tol, "{what}: relative error {e:e} ≥ {tol:e}\n got  {:?}\n want {:?}", &got[..got.len().min(8)], &want[..want.len().min(8)]);
+    assert!(
+        e < tol,
+        "{what}: relative error {e:e} ≥ {tol:e}\n got  {:?}\n want {:?}",
+        &got[..got.len().min(8)],
+        &want[..want.len().min(8)]
+    );
 }
 
 /// `<CARGO_MANIFEST_DIR>/../../shared/data/dapg`, or `$SOIL_DATA`.
@@ -54,7 +68,10 @@ pub fn data_dir() -> Option<PathBuf> {
     if dir.join("policies").is_dir() {
         Some(dir)
     } else {
-        eprintln!("skipping: policy data not found at {} (set SOIL_DATA to the hand_dapg `dapg` folder)", dir.display());
+        eprintln!(
+            "skipping: policy data not found at {} (set SOIL_DATA to the hand_dapg `dapg` folder)",
+            dir.display()
+        );
         None
     }
 }

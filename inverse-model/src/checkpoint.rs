@@ -1,0 +1,423 @@
+//! Checkpoint of an [`InverseTrainer`]: everything that determines its future (config, buffer,
+//! member parameters, Adam states, normalizer, RNG states, counters), so that a restored trainer
+//! continues bit for bit.
+//!
+//! Layout (little-endian):
+//!
+//! | bytes | content |
+//! |---|---|
+//! | 8 | magic `SOILINV\0` |
+//! | 4 | format version (u32) |
+//! | 8 | header length H (u64) |
+//! | H | postcard [`Header`]: everything but the buffer's data |
+//! | … | buffer data, raw f32: per trajectory segment its (T+1)·n observations, then its T·m actions |
+//! | 8 | checksum (u64, xxh64-style) of all preceding bytes |
+//!
+//! The buffer (up to hundreds of MB) is written as raw f32 bytes, not through serde. Decoding
+//! verifies the checksum first, then every size and invariant before allocating anything.
+
+use crate::buffer::{ReplayBuffer, Segment};
+use crate::config::InverseConfig;
+use crate::model::{InverseModel, Normalizer};
+use crate::trainer::{InverseTrainer, Scratch};
+use crate::InverseError;
+use rand_pcg::Pcg64;
+use serde::{Deserialize, Serialize};
+use soil_nn::{Adam, Mlp};
+use std::collections::VecDeque;
+use std::io::Write;
+use std::path::Path;
+
+/// File magic.
+pub const MAGIC: &[u8; 8] = b"SOILINV\0";
+/// Current format version.
+pub const FORMAT_VERSION: u32 = 1;
+
+const PREFIX: usize = 8 + 4 + 8;
+
+#[derive(Serialize, Deserialize)]
+struct Header {
+    cfg: InverseConfig,
+    seed: u64,
+    obs_dim: u64,
+    act_dim: u64,
+    iterations: u64,
+    train_steps: u64,
+    norm_mean: Vec<f64>,
+    norm_std: Vec<f64>,
+    /// Flat parameters per member (sizes follow from cfg and the dims).
+    params: Vec<Vec<f64>>,
+    opts: Vec<Adam>,
+    rngs: Vec<Pcg64>,
+    head: u64,
+    tail: u64,
+    /// (first global id, steps) per segment.
+    segments: Vec<(u64, u64)>,
+}
+
+/// Streaming xxh64-style hash (4 lanes of 8-byte words); a corruption check, not cryptographic.
+struct Hasher {
+    lanes: [u64; 4],
+    buf: [u8; 32],
+    buf_len: usize,
+    total: u64,
+}
+
+const P1: u64 = 0x9E37_79B1_85EB_CA87;
+const P2: u64 = 0xC2B2_AE3D_27D4_EB4F;
+const P3: u64 = 0x1656_67B1_9E37_79F9;
+
+#[inline]
+fn round(acc: u64, w: u64) -> u64 {
+    acc.wrapping_add(w.wrapping_mul(P2)).rotate_left(31).wrapping_mul(P1)
+}
+
+impl Hasher {
+    fn new() -> Self {
+        Self { lanes: [P1.wrapping_add(P2), P2, 0, 0u64.wrapping_sub(P1)], buf: [0; 32], buf_len: 0, total: 0 }
+    }
+
+    #[inline]
+    fn block(&mut self, b: &[u8]) {
+        for (lane, w) in self.lanes.iter_mut().zip(b.chunks_exact(8)) {
+            *lane = round(*lane, u64::from_le_bytes(w.try_into().unwrap()));
+        }
+    }
+
+    fn update(&mut self, mut data: &[u8]) {
+        self.total += data.len() as u64;
+        if self.buf_len > 0 {
+            let take = (32 - self.buf_len).min(data.len());
+            self.buf[self.buf_len..self.buf_len + take].copy_from_slice(&data[..take]);
+            self.buf_len += take;
+            data = &data[take..];
+            if self.buf_len < 32 {
+                return;
+            }
+            let b = self.buf;
+            self.block(&b);
+            self.buf_len = 0;
+        }
+        let mut blocks = data.chunks_exact(32);
+        for b in &mut blocks {
+            self.block(b);
+        }
+        let rest = blocks.remainder();
+        self.buf[..rest.len()].copy_from_slice(rest);
+        self.buf_len = rest.len();
+    }
+
+    fn finish(&self) -> u64 {
+        let [a, b, c, d] = self.lanes;
+        let mut h = a.rotate_left(1).wrapping_add(b.rotate_left(7)).wrapping_add(c.rotate_left(12)).wrapping_add(d.rotate_left(18));
+        for l in self.lanes {
+            h = (h ^ round(0, l)).wrapping_mul(P1).wrapping_add(P3);
+        }
+        h = h.wrapping_add(self.total);
+        for &byte in &self.buf[..self.buf_len] {
+            h = (h ^ (byte as u64).wrapping_mul(P3)).rotate_left(11).wrapping_mul(P1);
+        }
+        h ^= h >> 33;
+        h = h.wrapping_mul(P2);
+        h ^= h >> 29;
+        h = h.wrapping_mul(P3);
+        h ^ (h >> 32)
+    }
+}
+
+fn checksum(bytes: &[u8]) -> u64 {
+    let mut h = Hasher::new();
+    h.update(bytes);
+    h.finish()
+}
+
+/// Writes through to `inner` and hashes what it writes.
+struct HashWriter<'w, W: Write> {
+    inner: &'w mut W,
+    hash: Hasher,
+}
+
+impl<W: Write> HashWriter<'_, W> {
+    fn put(&mut self, b: &[u8]) -> std::io::Result<()> {
+        self.hash.update(b);
+        self.inner.write_all(b)
+    }
+
+    fn put_f32s(&mut self, xs: &[f32], tmp: &mut Vec<u8>) -> std::io::Result<()> {
+        for chunk in xs.chunks(16 * 1024) {
+            tmp.clear();
+            for x in chunk {
+                tmp.extend_from_slice(&x.to_le_bytes());
+            }
+            self.put(tmp)?;
+        }
+        Ok(())
+    }
+}
+
+fn corrupt(msg: impl Into<String>) -> InverseError {
+    InverseError::Checkpoint(msg.into())
+}
+
+impl InverseTrainer {
+    fn header(&self) -> Header {
+        let b = &self.buffer;
+        Header {
+            cfg: self.cfg.clone(),
+            seed: self.seed,
+            obs_dim: self.obs_dim() as u64,
+            act_dim: self.act_dim() as u64,
+            iterations: self.iterations,
+            train_steps: self.train_steps,
+            norm_mean: self.model.normalizer.mean().to_vec(),
+            norm_std: self.model.normalizer.std().to_vec(),
+            params: self.model.members.iter().map(|m| m.params().to_vec()).collect(),
+            opts: self.opts.clone(),
+            rngs: self.rngs.clone(),
+            head: b.head,
+            tail: b.tail,
+            segments: b.segs.iter().map(|s| (s.first, s.steps as u64)).collect(),
+        }
+    }
+
+    /// Size in bytes of [`InverseTrainer::to_bytes`]'s output.
+    pub fn checkpoint_len(&self) -> usize {
+        let h = postcard::to_allocvec(&self.header()).expect("postcard encoding of plain data cannot fail");
+        let data: usize = self.buffer.segs.iter().map(|s| (s.obs.len() + s.act.len()) * 4).sum();
+        PREFIX + h.len() + data + 8
+    }
+
+    /// Streams the checkpoint into `w` (see the module docs for the layout).
+    pub fn write_to<W: Write>(&self, w: &mut W) -> std::io::Result<()> {
+        let header = postcard::to_allocvec(&self.header()).expect("postcard encoding of plain data cannot fail");
+        let mut hw = HashWriter { inner: w, hash: Hasher::new() };
+        hw.put(MAGIC)?;
+        hw.put(&FORMAT_VERSION.to_le_bytes())?;
+        hw.put(&(header.len() as u64).to_le_bytes())?;
+        hw.put(&header)?;
+        let mut tmp = Vec::with_capacity(64 * 1024);
+        for s in &self.buffer.segs {
+            hw.put_f32s(&s.obs, &mut tmp)?;
+            hw.put_f32s(&s.act, &mut tmp)?;
+        }
+        let sum = hw.hash.finish();
+        hw.inner.write_all(&sum.to_le_bytes())
+    }
+
+    /// The checkpoint as bytes.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut out = Vec::with_capacity(self.checkpoint_len());
+        self.write_to(&mut out).expect("writing to a Vec cannot fail");
+        out
+    }
+
+    /// Restores a trainer from [`InverseTrainer::to_bytes`]'s output. Never panics: garbage,
+    /// truncation, a wrong version or inconsistent contents give [`InverseError::Checkpoint`].
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, InverseError> {
+        if bytes.len() < PREFIX + 8 {
+            return Err(corrupt(format!("{} bytes is too short for a checkpoint", bytes.len())));
+        }
+        if &bytes[..8] != MAGIC {
+            return Err(corrupt("not an inverse-model checkpoint (no SOILINV magic)"));
+        }
+        let version = u32::from_le_bytes(bytes[8..12].try_into().unwrap());
+        if version != FORMAT_VERSION {
+            return Err(corrupt(format!("format version {version}, this build reads version {FORMAT_VERSION}")));
+        }
+        let (body, sum) = bytes.split_at(bytes.len() - 8);
+        if checksum(body) != u64::from_le_bytes(sum.try_into().unwrap()) {
+            return Err(corrupt("checksum mismatch (truncated or damaged)"));
+        }
+        decode(body)
+    }
+
+    /// Writes the checkpoint to `path` atomically (temporary sibling, fsync, rename).
+    pub fn save(&self, path: &Path) -> Result<(), InverseError> {
+        let io = |source| InverseError::Io { path: path.display().to_string(), source };
+        let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        std::fs::create_dir_all(dir).map_err(io)?;
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
+        let result = (|| {
+            let f = std::fs::File::create(&tmp)?;
+            let mut w = std::io::BufWriter::with_capacity(1 << 20, f);
+            self.write_to(&mut w)?;
+            let f = w.into_inner().map_err(|e| e.into_error())?;
+            f.sync_all()?;
+            std::fs::rename(&tmp, path)
+        })();
+        if result.is_err() {
+            let _ = std::fs::remove_file(&tmp);
+        }
+        result.map_err(io)
+    }
+
+    /// Reads a checkpoint written by [`InverseTrainer::save`].
+    pub fn load(path: &Path) -> Result<Self, InverseError> {
+        let bytes = std::fs::read(path).map_err(|source| InverseError::Io { path: path.display().to_string(), source })?;
+        Self::from_bytes(&bytes).map_err(|e| match e {
+            InverseError::Checkpoint(m) => InverseError::Checkpoint(format!("{}: {m}", path.display())),
+            e => e,
+        })
+    }
+}
+
+/// Decodes `body` (the checkpoint without its checksum; magic and version already checked).
+fn decode(body: &[u8]) -> Result<InverseTrainer, InverseError> {
+    let hlen = u64::from_le_bytes(body[12..20].try_into().unwrap());
+    let rest = &body[PREFIX..];
+    if hlen > rest.len() as u64 {
+        return Err(corrupt(format!("header length {hlen} exceeds the {} bytes left", rest.len())));
+    }
+    let (hbytes, data) = rest.split_at(hlen as usize);
+    let (h, extra): (Header, _) = postcard::take_from_bytes(hbytes).map_err(|e| corrupt(format!("header: {e}")))?;
+    if !extra.is_empty() {
+        return Err(corrupt(format!("{} stray bytes after the header", extra.len())));
+    }
+    h.cfg.validate().map_err(|e| corrupt(e.to_string()))?;
+    let (n, m) = (usize::try_from(h.obs_dim).ok(), usize::try_from(h.act_dim).ok());
+    let (Some(n), Some(m)) = (n, m) else { return Err(corrupt("dimensions do not fit in usize")) };
+    if n == 0 || m == 0 || n > 1 << 20 || m > 1 << 20 {
+        return Err(corrupt(format!("implausible dimensions {n}/{m}")));
+    }
+    let k = h.cfg.ensemble;
+    if h.params.len() != k || h.opts.len() != k || h.rngs.len() != k {
+        return Err(corrupt(format!(
+            "ensemble of {k} but {} parameter vectors, {} optimizers, {} RNGs",
+            h.params.len(),
+            h.opts.len(),
+            h.rngs.len()
+        )));
+    }
+    let normalizer = Normalizer::new(h.norm_mean, h.norm_std).map_err(|e| corrupt(format!("normalizer: {e}")))?;
+    if normalizer.dim() != n {
+        return Err(corrupt(format!("normalizer has {} dims, states {n}", normalizer.dim())));
+    }
+    let sizes = h.cfg.layer_sizes(n, m);
+    let mut members = Vec::with_capacity(k);
+    for p in h.params {
+        let net = Mlp::from_params(&sizes, h.cfg.activation, p).map_err(|e| corrupt(format!("member: {e}")))?;
+        members.push(net);
+    }
+    for (net, opt) in members.iter().zip(&h.opts) {
+        if opt.first_moment().len() != net.num_params() || opt.second_moment().len() != net.num_params() {
+            return Err(corrupt("optimizer state does not match the network size"));
+        }
+    }
+
+    // Buffer metadata, then the data, whose size is checked before anything is allocated.
+    let (head, tail) = (h.head, h.tail);
+    if head > tail {
+        return Err(corrupt(format!("buffer head {head} after tail {tail}")));
+    }
+    let mut need: u64 = 0;
+    let mut expect_first = None;
+    for &(first, steps) in &h.segments {
+        if steps == 0 {
+            return Err(corrupt("empty trajectory segment"));
+        }
+        if let Some(e) = expect_first {
+            if first != e {
+                return Err(corrupt("buffer segments are not contiguous"));
+            }
+        }
+        let end = first.checked_add(steps).ok_or_else(|| corrupt("segment id overflow"))?;
+        expect_first = Some(end);
+        let vals = steps
+            .checked_add(1)
+            .and_then(|s1| s1.checked_mul(n as u64))
+            .and_then(|o| steps.checked_mul(m as u64).and_then(|a| o.checked_add(a)))
+            .ok_or_else(|| corrupt("segment size overflow"))?;
+        need = vals.checked_mul(4).and_then(|b| need.checked_add(b)).ok_or_else(|| corrupt("buffer size overflow"))?;
+    }
+    let consistent = match (h.segments.first(), expect_first) {
+        (Some(&(first, steps)), Some(end)) => head >= first && head < first + steps && end == tail,
+        _ => head == tail,
+    };
+    if !consistent {
+        return Err(corrupt("buffer head/tail do not match its segments"));
+    }
+    if h.cfg.buffer == crate::BufferKind::Fifo && tail - head > h.cfg.buffer_capacity as u64 {
+        return Err(corrupt("buffer holds more transitions than its capacity"));
+    }
+    if need != data.len() as u64 {
+        return Err(corrupt(format!("buffer data is {} bytes, the segments need {need}", data.len())));
+    }
+    let mut segs = VecDeque::with_capacity(h.segments.len());
+    let mut off = 0usize;
+    let mut take = |len: usize| -> Box<[f32]> {
+        let s = &data[off..off + 4 * len];
+        off += 4 * len;
+        let mut v = vec![0.0f32; len].into_boxed_slice();
+        for (d, c) in v.iter_mut().zip(s.chunks_exact(4)) {
+            *d = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+        }
+        v
+    };
+    for &(first, steps) in &h.segments {
+        let steps = steps as usize;
+        let obs = take((steps + 1) * n);
+        let act = take(steps * m);
+        segs.push_back(Segment { first, steps, obs, act });
+    }
+    let buffer = ReplayBuffer { kind: h.cfg.buffer, capacity: h.cfg.buffer_capacity, obs_dim: n, act_dim: m, segs, head, tail };
+    let model = InverseModel { obs_dim: n, act_dim: m, encoding: h.cfg.input, members, normalizer };
+    Ok(InverseTrainer {
+        cfg: h.cfg,
+        seed: h.seed,
+        buffer,
+        model,
+        opts: h.opts,
+        rngs: h.rngs,
+        iterations: h.iterations,
+        train_steps: h.train_steps,
+        scratch: Scratch::default(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A checkpoint whose checksum is valid but whose header is altered must still be refused
+    /// (or accepted only if consistent), never panic.
+    #[test]
+    fn consistent_checksum_with_bad_contents_is_an_error() {
+        let cfg = InverseConfig { hidden_sizes: vec![4], n_inv: 1, batch_size: 2, ..Default::default() };
+        let tr = InverseTrainer::new(cfg, 3, 2, 5).unwrap();
+        let bytes = tr.to_bytes();
+        let hlen = u64::from_le_bytes(bytes[12..20].try_into().unwrap()) as usize;
+        for i in PREFIX..PREFIX + hlen {
+            for flip in [1u8, 0x80, 0xff] {
+                let mut b = bytes.clone();
+                b[i] ^= flip;
+                let n = b.len();
+                let sum = checksum(&b[..n - 8]);
+                b[n - 8..].copy_from_slice(&sum.to_le_bytes());
+                let _ = InverseTrainer::from_bytes(&b);
+            }
+        }
+        // A wrong header length with a valid checksum.
+        let mut b = bytes.clone();
+        b[12..20].copy_from_slice(&(u64::MAX).to_le_bytes());
+        let n = b.len();
+        let sum = checksum(&b[..n - 8]);
+        b[n - 8..].copy_from_slice(&sum.to_le_bytes());
+        assert!(InverseTrainer::from_bytes(&b).is_err());
+    }
+
+    #[test]
+    fn hasher_streaming_matches_one_shot() {
+        let data: Vec<u8> = (0..1000u32).map(|i| (i * 7 + 3) as u8).collect();
+        let one = checksum(&data);
+        for split in [0, 1, 7, 31, 32, 33, 500, 999, 1000] {
+            let mut h = Hasher::new();
+            h.update(&data[..split]);
+            h.update(&data[split..]);
+            assert_eq!(h.finish(), one, "split {split}");
+        }
+        let mut d2 = data.clone();
+        d2[500] ^= 1;
+        assert_ne!(checksum(&d2), one);
+    }
+}

@@ -1,0 +1,340 @@
+//! The inverse-model trainer role (architecture "Roles"): buffer, h_φ, Adam states and RNGs,
+//! with one method per step of algorithms spec §9.5 (steps 2–4).
+
+use crate::buffer::ReplayBuffer;
+use crate::config::{InverseConfig, TargetMode};
+use crate::model::{InverseModel, Normalizer, PredictWorkspace, PREDICT_CHUNK};
+use crate::InverseError;
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+use serde::{Deserialize, Serialize};
+use soil_nn::{mse_step, Adam, MseReduction, MseWorkspace};
+use soil_protocol::demos::DemoSet;
+use soil_protocol::seeds::mix;
+use soil_protocol::Trajectory;
+use std::time::Instant;
+
+/// Demo states with their predicted actions D′ = {(s_t^d, a′_t)} (§9.3): one row per demo and
+/// t = 0..T_d−2, demos in file order, so M′ = Σ_d (T_d − 1).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Labels {
+    /// n.
+    pub obs_dim: usize,
+    /// m.
+    pub act_dim: usize,
+    /// M′ × n row-major: s_t^d.
+    pub obs: Vec<f64>,
+    /// M′ × m row-major: a′_t = h_φ(s_t^d, s_{t+1}^d).
+    pub actions: Vec<f64>,
+}
+
+impl Labels {
+    /// M′.
+    pub fn len(&self) -> usize {
+        self.obs.len() / self.obs_dim.max(1)
+    }
+    /// M′ = 0.
+    pub fn is_empty(&self) -> bool {
+        self.obs.is_empty()
+    }
+}
+
+/// What one [`InverseTrainer::train`] call did.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainStats {
+    /// Mean minibatch loss over the steps (and the members); NaN if no step ran.
+    pub loss: f64,
+    /// Adam steps per member (N_inv, or 0 with an empty buffer).
+    pub steps: usize,
+    /// Wall time, normalizer fit included.
+    pub seconds: f64,
+}
+
+/// One iteration's log entries (§9.5 "extra logs for SOIL").
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct InverseStats {
+    /// Mean L_inv over the N_inv minibatches (and the K members).
+    pub inv_loss_train: f64,
+    /// L_inv of the model on the new batch τ_i **before** training on it (NaN for an empty batch).
+    pub inv_err_new: f64,
+    /// Mean over demo pairs of ‖a′ − a_true‖² (diagnostic; None for state-only demos).
+    pub inv_err_demo: Option<f64>,
+    /// Live transitions in the buffer after inserting τ_i.
+    pub buffer_size: usize,
+    /// Time of inv_err_new and the insertion.
+    pub observe_seconds: f64,
+    /// Time of the normalizer fit and the N_inv steps.
+    pub train_seconds: f64,
+    /// Time of labelling the demos.
+    pub label_seconds: f64,
+}
+
+/// Scratch buffers (not state: never checkpointed).
+#[derive(Clone, Debug, Default)]
+pub(crate) struct Scratch {
+    mse: MseWorkspace,
+    pred: PredictWorkspace,
+    x: Vec<f64>,
+    y: Vec<f64>,
+    out: Vec<f64>,
+}
+
+/// The inverse-model trainer: owns the config, the replay buffer, the K members with their Adam
+/// states, one PCG64 stream per member (its initialisation, then its minibatches) and counters.
+#[derive(Clone, Debug)]
+pub struct InverseTrainer {
+    pub(crate) cfg: InverseConfig,
+    pub(crate) seed: u64,
+    pub(crate) buffer: ReplayBuffer,
+    pub(crate) model: InverseModel,
+    pub(crate) opts: Vec<Adam>,
+    pub(crate) rngs: Vec<Pcg64>,
+    /// Completed [`InverseTrainer::iteration`] calls.
+    pub(crate) iterations: u64,
+    /// Adam steps taken per member.
+    pub(crate) train_steps: u64,
+    pub(crate) scratch: Scratch,
+}
+
+/// The seed of member k's stream, derived from the trainer seed.
+pub fn member_seed(seed: u64, k: usize) -> u64 {
+    mix(mix(seed) ^ (k as u64))
+}
+
+fn target(mode: TargetMode, a: f32) -> f64 {
+    match mode {
+        TargetMode::Clip => (a as f64).clamp(-1.0, 1.0),
+        TargetMode::Raw => a as f64,
+    }
+}
+
+impl InverseTrainer {
+    /// A fresh trainer for n-dim states and m-dim actions; everything random follows from `seed`.
+    pub fn new(cfg: InverseConfig, obs_dim: usize, act_dim: usize, seed: u64) -> Result<Self, InverseError> {
+        cfg.validate()?;
+        if obs_dim == 0 || act_dim == 0 {
+            return Err(InverseError::Dims(format!("obs_dim {obs_dim} and act_dim {act_dim} must be positive")));
+        }
+        let mut rngs: Vec<Pcg64> = (0..cfg.ensemble).map(|k| Pcg64::seed_from_u64(member_seed(seed, k))).collect();
+        let model = InverseModel::new(&cfg, obs_dim, act_dim, &mut rngs);
+        let opts = model.members.iter().map(|m| Adam::new(m.num_params(), cfg.lr)).collect();
+        let buffer = ReplayBuffer::new(cfg.buffer, cfg.buffer_capacity, obs_dim, act_dim);
+        Ok(Self { cfg, seed, buffer, model, opts, rngs, iterations: 0, train_steps: 0, scratch: Scratch::default() })
+    }
+
+    /// Configuration.
+    pub fn config(&self) -> &InverseConfig {
+        &self.cfg
+    }
+    /// The seed given to [`InverseTrainer::new`].
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+    /// State dimension n.
+    pub fn obs_dim(&self) -> usize {
+        self.model.obs_dim
+    }
+    /// Action dimension m.
+    pub fn act_dim(&self) -> usize {
+        self.model.act_dim
+    }
+    /// The replay buffer.
+    pub fn buffer(&self) -> &ReplayBuffer {
+        &self.buffer
+    }
+    /// The model (members and normalizer).
+    pub fn model(&self) -> &InverseModel {
+        &self.model
+    }
+    /// Completed iterations.
+    pub fn iterations(&self) -> u64 {
+        self.iterations
+    }
+    /// Adam steps taken per member.
+    pub fn train_steps(&self) -> u64 {
+        self.train_steps
+    }
+
+    /// Checks sizes, dimensions and finiteness of every trajectory.
+    pub fn check_trajectories(&self, trajs: &[Trajectory]) -> Result<(), InverseError> {
+        let (n, m) = (self.obs_dim(), self.act_dim());
+        for t in trajs {
+            let err = |reason: String| InverseError::Trajectory { iteration: t.item.iteration, episode: t.item.episode, reason };
+            if t.obs_dim != n || t.act_dim != m {
+                return Err(err(format!("dims {}/{} but the inverse model has {n}/{m}", t.obs_dim, t.act_dim)));
+            }
+            t.validate().map_err(err)?;
+            if !t.observations.iter().chain(&t.actions).all(|x| x.is_finite()) {
+                return Err(err("holds a NaN or infinite observation or action".into()));
+            }
+        }
+        Ok(())
+    }
+
+    /// L_inv (mean over transitions of ‖h − target‖², §9.2) of the current model, with its
+    /// current normalizer, on all T transitions of every trajectory. NaN if there are none.
+    pub fn loss_on(&mut self, trajs: &[Trajectory]) -> Result<f64, InverseError> {
+        self.check_trajectories(trajs)?;
+        Ok(self.loss_unchecked(trajs))
+    }
+
+    fn loss_unchecked(&mut self, trajs: &[Trajectory]) -> f64 {
+        let (d, m) = (self.model.input_dim(), self.act_dim());
+        let mode = self.cfg.target;
+        let Scratch { pred, x, y, out, .. } = &mut self.scratch;
+        x.clear();
+        y.clear();
+        let (mut total, mut count) = (0.0f64, 0usize);
+        let mut flush = |x: &mut Vec<f64>, y: &mut Vec<f64>| {
+            let rows = y.len() / m;
+            out.resize(rows * m, 0.0);
+            self.model.predict_encoded(x, out, &mut pred.mlp);
+            total += out.iter().zip(y.iter()).map(|(o, t)| (o - t) * (o - t)).sum::<f64>();
+            count += rows;
+            x.clear();
+            y.clear();
+        };
+        for tr in trajs {
+            for t in 0..tr.len() {
+                let r = x.len();
+                x.resize(r + d, 0.0);
+                self.model.encode(tr.obs(t), tr.obs(t + 1), &mut x[r..]);
+                y.extend(tr.action(t).iter().map(|&a| target(mode, a)));
+                if y.len() == PREDICT_CHUNK * m {
+                    flush(x, y);
+                }
+            }
+        }
+        if !y.is_empty() {
+            flush(x, y);
+        }
+        if count == 0 { f64::NAN } else { total / count as f64 }
+    }
+
+    /// §9.5 step 2: computes `inv_err_new` (L_inv on the new batch, before training on it),
+    /// then inserts the batch in the order given (`none` buffer: replaces the content).
+    /// Returns inv_err_new. The batch is checked first; on error nothing changes.
+    pub fn observe_batch(&mut self, trajs: &[Trajectory]) -> Result<f64, InverseError> {
+        self.check_trajectories(trajs)?;
+        let err = self.loss_unchecked(trajs);
+        self.buffer.push_batch(trajs);
+        Ok(err)
+    }
+
+    /// §9.5 step 3: refits the normalizer on the buffer, then N_inv Adam steps per member, each
+    /// on a minibatch drawn uniformly (with replacement) from the buffer by the member's own RNG.
+    /// Does nothing with an empty buffer.
+    pub fn train(&mut self) -> TrainStats {
+        let start = Instant::now();
+        if self.buffer.is_empty() {
+            return TrainStats { loss: f64::NAN, steps: 0, seconds: start.elapsed().as_secs_f64() };
+        }
+        self.model.normalizer = Normalizer::fit(&self.buffer, self.cfg.std_floor);
+        let (d, m, bsz) = (self.model.input_dim(), self.act_dim(), self.cfg.batch_size);
+        let (steps, mode) = (self.cfg.n_inv, self.cfg.target);
+        let Scratch { mse, x, y, .. } = &mut self.scratch;
+        x.resize(bsz * d, 0.0);
+        y.resize(bsz * m, 0.0);
+        let mut loss_sum = 0.0;
+        let model = &mut self.model;
+        for k in 0..model.members.len() {
+            let rng = &mut self.rngs[k];
+            for _ in 0..steps {
+                for b in 0..bsz {
+                    let tr = self.buffer.sample(rng);
+                    model.encode(tr.s, tr.s_next, &mut x[b * d..(b + 1) * d]);
+                    for (o, &a) in y[b * m..(b + 1) * m].iter_mut().zip(tr.a) {
+                        *o = target(mode, a);
+                    }
+                }
+                loss_sum += mse_step(&mut model.members[k], &mut self.opts[k], x, y, MseReduction::MeanOverBatch, mse);
+            }
+        }
+        self.train_steps += steps as u64;
+        let denom = (steps * self.model.members.len()) as f64;
+        let loss = if steps == 0 { f64::NAN } else { loss_sum / denom };
+        TrainStats { loss, steps, seconds: start.elapsed().as_secs_f64() }
+    }
+
+    /// §9.3: a′_t = h_φ(s_t^d, s_{t+1}^d) for every demo and t = 0..T_d−2 (clipped to [−1, 1]
+    /// when `label_clip`). The demo set must match the model's dimensions.
+    pub fn label(&self, demos: &DemoSet) -> Result<Labels, InverseError> {
+        let (n, m, d) = (self.obs_dim(), self.act_dim(), self.model.input_dim());
+        check_demos(demos, n, m)?;
+        let total: usize = demos.episodes.iter().map(|e| e.len().saturating_sub(1)).sum();
+        let mut obs = Vec::with_capacity(total * n);
+        let mut x = Vec::with_capacity(total * d);
+        for ep in &demos.episodes {
+            for t in 0..ep.len().saturating_sub(1) {
+                let (s, s1) = (&ep.observations[t * n..(t + 1) * n], &ep.observations[(t + 1) * n..(t + 2) * n]);
+                obs.extend_from_slice(s);
+                let r = x.len();
+                x.resize(r + d, 0.0);
+                self.model.encode(s, s1, &mut x[r..]);
+            }
+        }
+        let mut actions = vec![0.0; total * m];
+        self.model.predict_encoded(&x, &mut actions, &mut Default::default());
+        if self.cfg.label_clip {
+            for a in &mut actions {
+                *a = a.clamp(-1.0, 1.0);
+            }
+        }
+        Ok(Labels { obs_dim: n, act_dim: m, obs, actions })
+    }
+
+    /// `inv_err_demo`: mean over labelled pairs of ‖a′_t − a_t^d‖² (sum over action dims),
+    /// a′ as in `labels` (after any label clip), a^d the recorded (unclipped) demo action.
+    /// None when the demos carry no actions or there are no pairs. Diagnostic only (§9.5).
+    pub fn demo_error(demos: &DemoSet, labels: &Labels) -> Option<f64> {
+        let m = labels.act_dim;
+        if labels.is_empty() || demos.header.act_dim != m {
+            return None;
+        }
+        let (mut total, mut row) = (0.0, 0usize);
+        for ep in &demos.episodes {
+            let acts = ep.actions.as_ref()?;
+            for t in 0..ep.len().saturating_sub(1) {
+                let pred = labels.actions.get(row * m..(row + 1) * m)?;
+                let truth = acts.get(t * m..(t + 1) * m)?;
+                total += pred.iter().zip(truth).map(|(p, a)| (p - a) * (p - a)).sum::<f64>();
+                row += 1;
+            }
+        }
+        (row == labels.len()).then(|| total / row as f64)
+    }
+
+    /// One iteration in the paper's order (§9.5 steps 2–4): observe τ_i (inv_err_new, insert),
+    /// train, relabel all demos. Inputs are checked before anything changes.
+    pub fn iteration(&mut self, trajs: &[Trajectory], demos: &DemoSet) -> Result<(Labels, InverseStats), InverseError> {
+        check_demos(demos, self.obs_dim(), self.act_dim())?;
+        let t0 = Instant::now();
+        let inv_err_new = self.observe_batch(trajs)?;
+        let observe_seconds = t0.elapsed().as_secs_f64();
+        let train = self.train();
+        let t1 = Instant::now();
+        let labels = self.label(demos)?;
+        let inv_err_demo = Self::demo_error(demos, &labels);
+        let label_seconds = t1.elapsed().as_secs_f64();
+        self.iterations += 1;
+        let stats = InverseStats {
+            inv_loss_train: train.loss,
+            inv_err_new,
+            inv_err_demo,
+            buffer_size: self.buffer.len(),
+            observe_seconds,
+            train_seconds: train.seconds,
+            label_seconds,
+        };
+        tracing::debug!(iteration = self.iterations, ?stats, "inverse model iteration");
+        Ok((labels, stats))
+    }
+}
+
+fn check_demos(demos: &DemoSet, n: usize, m: usize) -> Result<(), InverseError> {
+    let h = &demos.header;
+    if h.obs_dim != n || h.act_dim != m {
+        return Err(InverseError::Dims(format!("demos have dims {}/{} but the inverse model {n}/{m}", h.obs_dim, h.act_dim)));
+    }
+    demos.validate().map_err(|(episode, reason)| InverseError::Demo { episode, reason })
+}
