@@ -7,3 +7,4 @@ pub mod data;
 pub mod demos;
 pub mod eval;
 pub mod progress;
+pub mod train;

@@ -3,7 +3,7 @@
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use soil_actor::TaskId;
-use soil_deploy::{bench, data, demos, eval};
+use soil_deploy::{bench, data, demos, eval, train};
 use soil_protocol::Mode;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -69,9 +69,51 @@ enum Command {
     /// Demonstration files: record from a policy, import hand_dapg pickles, inspect
     #[command(subcommand)]
     Demos(DemosCommand),
+    /// Train a policy (Algorithm 1 for soil; npg, bc, bcrl, dapg and PPO variants too)
+    Train(TrainArgs),
     /// Benchmarks (run with a release build)
     #[command(subcommand)]
     Bench(BenchCommand),
+}
+
+#[derive(Args)]
+struct TrainArgs {
+    /// Run learner, inverse trainer and rollouts in this one process
+    #[arg(long)]
+    serial: bool,
+    #[arg(long)]
+    task: Option<TaskId>,
+    #[arg(long, value_enum)]
+    method: Option<train::Method>,
+    /// Demonstrations (soil format or a hand_dapg pickle)
+    #[arg(long)]
+    demos: Option<PathBuf>,
+    #[arg(long)]
+    seed: Option<u64>,
+    #[arg(long)]
+    iterations: Option<usize>,
+    /// Trajectories per iteration
+    #[arg(long)]
+    trajectories: Option<usize>,
+    #[arg(long)]
+    eval_episodes: Option<usize>,
+    /// TOML config (see configs/); command-line options override it
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override any config key, e.g. --set learner.lam_0=0.1 --set inverse.n_inv=2000
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
+    /// Run directory (default runs/<task>-<method>-s<seed>)
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Continue the run in --out from its last checkpoint
+    #[arg(long)]
+    resume: bool,
+    /// No progress bar; one log line per iteration
+    #[arg(long)]
+    quiet: bool,
+    #[command(flatten)]
+    common: Common,
 }
 
 #[derive(Subcommand)]
@@ -208,6 +250,33 @@ fn run(cli: Cli) -> Result<()> {
             let info = demos::info(&set, task, replay.then_some(assets.as_path()))
                 .with_context(|| format!("{}", file.display()))?;
             if json { println!("{}", serde_json::to_string(&info)?) } else { println!("{info}") }
+        }
+        Command::Train(a) => {
+            let mut overrides = a.overrides.clone();
+            let mut put = |k: &str, v: Option<String>| {
+                if let Some(v) = v {
+                    overrides.insert(0, format!("{k}={v}"));
+                }
+            };
+            put("seed", a.seed.map(|v| v.to_string()));
+            put("iterations", a.iterations.map(|v| v.to_string()));
+            put("trajectories", a.trajectories.map(|v| v.to_string()));
+            put("eval_episodes", a.eval_episodes.map(|v| v.to_string()));
+            put("demos", a.demos.as_ref().map(|p| format!("{:?}", p.display().to_string())));
+            let cfg = train::RunConfig::resolve(a.config.as_deref(), a.task, a.method, &overrides)?;
+            if !a.serial {
+                anyhow::bail!("the distributed runtime is not built yet; pass --serial");
+            }
+            let out = a.out.clone().unwrap_or_else(|| {
+                PathBuf::from("runs").join(format!("{}-{}-s{}", cfg.task, cfg.method.name(), cfg.seed))
+            });
+            let dir = train::rundir::RunDir::create(&out)?;
+            eprintln!("run directory {}", out.display());
+            train::serial::run(
+                cfg,
+                &dir,
+                train::serial::Options { assets: &a.common.assets(), threads: a.common.threads(), resume: a.resume, quiet: a.quiet },
+            )?;
         }
         Command::Bench(BenchCommand::Sim { tasks, steps, rounds, json, common }) => {
             if cfg!(debug_assertions) {

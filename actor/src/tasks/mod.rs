@@ -37,7 +37,8 @@ pub trait Task: Send {
     fn set_model_state(&self, model: &mut Model, state: &EnvState) -> Result<(), StateError>;
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum TaskId {
     Relocate,
     Pen,

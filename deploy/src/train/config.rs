@@ -1,0 +1,201 @@
+//! A run's configuration: TOML, resolved in three layers — the method's defaults, then the
+//! user's file, then `--set key=value` overrides — and saved with the run.
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use soil_actor::TaskId;
+use soil_inverse::InverseConfig;
+use soil_learner::LearnerConfig;
+use std::path::{Path, PathBuf};
+
+/// The training methods of the paper and its baselines (algorithms §6.3, §8, §9).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// NPG from scratch: the lower bound.
+    Npg,
+    /// Behaviour cloning only (no RL updates).
+    Bc,
+    /// BC initialization, then NPG.
+    Bcrl,
+    /// BC initialization, then NPG with the demo term: the state-action upper bound.
+    Dapg,
+    /// NPG with the demo term on inverse-model labels of state-only demos.
+    Soil,
+    /// PPO-clip from scratch.
+    Ppo,
+    /// BC initialization, then PPO with the demo term.
+    PpoDapg,
+    /// PPO with the demo term on inverse-model labels.
+    PpoSoil,
+}
+
+impl Method {
+    pub fn uses_demos(self) -> bool {
+        !matches!(self, Method::Npg | Method::Ppo)
+    }
+    /// Needs the demonstrators' actions (refused on state-only demos).
+    pub fn needs_demo_actions(self) -> bool {
+        matches!(self, Method::Bc | Method::Bcrl | Method::Dapg | Method::PpoDapg)
+    }
+    pub fn bc_pretrain(self) -> bool {
+        self.needs_demo_actions()
+    }
+    /// Adds λ0·λ1^k Σ ∇log π(a|s) over demo pairs to the policy gradient.
+    pub fn demo_term(self) -> bool {
+        matches!(self, Method::Dapg | Method::Soil | Method::PpoDapg | Method::PpoSoil)
+    }
+    pub fn inverse_model(self) -> bool {
+        matches!(self, Method::Soil | Method::PpoSoil)
+    }
+    pub fn ppo(self) -> bool {
+        matches!(self, Method::Ppo | Method::PpoDapg | Method::PpoSoil)
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Npg => "npg",
+            Method::Bc => "bc",
+            Method::Bcrl => "bcrl",
+            Method::Dapg => "dapg",
+            Method::Soil => "soil",
+            Method::Ppo => "ppo",
+            Method::PpoDapg => "ppo-dapg",
+            Method::PpoSoil => "ppo-soil",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    pub task: TaskId,
+    pub method: Method,
+    pub seed: u64,
+    pub iterations: usize,
+    /// Trajectories sampled per iteration (hand_dapg: 200).
+    pub trajectories: usize,
+    /// Deterministic evaluation episodes after every iteration, on fixed seeds (0 = none).
+    pub eval_episodes: usize,
+    /// Demonstration file (soil format or hand_dapg pickle); required by methods that use demos.
+    pub demos: Option<PathBuf>,
+    /// Checkpoint every this many iterations (and always after the last).
+    pub checkpoint_every: usize,
+    pub learner: LearnerConfig,
+    pub inverse: InverseConfig,
+}
+
+impl RunConfig {
+    /// The defaults a method starts from (hand_dapg's §6.4 constants; λ per method).
+    fn defaults(task: TaskId, method: Method) -> RunConfig {
+        let mut learner = LearnerConfig::default();
+        (learner.lam_0, learner.lam_1) = match method {
+            Method::Dapg | Method::PpoDapg => (0.01, 0.95),
+            Method::Soil | Method::PpoSoil => (0.01, 0.99),
+            _ => (0.0, 0.0),
+        };
+        learner.algorithm = if method.ppo() { soil_learner::Algorithm::Ppo } else { soil_learner::Algorithm::Npg };
+        RunConfig {
+            task,
+            method,
+            seed: 123,
+            iterations: 100,
+            trajectories: 200,
+            eval_episodes: 25,
+            demos: None,
+            checkpoint_every: 1,
+            learner,
+            inverse: InverseConfig::default(),
+        }
+    }
+
+    /// Resolves `file` (optional) and `overrides` (`a.b=value`, value in TOML syntax, bare
+    /// words taken as strings) on top of the method's defaults. `task`/`method` from the
+    /// command line win over the file's.
+    pub fn resolve(
+        file: Option<&Path>,
+        task: Option<TaskId>,
+        method: Option<Method>,
+        overrides: &[String],
+    ) -> Result<RunConfig> {
+        let user: toml::Table = match file {
+            Some(p) => {
+                let text = std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))?;
+                text.parse().with_context(|| format!("{}: invalid TOML", p.display()))?
+            }
+            None => toml::Table::new(),
+        };
+        let mut layered = user.clone();
+        for o in overrides {
+            let (key, value) = o.split_once('=').with_context(|| format!("--set {o}: expected key=value"))?;
+            set_path(&mut layered, key.trim(), parse_value(value.trim()))?;
+        }
+        let pick = |key: &str| layered.get(key).and_then(|v| v.as_str()).map(str::to_string);
+        let task = match task {
+            Some(t) => t,
+            None => pick("task").context("no task given (--task or task = \"...\" in the config)")?.parse()?,
+        };
+        let method = match method {
+            Some(m) => m,
+            None => match pick("method") {
+                Some(m) => toml::Value::String(m).try_into().context("unknown method in config")?,
+                None => bail!("no method given (--method or method = \"...\" in the config)"),
+            },
+        };
+        let mut base = toml::Table::try_from(RunConfig::defaults(task, method))?;
+        merge(&mut base, layered);
+        base.insert("task".into(), toml::Value::String(task.name().into()));
+        base.insert("method".into(), toml::Value::String(method.name().into()));
+        let cfg: RunConfig = toml::Value::Table(base).try_into().context("invalid configuration")?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if self.method.uses_demos() && self.demos.is_none() {
+            bail!("method {} needs demonstrations: pass --demos FILE", self.method.name());
+        }
+        if self.trajectories == 0 || self.iterations == 0 {
+            bail!("iterations and trajectories must be positive");
+        }
+        Ok(())
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("config serializes")
+    }
+}
+
+fn parse_value(text: &str) -> toml::Value {
+    // Parse as a TOML value by embedding it; anything that does not parse is a string.
+    format!("v = {text}")
+        .parse::<toml::Table>()
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(text.to_string()))
+}
+
+fn set_path(table: &mut toml::Table, key: &str, value: toml::Value) -> Result<()> {
+    let mut parts: Vec<&str> = key.split('.').collect();
+    let last = parts.pop().filter(|k| !k.is_empty()).with_context(|| format!("--set: empty key in {key}"))?;
+    let mut t = table;
+    for p in parts {
+        t = t
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+            .as_table_mut()
+            .with_context(|| format!("--set {key}: {p} is not a table"))?;
+    }
+    t.insert(last.to_string(), value);
+    Ok(())
+}
+
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}

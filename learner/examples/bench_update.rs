@@ -1,0 +1,112 @@
+//! Time one `Learner::update` (NPG step + value fit) on a door-sized batch: 200 paths × 200
+//! steps, obs 39, act 28, single thread; without demos and with 6 729 demo pairs (DAPG/SOIL
+//! weighting). Several updates each, to show the time stays flat (no denormal slowdown).
+//!
+//! `cargo run --release -p soil-learner --example bench_update [-- UPDATES] [--parallel]`
+//! (`--parallel` adds runs with `parallel_value_fit`: the value fit on a second thread; there
+//! the value-fit column overlaps the vpg/npg columns, so only `total` is wall-clock time).
+
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64;
+use soil_learner::{DemoPairs, Learner, LearnerConfig, UpdateMetrics};
+use soil_protocol::{Mode, Trajectory, WorkItem};
+
+const N_OBS: usize = 39;
+const N_ACT: usize = 28;
+const PATHS: usize = 200;
+const T: usize = 200;
+const M_DEMO: usize = 6729;
+
+/// Synthetic rollouts of `learner`'s policy in a linear-ish toy system.
+fn rollouts(learner: &Learner, iter: u32, rng: &mut Pcg64) -> Vec<Trajectory> {
+    let pol = learner.policy();
+    (0..PATHS)
+        .map(|j| {
+            let mut s: Vec<f64> = (0..N_OBS).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let mut a = vec![0.0; N_ACT];
+            let (mut obs, mut act, mut rew) = (Vec::new(), Vec::new(), Vec::new());
+            for _ in 0..T {
+                obs.extend(s.iter().map(|&x| x as f32));
+                pol.sample(&s, rng, &mut a);
+                act.extend(a.iter().map(|&x| x as f32));
+                let r = -s.iter().take(N_ACT).zip(&a).map(|(x, u)| (x + u.clamp(-1.0, 1.0)).powi(2)).sum::<f64>();
+                rew.push(r as f32);
+                for (i, x) in s.iter_mut().enumerate() {
+                    let u = a[i % N_ACT].clamp(-1.0, 1.0);
+                    *x = (0.95 * *x + 0.05 * u + 0.01 * rng.random_range(-1.0..1.0)).clamp(-3.0, 3.0);
+                }
+            }
+            obs.extend(s.iter().map(|&x| x as f32));
+            Trajectory {
+                item: WorkItem { iteration: iter, episode: j as u32, seed: 0, mode: Mode::Train },
+                policy_version: iter,
+                obs_dim: N_OBS,
+                act_dim: N_ACT,
+                observations: obs,
+                actions: act,
+                rewards: rew,
+                goal_achieved: vec![false; T],
+                terminated: false,
+            }
+        })
+        .collect()
+}
+
+fn row(label: &str, m: &UpdateMetrics) {
+    let other = m.time_update - m.time_advantages - m.time_vpg.unwrap_or(0.0) - m.time_npg.unwrap_or(0.0) - m.time_vf;
+    println!(
+        "{label:<14} {:>4} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}   kl {:.4} VF {:.3}→{:.3} cg {}",
+        m.iteration,
+        1e3 * m.time_advantages,
+        1e3 * m.time_vpg.unwrap_or(0.0),
+        1e3 * m.time_npg.unwrap_or(0.0),
+        1e3 * m.time_vf,
+        1e3 * other,
+        1e3 * m.time_update,
+        m.kl_dist,
+        m.vf_error_before,
+        m.vf_error_after,
+        m.cg_iters.unwrap_or(0),
+    );
+}
+
+fn main() {
+    let updates: usize = std::env::args().skip(1).find_map(|s| s.parse().ok()).unwrap_or(6);
+    let mut rng = Pcg64::seed_from_u64(7);
+    let demos = DemoPairs {
+        obs: (0..M_DEMO * N_OBS).map(|_| rng.random_range(-1.0..1.0)).collect(),
+        actions: (0..M_DEMO * N_ACT).map(|_| rng.random_range(-1.0..1.0)).collect(),
+    };
+    println!("batch {PATHS} paths × {T} steps = {} samples, obs {N_OBS}, act {N_ACT}, demo pairs {M_DEMO}", PATHS * T);
+    println!("times in ms; 'other' = KL/surrogate logging and bookkeeping");
+    println!("{:<14} {:>4} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}", "variant", "it", "advant.", "vpg", "cg/npg", "value fit", "other", "total");
+    let parallel = std::env::args().any(|a| a == "--parallel");
+    let variants: &[(bool, bool)] = if parallel { &[(false, false), (true, false), (false, true), (true, true)] } else { &[(false, false), (true, false)] };
+    for &(with_demos, par) in variants {
+        let cfg = LearnerConfig { parallel_value_fit: par, ..LearnerConfig::default() };
+        let mut learner = Learner::new(cfg, N_OBS, N_ACT, 123).unwrap();
+        let label = match (with_demos, par) {
+            (false, false) => "NPG",
+            (true, false) => "NPG+demos",
+            (false, true) => "NPG ‖VF",
+            (true, true) => "NPG+demos ‖VF",
+        };
+        let mut totals = Vec::new();
+        for it in 0..updates {
+            let batch = rollouts(&learner, it as u32, &mut rng);
+            let m = learner.update(&batch, with_demos.then_some(&demos)).unwrap();
+            row(label, &m);
+            totals.push(m.time_update);
+        }
+        let subnormal = |v: &[f64]| v.iter().filter(|x| x.is_subnormal()).count();
+        let b = learner.baseline();
+        let n_sub = subnormal(learner.policy().params())
+            + subnormal(b.net().params())
+            + subnormal(b.optimizer().first_moment())
+            + subnormal(b.optimizer().second_moment());
+        println!("{label}: subnormal values in policy/baseline params and Adam moments: {n_sub}");
+        let best = totals.iter().copied().fold(f64::INFINITY, f64::min);
+        let last = *totals.last().unwrap();
+        println!("{label}: best {:.1} ms, last {:.1} ms (last/best {:.2})", 1e3 * best, 1e3 * last, last / best);
+    }
+}

@@ -1,0 +1,213 @@
+//! NPG step (§5), Fisher/CG (§5.2–5.3) and the DAPG weighting (§6.1).
+
+mod common;
+
+use common::{policy_batch, small_policy};
+use soil_learner::demo_term::gradient_weights;
+use soil_learner::npg::{damped_fvp, natural_direction, npg_step, vanilla_gradient, NpgConfig};
+use soil_learner::returns::mean_std;
+use soil_learner::Samples;
+use soil_nn::GaussianPolicy;
+
+#[test]
+fn one_npg_step_realizes_kl_of_half_delta() {
+    for (seed, with_demos) in [(1u64, false), (2, false), (3, true)] {
+        let mut p = small_policy(4, 2, &[16, 16], seed);
+        let (obs, act, adv) = policy_batch(&p, 4000, seed + 10);
+        let (dobs, dact, _) = policy_batch(&p, 300, seed + 20);
+        let mut k = 0;
+        let w = gradient_weights(&adv, with_demos.then_some(300), 0.1, 0.95, &mut k);
+        let demo = with_demos.then(|| Samples::new(&dobs, &dact));
+        let cfg = NpgConfig::default();
+        let s = npg_step(&mut p, Samples::new(&obs, &act), &adv, &w, demo, &cfg);
+        assert!(s.cg_iters <= 10);
+        eprintln!("seed {seed} demos {with_demos}: KL {:.5} α {:.4} cg {}", s.kl_dist, s.alpha, s.cg_iters);
+        assert!((s.kl_dist - 0.025).abs() < 0.2 * 0.025, "seed {seed}: KL {} should be ≈ δ/2 = 0.025", s.kl_dist);
+        assert!(s.surr_improvement > 0.0, "the step improves the surrogate: {}", s.surr_improvement);
+        // the logged KL is the policy's own KL(old‖new)
+        assert!(s.alpha > 0.0 && s.alpha.is_finite());
+    }
+}
+
+/// J_i = ∂μ(s_i)/∂θ_net by central differences.
+fn jacobians(p: &GaussianPolicy, obs: &[f64]) -> Vec<Vec<f64>> {
+    let (n, m, d) = (p.obs_dim(), p.act_dim(), p.num_net_params());
+    let rows = obs.len() / n;
+    let h = 1e-5;
+    let mut jac = vec![vec![0.0; m * d]; rows]; // per sample, m × d row-major
+    let base = p.params().to_vec();
+    let mut q = p.clone();
+    let (mut up, mut dn) = (vec![0.0; rows * m], vec![0.0; rows * m]);
+    for k in 0..d {
+        let mut th = base.clone();
+        th[k] += h;
+        q.set_params(&th);
+        q.means(obs, &mut up);
+        th[k] -= 2.0 * h;
+        q.set_params(&th);
+        q.means(obs, &mut dn);
+        for i in 0..rows {
+            for j in 0..m {
+                jac[i][j * d + k] = (up[i * m + j] - dn[i * m + j]) / (2.0 * h);
+            }
+        }
+    }
+    jac
+}
+
+/// Explicit (F + βI): (1/N) Σ J_iᵀ diag(σ⁻²) J_i ⊕ 2I, plus β on the diagonal.
+fn explicit_fisher(p: &GaussianPolicy, obs: &[f64], beta: f64) -> nalgebra::DMatrix<f64> {
+    let (m, d, dt) = (p.act_dim(), p.num_net_params(), p.num_params());
+    let jac = jacobians(p, obs);
+    let rows = jac.len();
+    let mut f = nalgebra::DMatrix::<f64>::zeros(dt, dt);
+    for ji in &jac {
+        for j in 0..m {
+            let iv = 1.0 / (p.std()[j] * p.std()[j]);
+            for a in 0..d {
+                for b in 0..d {
+                    f[(a, b)] += ji[j * d + a] * ji[j * d + b] * iv / rows as f64;
+                }
+            }
+        }
+    }
+    for a in d..dt {
+        f[(a, a)] = 2.0;
+    }
+    for a in 0..dt {
+        f[(a, a)] += beta;
+    }
+    f
+}
+
+fn tiny_policy() -> GaussianPolicy {
+    let mut p = small_policy(3, 2, &[3], 5);
+    // non-trivial transforms and σ, and a last layer that is not ≈ 0
+    p.set_transforms(&[0.1, -0.2, 0.3], &[0.5, 2.0, 1.5], &[0.2, -0.1], &[1.7, 0.6]).unwrap();
+    p.set_log_std(&[-0.5, 0.3]);
+    let th: Vec<f64> = p.params().iter().enumerate().map(|(i, x)| x + 0.3 * ((i as f64) * 0.7).sin()).collect();
+    p.set_params(&th);
+    p
+}
+
+#[test]
+fn fvp_used_by_npg_matches_explicit_fisher_with_damping() {
+    let p = tiny_policy();
+    let (obs, _, _) = policy_batch(&p, 50, 9);
+    let dt = p.num_params();
+    let v: Vec<f64> = (0..dt).map(|i| ((i * 37 % 11) as f64 - 5.0) / 5.0).collect();
+    for beta in [1e-4, 0.37] {
+        let f = explicit_fisher(&p, &obs, beta);
+        let want = &f * nalgebra::DVector::from_column_slice(&v);
+        let mut fisher = p.fisher(&obs);
+        let mut got = vec![0.0; dt];
+        damped_fvp(&mut fisher, beta, &v, &mut got);
+        let scale = want.amax();
+        for i in 0..dt {
+            assert!((got[i] - want[i]).abs() < 1e-7 * scale, "β {beta}, component {i}: {} vs {}", got[i], want[i]);
+        }
+    }
+    // the damping is applied: the difference between two dampings is (β₁ − β₂) v
+    let mut fisher = p.fisher(&obs);
+    let (mut a, mut b) = (vec![0.0; dt], vec![0.0; dt]);
+    damped_fvp(&mut fisher, 1e-4, &v, &mut a);
+    damped_fvp(&mut fisher, 0.0, &v, &mut b);
+    for i in 0..dt {
+        assert!((a[i] - b[i] - 1e-4 * v[i]).abs() < 1e-15);
+    }
+}
+
+#[test]
+fn natural_direction_matches_a_dense_solve_when_cg_runs_to_convergence() {
+    let p = tiny_policy();
+    let (obs, act, adv) = policy_batch(&p, 80, 4);
+    let mut k = 0;
+    let w = gradient_weights(&adv, None, 0.0, 0.0, &mut k);
+    let g = vanilla_gradient(&p, Samples::new(&obs, &act), &w, None);
+    let beta = 0.05; // well conditioned enough for CG in ≈ d iterations
+    let f = explicit_fisher(&p, &obs, beta);
+    let dense = f.lu().solve(&nalgebra::DVector::from_column_slice(&g)).unwrap();
+    let cfg = NpgConfig { damping: beta, cg_iters: 500, cg_tol: 1e-30, ..NpgConfig::default() };
+    let (x, _) = natural_direction(&p, &obs, &g, &cfg);
+    let scale = dense.amax();
+    for i in 0..g.len() {
+        assert!((x[i] - dense[i]).abs() < 1e-6 * scale, "{i}: {} vs {}", x[i], dense[i]);
+    }
+}
+
+#[test]
+fn dapg_weights_give_the_concatenated_gradient_normalised_by_n() {
+    let p = tiny_policy();
+    let (obs, act, _) = policy_batch(&p, 5, 1);
+    let adv = vec![1.0, -2.0, 0.5, 3.0, -1.0];
+    let (dobs, dact, _) = policy_batch(&p, 3, 2);
+    let (lam0, lam1) = (0.3, 0.9);
+    let mut k = 2;
+    let w = gradient_weights(&adv, Some(3), lam0, lam1, &mut k);
+    assert_eq!(k, 3, "k increments after use");
+    assert_eq!(w.k, 2);
+    let (_, std) = mean_std(&adv);
+    assert!((w.demo_weight - lam0 * lam1 * lam1).abs() < 1e-15);
+    assert!((w.demo.unwrap() - 0.01 * lam0 * lam1 * lam1).abs() < 1e-17);
+    assert_eq!(w.sample_coef, 8.0 / 5.0);
+    for (wi, ai) in w.policy.iter().zip(&adv) {
+        assert!((wi - 0.01 * ai / (std + 1e-8)).abs() < 1e-15);
+    }
+    let g = vanilla_gradient(&p, Samples::new(&obs, &act), &w, Some(Samples::new(&dobs, &dact)));
+
+    // by hand: per-sample ∇ log π, then (1/N)[Σ_pol w_i ∇_i + Σ_demo w_j ∇_j]
+    let grad_of = |o: &[f64], a: &[f64]| p.grad_log_likelihood(o, a, &[1.0]);
+    let mut want = vec![0.0; p.num_params()];
+    for i in 0..5 {
+        let gi = grad_of(&obs[i * 3..i * 3 + 3], &act[i * 2..i * 2 + 2]);
+        for (x, y) in want.iter_mut().zip(&gi) {
+            *x += 0.01 * adv[i] / (std + 1e-8) * y / 5.0;
+        }
+    }
+    for j in 0..3 {
+        let gj = grad_of(&dobs[j * 3..j * 3 + 3], &dact[j * 2..j * 2 + 2]);
+        for (x, y) in want.iter_mut().zip(&gj) {
+            *x += 0.01 * lam0 * lam1.powi(2) * y / 5.0;
+        }
+    }
+    let scale = want.iter().fold(0.0f64, |a, x| a.max(x.abs()));
+    for (a, b) in g.iter().zip(&want) {
+        assert!((a - b).abs() < 1e-12 * scale, "{a} vs {b}");
+    }
+
+    // with Â of unit std, g / 0.01 = (1/N)[Σ Â_i ∇_i + λ0 λ1^k Σ ∇_j] up to the 1e-8
+    let mut adv_n = adv.clone();
+    soil_learner::returns::normalize(&mut adv_n);
+    let mut k = 2;
+    let w = gradient_weights(&adv_n, Some(3), lam0, lam1, &mut k);
+    let g = vanilla_gradient(&p, Samples::new(&obs, &act), &w, Some(Samples::new(&dobs, &dact)));
+    let mut paper = vec![0.0; p.num_params()];
+    for i in 0..5 {
+        let gi = grad_of(&obs[i * 3..i * 3 + 3], &act[i * 2..i * 2 + 2]);
+        for (x, y) in paper.iter_mut().zip(&gi) {
+            *x += adv_n[i] * y / 5.0;
+        }
+    }
+    for j in 0..3 {
+        let gj = grad_of(&dobs[j * 3..j * 3 + 3], &dact[j * 2..j * 2 + 2]);
+        for (x, y) in paper.iter_mut().zip(&gj) {
+            *x += lam0 * lam1.powi(2) * y / 5.0;
+        }
+    }
+    let scale = paper.iter().fold(0.0f64, |a, x| a.max(x.abs()));
+    for (a, b) in g.iter().zip(&paper) {
+        assert!((a / 0.01 - b).abs() < 1e-5 * scale, "{} vs {b}", a / 0.01);
+    }
+}
+
+#[test]
+fn plain_branch_without_demos_or_with_zero_lambda() {
+    let adv = vec![0.5, -1.5, 1.0];
+    let mut k = 4;
+    let w = gradient_weights(&adv, None, 0.01, 0.95, &mut k);
+    assert_eq!((k, w.policy.clone(), w.demo, w.sample_coef, w.demo_weight), (4, adv.clone(), None, 1.0, 0.0));
+    let w = gradient_weights(&adv, Some(10), 0.0, 0.95, &mut k);
+    assert_eq!((k, w.demo), (4, None), "λ0 = 0 takes the plain branch and leaves k alone");
+    let w = gradient_weights(&adv, Some(10), 0.01, 0.95, &mut k);
+    assert_eq!((k, w.k), (5, 4));
+}
