@@ -112,6 +112,9 @@ struct TrainArgs {
     /// No progress bar; one log line per iteration
     #[arg(long)]
     quiet: bool,
+    /// Stop after this many iterations (checkpointed; continue later with --resume)
+    #[arg(long)]
+    stop_after: Option<usize>,
     #[command(flatten)]
     common: Common,
 }
@@ -275,7 +278,7 @@ fn run(cli: Cli) -> Result<()> {
             train::serial::run(
                 cfg,
                 &dir,
-                train::serial::Options { assets: &a.common.assets(), threads: a.common.threads(), resume: a.resume, quiet: a.quiet },
+                train::serial::Options { assets: &a.common.assets(), threads: a.common.threads(), resume: a.resume, quiet: a.quiet, stop_after: a.stop_after },
             )?;
         }
         Command::Bench(BenchCommand::Sim { tasks, steps, rounds, json, common }) => {

@@ -2,13 +2,14 @@
 //! steps, obs 39, act 28, single thread; without demos and with 6 729 demo pairs (DAPG/SOIL
 //! weighting). Several updates each, to show the time stays flat (no denormal slowdown).
 //!
-//! `cargo run --release -p soil-learner --example bench_update [-- UPDATES] [--parallel]`
+//! `cargo run --release -p soil-learner --example bench_update [-- UPDATES] [--parallel] [--ppo]`
+//! (`--ppo`: the PPO update instead of NPG; its `t_opt` is shown in the cg/npg column.)
 //! (`--parallel` adds runs with `parallel_value_fit`: the value fit on a second thread; there
 //! the value-fit column overlaps the vpg/npg columns, so only `total` is wall-clock time).
 
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
-use soil_learner::{DemoPairs, Learner, LearnerConfig, UpdateMetrics};
+use soil_learner::{Algorithm, DemoPairs, Learner, LearnerConfig, UpdateMetrics};
 use soil_protocol::{Mode, Trajectory, WorkItem};
 
 const N_OBS: usize = 39;
@@ -53,13 +54,14 @@ fn rollouts(learner: &Learner, iter: u32, rng: &mut Pcg64) -> Vec<Trajectory> {
 }
 
 fn row(label: &str, m: &UpdateMetrics) {
-    let other = m.time_update - m.time_advantages - m.time_vpg.unwrap_or(0.0) - m.time_npg.unwrap_or(0.0) - m.time_vf;
+    let npg_or_ppo = m.time_npg.or(m.t_opt).unwrap_or(0.0);
+    let other = m.time_update - m.time_advantages - m.time_vpg.unwrap_or(0.0) - npg_or_ppo - m.time_vf;
     println!(
         "{label:<14} {:>4} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}   kl {:.4} VF {:.3}→{:.3} cg {}",
         m.iteration,
         1e3 * m.time_advantages,
         1e3 * m.time_vpg.unwrap_or(0.0),
-        1e3 * m.time_npg.unwrap_or(0.0),
+        1e3 * npg_or_ppo,
         1e3 * m.time_vf,
         1e3 * other,
         1e3 * m.time_update,
@@ -79,32 +81,36 @@ fn main() {
     };
     println!("batch {PATHS} paths × {T} steps = {} samples, obs {N_OBS}, act {N_ACT}, demo pairs {M_DEMO}", PATHS * T);
     println!("times in ms; 'other' = KL/surrogate logging and bookkeeping");
-    println!("{:<14} {:>4} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}", "variant", "it", "advant.", "vpg", "cg/npg", "value fit", "other", "total");
+    println!("{:<14} {:>4} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}", "variant", "it", "advant.", "vpg", "cg/npg|ppo", "value fit", "other", "total");
     let parallel = std::env::args().any(|a| a == "--parallel");
-    let variants: &[(bool, bool)] = if parallel { &[(false, false), (true, false), (false, true), (true, true)] } else { &[(false, false), (true, false)] };
-    for &(with_demos, par) in variants {
-        let cfg = LearnerConfig { parallel_value_fit: par, ..LearnerConfig::default() };
-        let mut learner = Learner::new(cfg, N_OBS, N_ACT, 123).unwrap();
-        let label = match (with_demos, par) {
-            (false, false) => "NPG",
-            (true, false) => "NPG+demos",
-            (false, true) => "NPG ‖VF",
-            (true, true) => "NPG+demos ‖VF",
-        };
+    let ppo = std::env::args().any(|a| a == "--ppo");
+    let mut variants = vec![(false, false), (true, false)];
+    if parallel {
+        variants.extend([(false, true), (true, true)]);
+    }
+    let algorithm = if ppo { Algorithm::Ppo } else { Algorithm::Npg };
+    for (with_demos, par) in variants {
+        let cfg = LearnerConfig { parallel_value_fit: par, algorithm, ..LearnerConfig::default() };
+        let mut learner = Learner::new(cfg, N_OBS, N_ACT, 123);
+        let name = if ppo { "PPO" } else { "NPG" };
+        let label = format!("{name}{}{}", if with_demos { "+demos" } else { "" }, if par { " ‖VF" } else { "" });
+        let label = label.as_str();
         let mut totals = Vec::new();
         for it in 0..updates {
             let batch = rollouts(&learner, it as u32, &mut rng);
-            let m = learner.update(&batch, with_demos.then_some(&demos)).unwrap();
+            let m = learner.update(&batch, with_demos.then_some(&demos));
             row(label, &m);
             totals.push(m.time_update);
         }
         let subnormal = |v: &[f64]| v.iter().filter(|x| x.is_subnormal()).count();
         let b = learner.baseline();
-        let n_sub = subnormal(learner.policy().params())
-            + subnormal(b.net().params())
-            + subnormal(b.optimizer().first_moment())
-            + subnormal(b.optimizer().second_moment());
-        println!("{label}: subnormal values in policy/baseline params and Adam moments: {n_sub}");
+        println!(
+            "{label}: subnormal values in policy params {}, baseline params {}, baseline Adam m {}, v {}",
+            subnormal(learner.policy().params()),
+            subnormal(b.net().params()),
+            subnormal(b.optimizer().first_moment()),
+            subnormal(b.optimizer().second_moment())
+        );
         let best = totals.iter().copied().fold(f64::INFINITY, f64::min);
         let last = *totals.last().unwrap();
         println!("{label}: best {:.1} ms, last {:.1} ms (last/best {:.2})", 1e3 * best, 1e3 * last, last / best);

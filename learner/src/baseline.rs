@@ -80,6 +80,75 @@ pub fn path_features(path: &Trajectory) -> Vec<f64> {
     out
 }
 
+/// Values below this magnitude are set to 0 by [`flush_tiny`].
+pub const FLUSH_BELOW: f64 = 1e-100;
+
+/// `x ← 0` where `|x| < 1e-100`; returns how many were changed.
+pub fn flush_tiny(xs: &mut [f64]) -> usize {
+    let mut n = 0;
+    for x in xs {
+        if x.abs() < FLUSH_BELOW && *x != 0.0 {
+            *x = 0.0;
+            n += 1;
+        }
+    }
+    n
+}
+
+/// Adam's state field for field, to rebuild an [`Adam`] with flushed moments through its serde
+/// form (the moments have no public setter).
+#[derive(Serialize)]
+struct AdamImage<'a> {
+    lr: f64,
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+    weight_decay: f64,
+    m: &'a [f64],
+    v: &'a [f64],
+    t: u64,
+}
+
+/// Numerical hygiene, not part of the algorithm. Under L2 weight decay the weights of a dead
+/// ReLU unit (zero data gradient) shrink geometrically, and their Adam moments with them, into
+/// the subnormal range; there every arithmetic operation costs ~100 cycles on x86 and a stuck
+/// first moment never reaches 0 (0.9 · 4·2⁻¹⁰⁷⁴ rounds back to 4·2⁻¹⁰⁷⁴). Values below 1e-100
+/// have no effect on any output or step (ε = 1e-8 dominates √v), so they are set to 0 — a
+/// fixed point of the Adam update with zero gradient. Returns the number of values changed.
+pub fn flush_tiny_state(net: &mut Mlp, opt: &mut Adam) -> usize {
+    let mut n = flush_tiny(net.params_mut());
+    let tiny = |v: &[f64]| v.iter().any(|x| x.abs() < FLUSH_BELOW && *x != 0.0);
+    if tiny(opt.first_moment()) || tiny(opt.second_moment()) {
+        let (mut m, mut v) = (opt.first_moment().to_vec(), opt.second_moment().to_vec());
+        n += flush_tiny(&mut m) + flush_tiny(&mut v);
+        let image = AdamImage {
+            lr: opt.lr,
+            beta1: opt.beta1,
+            beta2: opt.beta2,
+            eps: opt.eps,
+            weight_decay: opt.weight_decay,
+            m: &m,
+            v: &v,
+            t: opt.steps(),
+        };
+        let rebuilt = postcard::to_allocvec(&image).ok().and_then(|b| postcard::from_bytes::<Adam>(&b).ok());
+        match rebuilt {
+            // accept only an exact rebuild (guards against a change of Adam's serde layout)
+            Some(a)
+                if a.first_moment() == &m[..]
+                    && a.second_moment() == &v[..]
+                    && a.steps() == opt.steps()
+                    && (a.lr, a.beta1, a.beta2, a.eps, a.weight_decay)
+                        == (opt.lr, opt.beta1, opt.beta2, opt.eps, opt.weight_decay) =>
+            {
+                *opt = a
+            }
+            _ => tracing::warn!("cannot rebuild the Adam state to flush tiny moments; subnormals may slow the value fit"),
+        }
+    }
+    n
+}
+
 /// `Σ(R − V)² / (ΣR² + 1e-8)` (§4, mjrl's VF_error).
 pub fn vf_error(returns: &[f64], values: &[f64]) -> f64 {
     let num: f64 = returns.iter().zip(values).map(|(r, v)| (r - v) * (r - v)).sum();
@@ -192,6 +261,7 @@ impl MlpBaseline {
         assert_eq!(features.len(), n * w, "features: N × (n + 4)");
         assert_eq!(before.len(), n, "one prediction per sample");
         let err_before = vf_error(returns, before);
+        flush_tiny_state(&mut self.net, &mut self.opt);
         let bsz = self.batch_size;
         let steps = self.steps_per_epoch(n);
         let ws = &mut self.ws;
@@ -210,10 +280,67 @@ impl MlpBaseline {
                 mse_step(&mut self.net, &mut self.opt, &ws.xb, &ws.yb, MseReduction::MeanOverElements, &mut ws.mse);
             }
         }
+        flush_tiny_state(&mut self.net, &mut self.opt);
         let mut after = std::mem::take(&mut self.ws.after);
         self.predict_into(features, &mut after);
         let err_after = vf_error(returns, &after);
         self.ws.after = after;
         (err_before, err_after)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_pcg::Pcg64;
+
+    #[test]
+    fn dead_weights_under_weight_decay_never_go_subnormal() {
+        // A net whose weights get zero data gradient: only the L2 term acts, as on a dead ReLU
+        // unit. Without the flush the weights and moments decay into the subnormal range.
+        let mut rng = Pcg64::seed_from_u64(1);
+        let net0 = Mlp::new(&[3, 4, 1], Activation::Relu, &mut rng);
+        let zero = vec![0.0; net0.num_params()];
+        let run = |flush: bool| {
+            let mut net = net0.clone();
+            let mut opt = Adam::new(net.num_params(), 1e-3).with_weight_decay(1e-3);
+            let mut seen_subnormal = false;
+            for step in 0..40_000 {
+                opt.step(net.params_mut(), &zero);
+                if flush && step % 1248 == 0 {
+                    flush_tiny_state(&mut net, &mut opt);
+                }
+                let all = net.params().iter().chain(opt.first_moment()).chain(opt.second_moment());
+                seen_subnormal |= all.clone().any(|x| x.is_subnormal());
+            }
+            (seen_subnormal, net, opt)
+        };
+        let (without, _, _) = run(false);
+        assert!(without, "the scenario does reach subnormals without the flush");
+        let (with, net, opt) = run(true);
+        assert!(!with, "no subnormal value with the flush");
+        assert_eq!(opt.steps(), 40_000, "the rebuilt optimiser keeps its step count");
+        assert!(net.params().iter().all(|&p| p == 0.0 || p.abs() >= FLUSH_BELOW));
+    }
+
+    #[test]
+    fn flush_keeps_everything_else() {
+        let mut rng = Pcg64::seed_from_u64(2);
+        let mut net = Mlp::new(&[2, 3, 1], Activation::Relu, &mut rng);
+        let mut opt = Adam::new(net.num_params(), 1e-3).with_weight_decay(1e-3);
+        let g: Vec<f64> = (0..net.num_params()).map(|i| if i == 3 { 1e-200 } else { 0.1 * i as f64 }).collect();
+        opt.step(net.params_mut(), &g);
+        net.params_mut()[5] = 1e-150;
+        let (p0, m0, v0) = (net.params().to_vec(), opt.first_moment().to_vec(), opt.second_moment().to_vec());
+        assert!(flush_tiny_state(&mut net, &mut opt) >= 1);
+        for i in 0..p0.len() {
+            let want = |x: f64| if x.abs() < FLUSH_BELOW { 0.0 } else { x };
+            assert_eq!(net.params()[i], want(p0[i]));
+            assert_eq!(opt.first_moment()[i], want(m0[i]));
+            assert_eq!(opt.second_moment()[i], want(v0[i]));
+        }
+        assert_eq!(net.params()[5], 0.0);
+        assert_eq!((opt.steps(), opt.lr, opt.weight_decay), (1, 1e-3, 1e-3));
     }
 }

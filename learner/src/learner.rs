@@ -29,7 +29,7 @@ pub enum Algorithm {
     /// Natural policy gradient (§5), with the DAPG/SOIL term when demos are given (§6.1, §9.4).
     #[default]
     Npg,
-    /// PPO-clip (§8), with the [PROPOSAL] demo term when demos are given.
+    /// PPO-clip (§8), with the \[PROPOSAL\] demo term when demos are given.
     Ppo,
 }
 
@@ -49,6 +49,19 @@ pub struct LearnerConfig {
     pub init_log_std: f64,
     /// ℓ clamp (−3).
     pub min_log_std: f64,
+    /// λ0 (`lam_0`: 0.01 in dapg.txt).
+    pub lam_0: f64,
+    /// λ1 (`lam_1`: 0.95 in dapg.txt; SOIL \[PROPOSAL\] 0.99).
+    pub lam_1: f64,
+    /// Treat time-limit path ends as terminal, `b_T = 0` (mjrl under gym's TimeLimit, §2).
+    /// Otherwise only paths the task ended are terminal and the others repeat `b_{T−1}` (§3.3).
+    pub time_limit_terminal: bool,
+    /// Episode success: strictly more than this many goal steps (25; pen 20).
+    pub success_threshold: usize,
+    /// Fit the baseline on a second thread while the policy update runs. The results are
+    /// bit-identical to the serial order (the fit reads only the returns and features, and
+    /// draws from its own RNG stream); only the wall-clock time changes. Off by default.
+    pub parallel_value_fit: bool,
     /// NPG step (δ 0.05, CG 10 iterations, damping 1e-4).
     pub npg: NpgConfig,
     /// Value baseline ((128, 128), lr 1e-3, reg 1e-3, batch 64, 2 epochs).
@@ -57,18 +70,6 @@ pub struct LearnerConfig {
     pub ppo: PpoConfig,
     /// BC pre-training (5 epochs, batch 32, lr 1e-3).
     pub bc: BcConfig,
-    /// λ0 (`lam_0`: 0.01 in dapg.txt).
-    pub lam_0: f64,
-    /// λ1 (`lam_1`: 0.95 in dapg.txt; SOIL [PROPOSAL] 0.99).
-    pub lam_1: f64,
-    /// Treat time-limit path ends as terminal, `b_T = 0` (mjrl under gym's TimeLimit, §2).
-    pub time_limit_terminal: bool,
-    /// Episode success: strictly more than this many goal steps (25; pen 20).
-    pub success_threshold: usize,
-    /// Fit the baseline on a second thread while the policy update runs. The results are
-    /// bit-identical to the serial order (the fit reads only the returns and features, and
-    /// draws from its own RNG stream); only the wall-clock time changes. Off by default.
-    pub parallel_value_fit: bool,
 }
 
 impl Default for LearnerConfig {
@@ -80,15 +81,15 @@ impl Default for LearnerConfig {
             policy_hidden: vec![32, 32],
             init_log_std: 0.0,
             min_log_std: -3.0,
-            npg: NpgConfig::default(),
-            baseline: BaselineConfig::default(),
-            ppo: PpoConfig::default(),
-            bc: BcConfig::default(),
             lam_0: 0.01,
             lam_1: 0.95,
             time_limit_terminal: true,
             success_threshold: 25,
             parallel_value_fit: false,
+            npg: NpgConfig::default(),
+            baseline: BaselineConfig::default(),
+            ppo: PpoConfig::default(),
+            bc: BcConfig::default(),
         }
     }
 }
@@ -202,7 +203,7 @@ struct Scratch {
 /// The learner: policy, value baseline, optimiser states, the demo-weight counter k, the
 /// running score and its RNG (policy/baseline init, minibatches). Serialises to bytes and
 /// restores to an identical learner ([`Learner::to_bytes`] / [`Learner::from_bytes`]).
-#[derive(Clone, Debug)]
+#[derive(Clone)]
 pub struct Learner {
     cfg: LearnerConfig,
     obs_dim: usize,
@@ -218,6 +219,20 @@ pub struct Learner {
     running_score: Option<f64>,
     updates: u64,
     scratch: Scratch,
+}
+
+impl std::fmt::Debug for Learner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Learner")
+            .field("algorithm", &self.cfg.algorithm)
+            .field("obs_dim", &self.obs_dim)
+            .field("act_dim", &self.act_dim)
+            .field("policy", &self.policy)
+            .field("k", &self.k)
+            .field("running_score", &self.running_score)
+            .field("updates", &self.updates)
+            .finish_non_exhaustive()
+    }
 }
 
 #[derive(Serialize, Deserialize)]
@@ -241,15 +256,23 @@ pub const CHECKPOINT_MAGIC: &[u8; 8] = b"SOILLRN1";
 impl Learner {
     /// New learner for a task with `obs_dim`/`act_dim`: policy per §1.2 (PyTorch init, last
     /// layer ×0.01, ℓ = init_log_std, identity transforms), then the baseline (§4), both from
-    /// one Pcg64 seeded with `derive(seed, Purpose::Learner, 0, 0)` (`seed` = the run seed);
+    /// one `Pcg64::seed_from_u64(seed)` (pass e.g. `derive(run_seed, Purpose::Learner, 0, 0)`);
     /// that stream then draws the BC and PPO minibatches. The baseline's permutations come
     /// from a second stream, `derive(seed, Purpose::Learner, 0, 1)`.
-    pub fn new(cfg: LearnerConfig, obs_dim: usize, act_dim: usize, seed: u64) -> Result<Self, LearnerError> {
+    ///
+    /// Panics on an invalid configuration or a zero dimension; [`Learner::try_new`] returns
+    /// the error instead.
+    pub fn new(cfg: LearnerConfig, obs_dim: usize, act_dim: usize, seed: u64) -> Self {
+        Self::try_new(cfg, obs_dim, act_dim, seed).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// As [`Learner::new`], returning configuration errors.
+    pub fn try_new(cfg: LearnerConfig, obs_dim: usize, act_dim: usize, seed: u64) -> Result<Self, LearnerError> {
         cfg.validate()?;
         if obs_dim == 0 || act_dim == 0 {
             return Err(LearnerError::Config(format!("dimensions must be positive (obs {obs_dim}, act {act_dim})")));
         }
-        let mut rng = Pcg64::seed_from_u64(derive(seed, Purpose::Learner, 0, 0));
+        let mut rng = Pcg64::seed_from_u64(seed);
         let mut policy = GaussianPolicy::new(obs_dim, act_dim, &cfg.policy_hidden, cfg.init_log_std, &mut rng);
         if cfg.min_log_std != policy.min_log_std() {
             policy = PolicyState::of(&policy).with_min_log_std(cfg.min_log_std).build().map_err(|e| LearnerError::Config(e.to_string()))?;
@@ -307,6 +330,11 @@ impl Learner {
         self.updates
     }
 
+    /// Set the task's success threshold (strictly more goal steps than this, §0).
+    pub fn set_success_threshold(&mut self, threshold: usize) {
+        self.cfg.success_threshold = threshold;
+    }
+
     /// Replace the policy (e.g. one read from JSON); its dimensions must match.
     pub fn set_policy(&mut self, policy: GaussianPolicy) -> Result<(), LearnerError> {
         if policy.obs_dim() != self.obs_dim || policy.act_dim() != self.act_dim {
@@ -336,8 +364,17 @@ impl Learner {
 
     /// One iteration's learning (§7.1 steps 3–6 / §9.5 steps 5–7) on `batch`: returns + GAE with
     /// the current baseline, Â over all N samples, the NPG (plain, DAPG or SOIL weighting) or
-    /// PPO update, then the baseline fit on the same batch.
-    pub fn update(&mut self, batch: &[Trajectory], demos: Option<&DemoPairs>) -> Result<UpdateMetrics, LearnerError> {
+    /// PPO update, then the baseline fit on the same batch. `demos`: the DAPG/SOIL pairs, used
+    /// when given and λ0 > 0 (§6.1).
+    ///
+    /// Panics on malformed input (empty batch, wrong dimensions, inconsistent or non-finite
+    /// arrays); [`Learner::try_update`] returns the error instead, with the learner unchanged.
+    pub fn update(&mut self, batch: &[Trajectory], demos: Option<&DemoPairs>) -> UpdateMetrics {
+        self.try_update(batch, demos).unwrap_or_else(|e| panic!("learner update: {e}"))
+    }
+
+    /// As [`Learner::update`], returning input errors (then nothing has changed).
+    pub fn try_update(&mut self, batch: &[Trajectory], demos: Option<&DemoPairs>) -> Result<UpdateMetrics, LearnerError> {
         let t_all = Instant::now();
         let (n_dim, m_dim) = (self.obs_dim, self.act_dim);
         let num_demo = demos.map(|d| d.check(n_dim, m_dim)).transpose()?;

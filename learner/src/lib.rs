@@ -1,11 +1,23 @@
 //! The SOIL/DAPG/NPG/PPO learner (algorithms spec §3–9), in f64.
 //!
 //! * [`Learner`]: the learner role. [`Learner::update`] runs one iteration's learning in mjrl's
-//!   order (§7.1 steps 3–6): returns and GAE with the current baseline, Â over the batch, the
+//!   order (§7.1 steps 3–6): the f32 trajectories are converted once into contiguous f64
+//!   matrices ([`SampleBatch`]), returns and GAE use the current baseline (b_T per §3.3,
+//!   time-limit ends terminal when configured), Â is normalised over all N samples, then the
 //!   policy update ([`npg`] with the [`demo_term`] weighting, or [`ppo`]), then the
-//!   [`baseline`] fit. [`Learner::bc_pretrain`] is DAPG's BC warm start ([`bc`]).
-//! * Building blocks usable on their own: [`returns`] (§3), [`cg`] (§5.3), [`batch`] (f32
-//!   trajectories → contiguous f64 samples), [`gauss`] (§1.5 on precomputed means).
+//!   [`baseline`] fit on the same batch (§13.2). [`Learner::bc_pretrain`] is DAPG's BC warm
+//!   start ([`bc`]). The whole state serialises ([`Learner::to_bytes`]) and restores to a
+//!   learner whose next update is bit-identical.
+//! * Demonstrations enter only through [`DemoPairs`] (M × n states, M × m actions: DAPG's true
+//!   actions or SOIL's inverse-model labels a′) and only when λ0 > 0.
+//! * Building blocks usable on their own: [`returns`] (§3), [`cg`] (§5.3), [`gauss`] (§1.5 on
+//!   precomputed means), [`npg::npg_step`], [`ppo::ppo_update`], [`bc::bc_pretrain`],
+//!   [`MlpBaseline`].
+//!
+//! Performance: `cargo run --release -p soil-learner --example bench_update` times one update
+//! of a door-sized batch (200 × 200 samples, 39/28 dims) per phase. The network work is done
+//! by soil-nn's batched kernels; the learner adds no per-minibatch allocation and keeps the
+//! baseline's state free of subnormal numbers ([`baseline::flush_tiny_state`]).
 
 pub mod baseline;
 pub mod batch;

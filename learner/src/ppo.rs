@@ -1,4 +1,4 @@
-//! PPO-clip as in mjrl (algorithms §8), and the [PROPOSAL] SOIL/DAPG-PPO variant with a demo
+//! PPO-clip as in mjrl (algorithms §8), and the \[PROPOSAL\] SOIL/DAPG-PPO variant with a demo
 //! log-likelihood term.
 
 use rand::Rng;
@@ -21,7 +21,7 @@ pub struct PpoConfig {
     pub batch_size: usize,
     /// Adam learning rate (3e-4), persistent across updates.
     pub lr: f64,
-    /// [PROPOSAL] demo minibatch drawn alongside each policy minibatch (64).
+    /// \[PROPOSAL\] demo minibatch drawn alongside each policy minibatch (64).
     pub demo_batch_size: usize,
 }
 
@@ -47,7 +47,7 @@ pub struct PpoStats {
     pub steps: usize,
 }
 
-/// The demo term of the [PROPOSAL] SOIL-PPO loss: samples and their weight
+/// The demo term of the \[PROPOSAL\] SOIL-PPO loss: samples and their weight
 /// `λ0·λ1^k·(M/N)` on `mean_demo-mb[log π(a′|s)]`.
 #[derive(Clone, Copy, Debug)]
 pub struct PpoDemo<'a> {
@@ -97,14 +97,16 @@ pub fn ppo_update<R: Rng + ?Sized>(
 
     let bsz = cfg.batch_size.max(1);
     let steps_per_epoch = n / bsz;
-    let dbsz = cfg.demo_batch_size.max(1);
-    let (mut xb, mut ab, mut wb, mut llb) = (vec![0.0; bsz * n_dim], vec![0.0; bsz * m], vec![0.0; bsz], vec![0.0; bsz]);
-    let mut idx = vec![0usize; bsz];
     let demo = demo.filter(|d| d.samples.len(m) > 0 && d.weight != 0.0);
-    let (mut dxb, mut dab, dwb) = match demo {
-        Some(d) => (vec![0.0; dbsz * n_dim], vec![0.0; dbsz * m], vec![-d.weight / dbsz as f64; dbsz]),
-        None => (Vec::new(), Vec::new(), Vec::new()),
-    };
+    // One buffer for the policy minibatch (rows 0..B) followed by the demo minibatch (rows
+    // B..B+B_d), so that one forward/backward pass gives the whole gradient.
+    let dbsz = if demo.is_some() { cfg.demo_batch_size.max(1) } else { 0 };
+    let rows = bsz + dbsz;
+    let (mut xb, mut ab, mut wb, mut llb) = (vec![0.0; rows * n_dim], vec![0.0; rows * m], vec![0.0; rows], vec![0.0; bsz]);
+    if let Some(d) = demo {
+        wb[bsz..].fill(-d.weight / dbsz as f64); // [PROPOSAL] −λ0·λ1^k·(M/N)·mean_demo-mb[log π(a′|s)]
+    }
+    let mut idx = vec![0usize; bsz];
 
     let t = Instant::now();
     let mut steps = 0;
@@ -116,9 +118,17 @@ pub fn ppo_update<R: Rng + ?Sized>(
                 xb[r * n_dim..(r + 1) * n_dim].copy_from_slice(&pol.obs[i * n_dim..(i + 1) * n_dim]);
                 ab[r * m..(r + 1) * m].copy_from_slice(&pol.actions[i * m..(i + 1) * m]);
             }
+            if let Some(d) = demo {
+                let md = d.samples.len(m);
+                for r in bsz..rows {
+                    let j = rng.random_range(0..md);
+                    xb[r * n_dim..(r + 1) * n_dim].copy_from_slice(&d.samples.obs[j * n_dim..(j + 1) * n_dim]);
+                    ab[r * m..(r + 1) * m].copy_from_slice(&d.samples.actions[j * m..(j + 1) * m]);
+                }
+            }
             // d/dθ of −(1/B) Σ min(LR·Â, clip(LR)·Â): −(1/B) Â·LR·∇log π where the unclipped
             // term is the minimum (the clipped one is constant in θ outside [1−ε, 1+ε]).
-            work.log_likelihood_into(&xb, &ab, &mut llb);
+            work.log_likelihood_into(&xb[..bsz * n_dim], &ab[..bsz * m], &mut llb);
             for r in 0..bsz {
                 let i = idx[r];
                 let lr = (llb[r] - old.log_lik[i]).exp();
@@ -128,16 +138,6 @@ pub fn ppo_update<R: Rng + ?Sized>(
             }
             grad.fill(0.0);
             work.accumulate_grad_log_likelihood(&xb, &ab, &wb, &mut grad);
-            if let Some(d) = demo {
-                // [PROPOSAL] −λ0·λ1^k·(M/N)·mean_demo-mb[log π(a′|s)]
-                let md = d.samples.len(m);
-                for r in 0..dbsz {
-                    let j = rng.random_range(0..md);
-                    dxb[r * n_dim..(r + 1) * n_dim].copy_from_slice(&d.samples.obs[j * n_dim..(j + 1) * n_dim]);
-                    dab[r * m..(r + 1) * m].copy_from_slice(&d.samples.actions[j * m..(j + 1) * m]);
-                }
-                work.accumulate_grad_log_likelihood(&dxb, &dab, &dwb, &mut grad);
-            }
             adam.step(&mut theta, &grad);
             work.set_params(&theta);
             steps += 1;

@@ -15,7 +15,7 @@ fn train(learner: &mut Learner, iters: usize, paths: usize, demos: Option<&DemoP
     (0..iters)
         .map(|i| {
             let batch = bandit_paths(learner.policy(), paths, 20, seed * 1000 + i as u64);
-            learner.update(&batch, demos).unwrap()
+            learner.update(&batch, demos)
         })
         .collect()
 }
@@ -37,13 +37,18 @@ fn config_defaults_are_hand_dapg_and_serde_is_strict() {
     let partial: LearnerConfig = serde_json::from_str(r#"{"algorithm": "ppo", "lam_1": 0.99, "npg": {"delta": 0.1}}"#).unwrap();
     assert_eq!((partial.algorithm, partial.lam_1, partial.npg.delta, partial.npg.cg_iters), (Algorithm::Ppo, 0.99, 0.1, 10));
     assert!(serde_json::from_str::<LearnerConfig>(r#"{"lam_2": 1}"#).is_err(), "unknown keys are refused");
+    // the trainer keeps its run config as TOML
+    let t = toml::to_string(&c).unwrap();
+    assert_eq!(toml::from_str::<LearnerConfig>(&t).unwrap(), c, "{t}");
+    let partial: LearnerConfig = toml::from_str("lam_0 = 0.1\n[ppo]\nepochs = 5\n").unwrap();
+    assert_eq!((partial.lam_0, partial.ppo.epochs, partial.ppo.clip), (0.1, 5, 0.2));
     let bad = LearnerConfig { policy_hidden: vec![0], ..LearnerConfig::default() };
-    assert!(matches!(Learner::new(bad, 3, 2, 0), Err(LearnerError::Config(_))));
+    assert!(matches!(Learner::try_new(bad, 3, 2, 0), Err(LearnerError::Config(_))));
 }
 
 #[test]
 fn metrics_carry_the_mjrl_keys() {
-    let mut l = Learner::new(cfg(Algorithm::Npg), OBS, ACT, 1).unwrap();
+    let mut l = Learner::new(cfg(Algorithm::Npg), OBS, ACT, 1);
     let m = train(&mut l, 1, 10, None, 1).pop().unwrap();
     let v = serde_json::to_value(&m).unwrap();
     for key in [
@@ -58,6 +63,14 @@ fn metrics_carry_the_mjrl_keys() {
     assert!(m.stoc_pol_min <= m.stoc_pol_mean && m.stoc_pol_mean <= m.stoc_pol_max);
     assert_eq!(m.rollout_success, m.success_rate);
     assert!((0.0..=100.0).contains(&m.success_rate));
+    // the bandit marks a goal step when the reward exceeds −0.05; a huge threshold gives 0 %
+    l.set_success_threshold(1000);
+    assert_eq!(train(&mut l, 1, 10, None, 3)[0].success_rate, 0.0);
+    l.set_success_threshold(0);
+    let with_any_goal = train(&mut l, 1, 10, None, 3)[0].success_rate;
+    assert!(with_any_goal > 0.0, "{with_any_goal}");
+    let mut l = Learner::new(cfg(Algorithm::Npg), OBS, ACT, 1);
+    let m = train(&mut l, 1, 10, None, 1).pop().unwrap();
     let m2 = train(&mut l, 1, 10, None, 2).pop().unwrap();
     assert!((m2.running_score - (0.9 * m.running_score + 0.1 * m2.stoc_pol_mean)).abs() < 1e-12);
     assert_eq!((m2.iteration, l.updates()), (1, 2));
@@ -66,7 +79,7 @@ fn metrics_carry_the_mjrl_keys() {
 #[test]
 fn k_increments_only_with_demos() {
     let demos = bandit_demos(50, 3);
-    let mut l = Learner::new(cfg(Algorithm::Npg), OBS, ACT, 2).unwrap();
+    let mut l = Learner::new(cfg(Algorithm::Npg), OBS, ACT, 2);
     let m = train(&mut l, 2, 10, None, 4);
     assert_eq!((l.k(), m[1].demo_weight, m[1].num_demo_samples), (0, 0.0, 0));
     let m = train(&mut l, 3, 10, Some(&demos), 5);
@@ -78,17 +91,17 @@ fn k_increments_only_with_demos() {
     }
     train(&mut l, 1, 10, None, 6);
     assert_eq!(l.k(), 3);
-    let mut ppo = Learner::new(cfg(Algorithm::Ppo), OBS, ACT, 2).unwrap();
+    let mut ppo = Learner::new(cfg(Algorithm::Ppo), OBS, ACT, 2);
     train(&mut ppo, 2, 10, Some(&demos), 7);
     assert_eq!(ppo.k(), 2);
     let zero = LearnerConfig { lam_0: 0.0, ..cfg(Algorithm::Npg) };
-    let mut l0 = Learner::new(zero, OBS, ACT, 2).unwrap();
+    let mut l0 = Learner::new(zero, OBS, ACT, 2);
     train(&mut l0, 2, 10, Some(&demos), 8);
     assert_eq!(l0.k(), 0, "λ0 = 0 is the plain branch");
     // malformed pairs are refused
     let bad = DemoPairs { obs: vec![0.0; 5], actions: vec![0.0; 2] };
     let batch = bandit_paths(l.policy(), 2, 5, 1);
-    assert!(matches!(l.update(&batch, Some(&bad)), Err(LearnerError::DemoShape { .. })));
+    assert!(matches!(l.try_update(&batch, Some(&bad)), Err(LearnerError::DemoShape { .. })));
 }
 
 #[test]
@@ -96,7 +109,7 @@ fn same_seed_same_metrics_different_seed_different() {
     for alg in [Algorithm::Npg, Algorithm::Ppo] {
         let demos = bandit_demos(40, 1);
         let run = |seed: u64| {
-            let mut l = Learner::new(cfg(alg), OBS, ACT, seed).unwrap();
+            let mut l = Learner::new(cfg(alg), OBS, ACT, seed);
             let m: Vec<_> = train(&mut l, 3, 10, Some(&demos), 9).into_iter().map(UpdateMetrics::without_timings).collect();
             (m, params_of(&l))
         };
@@ -111,7 +124,7 @@ fn same_seed_same_metrics_different_seed_different() {
 fn checkpoint_round_trip_gives_a_bit_identical_next_update() {
     for alg in [Algorithm::Npg, Algorithm::Ppo] {
         let demos = bandit_demos(40, 2);
-        let mut l = Learner::new(cfg(alg), OBS, ACT, 5).unwrap();
+        let mut l = Learner::new(cfg(alg), OBS, ACT, 5);
         l.bc_pretrain(&common_demo_set()).unwrap();
         train(&mut l, 2, 10, Some(&demos), 1);
         let bytes = l.to_bytes();
@@ -119,8 +132,8 @@ fn checkpoint_round_trip_gives_a_bit_identical_next_update() {
         assert_eq!(r.to_bytes(), bytes, "restore then save is the identity");
         assert_eq!((r.k(), r.running_score(), r.updates()), (l.k(), l.running_score(), l.updates()));
         let batch = bandit_paths(l.policy(), 10, 20, 77);
-        let ma = l.update(&batch, Some(&demos)).unwrap().without_timings();
-        let mb = r.update(&batch, Some(&demos)).unwrap().without_timings();
+        let ma = l.update(&batch, Some(&demos)).without_timings();
+        let mb = r.update(&batch, Some(&demos)).without_timings();
         assert_eq!(ma, mb, "{alg:?}");
         let (pa, pb) = (params_of(&l), params_of(&r));
         assert!(pa.0.iter().zip(&pb.0).all(|(x, y)| x.to_bits() == y.to_bits()), "policy parameters bit-identical");
@@ -128,14 +141,14 @@ fn checkpoint_round_trip_gives_a_bit_identical_next_update() {
         assert_eq!(l.to_bytes(), r.to_bytes(), "{alg:?}: the whole state, RNG and optimisers included");
         // a third update still agrees (the RNG streams were restored too)
         let batch = bandit_paths(l.policy(), 10, 20, 78);
-        assert_eq!(l.update(&batch, None).unwrap().without_timings(), r.update(&batch, None).unwrap().without_timings());
+        assert_eq!(l.update(&batch, None).without_timings(), r.update(&batch, None).without_timings());
     }
     assert!(matches!(Learner::from_bytes(b"garbage!"), Err(LearnerError::Checkpoint(_))));
     // the serde form (e.g. inside a larger JSON checkpoint) holds the same state
-    let l = Learner::new(cfg(Algorithm::Ppo), OBS, ACT, 6).unwrap();
+    let l = Learner::new(cfg(Algorithm::Ppo), OBS, ACT, 6);
     let j = serde_json::to_string(&l).unwrap();
     assert_eq!(serde_json::from_str::<Learner>(&j).unwrap().to_bytes(), l.to_bytes());
-    let l = Learner::new(cfg(Algorithm::Npg), OBS, ACT, 5).unwrap();
+    let l = Learner::new(cfg(Algorithm::Npg), OBS, ACT, 5);
     let bytes = l.to_bytes();
     for cut in [9, bytes.len() / 2, bytes.len() - 1] {
         assert!(Learner::from_bytes(&bytes[..cut]).is_err(), "truncated at {cut}");
@@ -160,7 +173,7 @@ fn mean_return(m: &[UpdateMetrics]) -> f64 {
 
 #[test]
 fn npg_learns_the_bandit() {
-    let mut l = Learner::new(cfg(Algorithm::Npg), OBS, ACT, 1).unwrap();
+    let mut l = Learner::new(cfg(Algorithm::Npg), OBS, ACT, 1);
     let m = train(&mut l, 15, 50, None, 21);
     let (first, last) = (mean_return(&m[..3]), mean_return(&m[12..]));
     eprintln!("NPG: {first:.2} → {last:.2}");
@@ -173,7 +186,7 @@ fn npg_learns_the_bandit() {
 fn dapg_weighted_npg_learns_the_bandit() {
     let demos = bandit_demos(400, 4);
     let c = LearnerConfig { lam_0: 0.1, ..cfg(Algorithm::Npg) };
-    let mut l = Learner::new(c, OBS, ACT, 1).unwrap();
+    let mut l = Learner::new(c, OBS, ACT, 1);
     let m = train(&mut l, 15, 50, Some(&demos), 21);
     let (first, last) = (mean_return(&m[..3]), mean_return(&m[12..]));
     eprintln!("DAPG-weighted NPG: {first:.2} → {last:.2}");
@@ -183,7 +196,7 @@ fn dapg_weighted_npg_learns_the_bandit() {
 
 #[test]
 fn ppo_learns_the_bandit() {
-    let mut l = Learner::new(cfg(Algorithm::Ppo), OBS, ACT, 1).unwrap();
+    let mut l = Learner::new(cfg(Algorithm::Ppo), OBS, ACT, 1);
     let m = train(&mut l, 15, 50, None, 21);
     let (first, last) = (mean_return(&m[..3]), mean_return(&m[12..]));
     eprintln!("PPO: {first:.2} → {last:.2}");
@@ -193,13 +206,13 @@ fn ppo_learns_the_bandit() {
 
 #[test]
 fn update_rejects_bad_batches() {
-    let mut l = Learner::new(cfg(Algorithm::Npg), OBS, ACT, 1).unwrap();
-    assert!(matches!(l.update(&[], None), Err(LearnerError::EmptyBatch)));
+    let mut l = Learner::new(cfg(Algorithm::Npg), OBS, ACT, 1);
+    assert!(matches!(l.try_update(&[], None), Err(LearnerError::EmptyBatch)));
     let wrong = random_paths(3, 1, &[4], 1);
-    assert!(matches!(l.update(&wrong, None), Err(LearnerError::Dims { .. })));
+    assert!(matches!(l.try_update(&wrong, None), Err(LearnerError::Dims { .. })));
     let mut nan = random_paths(OBS, ACT, &[4], 1);
     nan[0].rewards[2] = f32::NAN;
-    assert!(matches!(l.update(&nan, None), Err(LearnerError::BadTrajectory(_))));
+    assert!(matches!(l.try_update(&nan, None), Err(LearnerError::BadTrajectory(_))));
     assert_eq!(l.updates(), 0, "a refused batch changes nothing");
 }
 
@@ -209,7 +222,7 @@ fn parallel_value_fit_gives_the_serial_results() {
         let demos = bandit_demos(40, 3);
         let run = |parallel: bool| {
             let c = LearnerConfig { parallel_value_fit: parallel, ..cfg(alg) };
-            let mut l = Learner::new(c, OBS, ACT, 3).unwrap();
+            let mut l = Learner::new(c, OBS, ACT, 3);
             let m: Vec<_> = train(&mut l, 3, 10, Some(&demos), 4).into_iter().map(UpdateMetrics::without_timings).collect();
             (m, params_of(&l))
         };

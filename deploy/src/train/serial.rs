@@ -56,6 +56,8 @@ pub struct Options<'a> {
     pub threads: usize,
     pub resume: bool,
     pub quiet: bool,
+    /// Stop (checkpointed) after this many iterations in this invocation, as an interruption would.
+    pub stop_after: Option<usize>,
 }
 
 /// Splits results into trajectories and diverged episodes (dropped, counted, logged); any
@@ -136,7 +138,8 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
         pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
 
-    for k in start..iterations {
+    let end = opt.stop_after.map_or(iterations, |n| (start + n).min(iterations));
+    for k in start..end {
         let t_iter = Instant::now();
         let mut row = Map::new();
         row.insert("iteration".into(), json!(k));
@@ -192,7 +195,7 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
         if let Some(b) = &best_policy {
             dir.write("best_policy.json", b.as_bytes())?;
         }
-        if (k + 1) % cfg.checkpoint_every.max(1) == 0 || k + 1 == iterations {
+        if (k + 1) % cfg.checkpoint_every.max(1) == 0 || k + 1 == end {
             let ck = Checkpoint {
                 iterations_done: k + 1,
                 learner: learner.to_bytes(),
@@ -204,8 +207,8 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
             dir.write(CHECKPOINT, &ck.to_bytes())?;
         }
         pb.inc(1);
-        if opt.quiet {
-            tracing::info!("{summary}");
+        if opt.quiet || pb.is_hidden() {
+            eprintln!("{summary}");
         } else {
             pb.println(summary);
         }

@@ -1,0 +1,141 @@
+//! The serial trainer on a real task with tiny batches: every method runs, a resumed run
+//! continues the same curve bit for bit, and demo requirements are enforced.
+
+use serde_json::{Map, Value};
+use soil_actor::TaskId;
+use soil_deploy::train::rundir::RunDir;
+use soil_deploy::train::{serial, Method, RunConfig};
+use soil_deploy::{data, demos};
+use std::path::{Path, PathBuf};
+
+/// The door human demos in soil's format (with actions) and stripped to states only.
+fn demo_files(dir: &Path) -> Option<(PathBuf, PathBuf)> {
+    let Some(data) = data::data_dir_if_present() else {
+        eprintln!("skipping: no hand_dapg data (../shared/data/dapg or $SOIL_DATA)");
+        return None;
+    };
+    let mut set = demos::import_pickle(&data::demos_pickle_path(&data, TaskId::Door), TaskId::Door).unwrap();
+    // Three shortened demos keep the tests fast.
+    set.episodes.truncate(3);
+    for e in &mut set.episodes {
+        e.rewards.truncate(60);
+        e.observations.truncate(60 * 39);
+        e.actions.as_mut().unwrap().truncate(60 * 28);
+    }
+    let with = dir.join("with-actions.demos");
+    set.write(&with).unwrap();
+    set.header.has_actions = false;
+    set.episodes.iter_mut().for_each(|e| e.actions = None);
+    let without = dir.join("state-only.demos");
+    set.write(&without).unwrap();
+    Some((with, without))
+}
+
+fn config(method: Method, demos: Option<&Path>, iterations: usize) -> RunConfig {
+    let mut o = vec![
+        format!("iterations={iterations}"),
+        "trajectories=3".into(),
+        "eval_episodes=2".into(),
+        "inverse.n_inv=20".into(),
+        "inverse.batch_size=64".into(),
+        "learner.ppo.epochs=2".into(),
+    ];
+    if let Some(d) = demos {
+        o.push(format!("demos={:?}", d.display().to_string()));
+    }
+    RunConfig::resolve(None, Some(TaskId::Door), Some(method), &o).unwrap()
+}
+
+fn train(cfg: RunConfig, dir: &Path, resume: bool) -> anyhow::Result<Vec<Map<String, Value>>> {
+    train_until(cfg, dir, resume, None)
+}
+
+fn train_until(cfg: RunConfig, dir: &Path, resume: bool, stop_after: Option<usize>) -> anyhow::Result<Vec<Map<String, Value>>> {
+    let run = RunDir::create(dir)?;
+    let assets = soil_actor::assets::default_dir();
+    serial::run(cfg, &run, serial::Options { assets: &assets, threads: 2, resume, quiet: true, stop_after })?;
+    run.rows()
+}
+
+/// A row without its wall-clock columns.
+fn untimed(mut row: Map<String, Value>) -> Map<String, Value> {
+    row.retain(|k, _| !k.starts_with("time") && k != "t_opt" && !k.ends_with("_seconds"));
+    row
+}
+
+#[test]
+fn every_method_runs_two_iterations_on_door() {
+    let tmp = tempfile::tempdir().unwrap();
+    let Some((with, _)) = demo_files(tmp.path()) else { return };
+    for method in [Method::Npg, Method::Bc, Method::Bcrl, Method::Dapg, Method::Soil, Method::Ppo, Method::PpoDapg, Method::PpoSoil] {
+        let demos = method.uses_demos().then_some(with.as_path());
+        let rows = train(config(method, demos, 2), &tmp.path().join(method.name()), false).unwrap();
+        let expect = if method == Method::Bc { 1 } else { 2 };
+        assert_eq!(rows.len(), expect, "{method:?}");
+        for r in &rows {
+            assert!(r["eval_score"].as_f64().unwrap().is_finite(), "{method:?}: {r:?}");
+            if method != Method::Bc {
+                assert_eq!(r["num_samples"].as_u64(), Some(600), "{method:?}");
+            }
+            assert_eq!(r.contains_key("inv_loss_train"), method.inverse_model(), "{method:?}");
+        }
+        assert!(tmp.path().join(method.name()).join("checkpoint.bin").is_file());
+        let policy = std::fs::read_to_string(tmp.path().join(method.name()).join("policy.json")).unwrap();
+        soil_nn::GaussianPolicy::from_json_str(&policy).unwrap().check_dims(39, 28).unwrap();
+    }
+}
+
+#[test]
+fn resume_continues_the_same_curve_bit_for_bit() {
+    let tmp = tempfile::tempdir().unwrap();
+    let Some((with, _)) = demo_files(tmp.path()) else { return };
+    let whole = train(config(Method::Soil, Some(&with), 3), &tmp.path().join("whole"), false).unwrap();
+    let split = tmp.path().join("split");
+    // Interrupted after the first iteration, then resumed by the same command.
+    assert_eq!(train_until(config(Method::Soil, Some(&with), 3), &split, false, Some(1)).unwrap().len(), 1);
+    let resumed = train(config(Method::Soil, Some(&with), 3), &split, true).unwrap();
+    assert_eq!(resumed.len(), 3, "no duplicated or missing rows");
+    let a: Vec<_> = whole.into_iter().map(untimed).collect();
+    let b: Vec<_> = resumed.into_iter().map(untimed).collect();
+    assert_eq!(a, b);
+    let pa = std::fs::read(tmp.path().join("whole/policy.json")).unwrap();
+    let pb = std::fs::read(split.join("policy.json")).unwrap();
+    assert_eq!(pa, pb, "final policies differ");
+}
+
+#[test]
+fn a_run_directory_is_not_overwritten_without_resume() {
+    let tmp = tempfile::tempdir().unwrap();
+    if data::data_dir_if_present().is_none() {
+        return;
+    }
+    let dir = tmp.path().join("run");
+    train(config(Method::Npg, None, 1), &dir, false).unwrap();
+    let err = train(config(Method::Npg, None, 1), &dir, false).unwrap_err().to_string();
+    assert!(err.contains("--resume"), "{err}");
+}
+
+#[test]
+fn state_action_methods_refuse_state_only_demos_and_soil_ignores_actions() {
+    let tmp = tempfile::tempdir().unwrap();
+    let Some((with, without)) = demo_files(tmp.path()) else { return };
+    for method in [Method::Dapg, Method::Bc, Method::Bcrl] {
+        let err = train(config(method, Some(&without), 1), &tmp.path().join(method.name()), false).unwrap_err();
+        let msg = format!("{err:#}");
+        assert!(msg.contains("needs demonstrations with actions") && msg.contains("state-only.demos"), "{msg}");
+    }
+    let err = RunConfig::resolve(None, Some(TaskId::Door), Some(Method::Soil), &[]).unwrap_err().to_string();
+    assert!(err.contains("--demos"), "{err}");
+    // SOIL learns the same with or without the demo actions in the file (they only feed the
+    // inv_err_demo diagnostic).
+    let a = train(config(Method::Soil, Some(&with), 2), &tmp.path().join("soil-with"), false).unwrap();
+    let b = train(config(Method::Soil, Some(&without), 2), &tmp.path().join("soil-without"), false).unwrap();
+    let strip = |rows: Vec<Map<String, Value>>| -> Vec<_> {
+        rows.into_iter().map(|r| { let mut r = untimed(r); r.remove("inv_err_demo"); r }).collect()
+    };
+    assert_eq!(strip(a), strip(b));
+    assert_eq!(
+        std::fs::read(tmp.path().join("soil-with/policy.json")).unwrap(),
+        std::fs::read(tmp.path().join("soil-without/policy.json")).unwrap()
+    );
+}
