@@ -7,4 +7,5 @@ pub mod data;
 pub mod demos;
 pub mod eval;
 pub mod progress;
+pub mod summarize;
 pub mod train;

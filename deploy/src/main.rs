@@ -71,6 +71,15 @@ enum Command {
     Demos(DemosCommand),
     /// Train a policy (Algorithm 1 for soil; npg, bc, bcrl, dapg and PPO variants too)
     Train(TrainArgs),
+    /// Markdown table of run directories (final/best success, steps, wall time)
+    Summarize {
+        runs: Vec<PathBuf>,
+        /// Success threshold (%) whose first iteration is reported
+        #[arg(long, default_value_t = 80.0)]
+        threshold: f64,
+        #[arg(long)]
+        json: bool,
+    },
     /// Benchmarks (run with a release build)
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -106,7 +115,7 @@ struct TrainArgs {
     /// Run directory (default runs/<task>-<method>-s<seed>)
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Continue the run in --out from its last checkpoint
+    /// Continue the run in --out from its last checkpoint (a fresh start when it has none)
     #[arg(long)]
     resume: bool,
     /// No progress bar; one log line per iteration
@@ -280,6 +289,10 @@ fn run(cli: Cli) -> Result<()> {
                 &dir,
                 train::serial::Options { assets: &a.common.assets(), threads: a.common.threads(), resume: a.resume, quiet: a.quiet, stop_after: a.stop_after },
             )?;
+        }
+        Command::Summarize { runs, threshold, json } => {
+            let rows = runs.iter().map(|r| soil_deploy::summarize::summarize(r, threshold)).collect::<Result<Vec<_>>>()?;
+            if json { println!("{}", serde_json::to_string(&rows)?) } else { print!("{}", soil_deploy::summarize::markdown(&rows, threshold)) }
         }
         Command::Bench(BenchCommand::Sim { tasks, steps, rounds, json, common }) => {
             if cfg!(debug_assertions) {

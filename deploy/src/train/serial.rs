@@ -25,16 +25,6 @@ pub fn train_items(seed: u64, k: usize, n: usize) -> Vec<WorkItem> {
         .collect()
 }
 
-/// The demo pairs the DAPG term uses: every (s, a) of every demonstration (§6.1).
-pub fn demo_pairs_with_actions(set: &DemoSet) -> DemoPairs {
-    let mut pairs = DemoPairs { obs: Vec::new(), actions: Vec::new() };
-    for e in &set.episodes {
-        pairs.obs.extend_from_slice(&e.observations);
-        pairs.actions.extend_from_slice(e.actions.as_ref().expect("checked: demos have actions"));
-    }
-    pairs
-}
-
 /// Loads the run's demonstrations and checks they fit the method.
 pub fn load_demos(cfg: &RunConfig) -> Result<Option<DemoSet>> {
     let Some(path) = &cfg.demos else { return Ok(None) };
@@ -126,7 +116,7 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
     };
 
     let dapg_pairs = match (&demos, cfg.method.demo_term() && !cfg.method.inverse_model()) {
-        (Some(set), true) => Some(demo_pairs_with_actions(set)),
+        (Some(set), true) => Some(DemoPairs::from_demo_set(set)?), // every (s, a) of every demo (§6.1)
         _ => None,
     };
     let eval_items = crate::eval::eval_items(cfg.seed, cfg.eval_episodes, Mode::Eval);
