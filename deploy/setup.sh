@@ -6,6 +6,8 @@ cd "$(dirname "$0")/.."
 
 need=()
 dpkg -s libmujoco-dev >/dev/null 2>&1 || need+=(libmujoco-dev)
+# iceoryx2's POSIX layer runs bindgen at build time, which needs libclang.
+dpkg -s libclang-dev >/dev/null 2>&1 || need+=(libclang-dev)
 python3 -m pip --version >/dev/null 2>&1 || need+=(python3-pip)
 if [ ${#need[@]} -gt 0 ]; then
   echo "setup: installing ${need[*]}"

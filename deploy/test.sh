@@ -3,5 +3,4 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash deploy/setup.sh
-cargo build --workspace --release --bins
 cargo test --workspace --release

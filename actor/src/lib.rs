@@ -8,6 +8,7 @@ pub mod rollout;
 pub mod rotation;
 pub mod runner;
 pub mod tasks;
+pub mod worker;
 
 pub use env::{Env, EnvError, Step};
 pub use tasks::TaskId;

@@ -1,0 +1,132 @@
+//! The shared-memory wire between soil's processes (docs/distributed.md): iceoryx2 service
+//! names and QoS, the `#[repr(C)]` headers of the zero-copy payloads, the postcard control
+//! messages, and the functions that move a [`Trajectory`](crate::Trajectory) or a
+//! [`GaussianPolicy`](soil_nn::GaussianPolicy) in and out of a loaned sample.
+//!
+//! Every process of a run opens its services through [`Run`], so they all use the same names
+//! (`soil/<run>/<service>` plus `soil/<run>/<service>/ev`, its doorbell), the same QoS and the
+//! same attributes: each service is created with `soil.protocol = PROTOCOL_VERSION` and
+//! `soil.run = <run id>` and opened with an `AttributeVerifier` that requires both, so a
+//! process of another build or another run is refused with a [`WireError`] that names the
+//! service and both versions. All nodes are built with [`config`], one in-code iceoryx2
+//! configuration, so the current directory (iceoryx2 looks for `./config/iceoryx2.toml`) can
+//! never put two processes of a run in different domains.
+//!
+//! | service | payload | publisher → subscribers |
+//! |---|---|---|
+//! | `policy` | [`PolicyHeader`] + `[f64]` (θ, in_shift, in_scale, out_shift, out_scale); history 1 | learner → actors |
+//! | `requests` | postcard [`ActorMsg`] | actors → learner |
+//! | `work` | postcard [`Assign`] | learner → actors |
+//! | `trajectories` | [`TrajHeader`] + `[f32]` (obs (T+1)×n, actions T×m, rewards T, goal flags T) | actors → learner, inverse |
+//! | `labels` | [`LabelsHeader`] + `[f64]` | inverse → learner |
+//! | `control` | postcard [`Control`] | learner → all |
+//! | `metrics` | postcard rows (the learner's type) | learner → supervisor, `iox2` |
+//!
+//! What the notes (`shared/spec/iceoryx2-notes.md`) made us do, and where:
+//! * QoS sized for [`MAX_ACTORS`] (iceoryx2's defaults allow 2 publishers and 20 nodes), in
+//!   [`ServiceKind::qos`];
+//! * no service ever blocks a sender indefinitely: lossless services refuse overflow and give
+//!   a stuck receiver [`BACKPRESSURE_TIMEOUT`] before its sample is dropped (§5, §8);
+//! * static data segments sized for the largest payload, so queued samples survive their
+//!   publisher (§4);
+//! * a doorbell event service beside every data service, with [`DEAD_NOTIFIER_EVENT`] sent to
+//!   listeners when a dead notifier is cleaned up (§7, §8).
+//!
+//! History is only delivered by the publisher, on `send` or `update_connections` (§6): the
+//! policy publisher must call `update_connections()` when the number of policy subscribers
+//! changes, or a late actor waits for the next version.
+
+mod error;
+mod headers;
+mod msg;
+mod policy;
+mod services;
+mod traj;
+
+#[cfg(test)]
+mod tests;
+
+pub use error::WireError;
+pub use headers::{LabelsHeader, MsgHeader, PolicyHeader, TrajHeader, MAX_POLICY_LAYERS};
+pub use msg::{ActorMsg, Assign, Control, MsgPublisher, MsgSubscriber, MAX_MSG_BYTES};
+pub use policy::{
+    policy_header, policy_payload_len, read_policy, send_policy, write_policy, ACTIVATION_RELU, ACTIVATION_TANH,
+};
+pub use services::{
+    Channel, LabelsChannel, MsgChannel, PolicyChannel, Qos, Run, ServiceKind, TrajChannel, ATTR_PROTOCOL, ATTR_RUN,
+    MAX_RUN_ID_LEN,
+};
+pub use traj::{
+    read_trajectory, send_diverged, send_trajectory, traj_header, traj_payload_len, write_trajectory, Episode,
+    MAX_TRAJ_PAYLOAD_LEN,
+};
+
+/// Re-exported so that every crate of soil names the same iceoryx2.
+pub use iceoryx2;
+
+use iceoryx2::config::Config;
+use iceoryx2::node::{Node, NodeBuilder};
+use iceoryx2::prelude::{LogLevel, NodeName};
+use iceoryx2::service::Service;
+use std::sync::OnceLock;
+use std::time::Duration;
+
+/// The version of this wire contract: service layout, QoS, header layouts and message
+/// encodings. Bump it (and the `.vN` of a changed header's type name) on any change.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// The largest number of actor processes of one run the services are sized for.
+pub const MAX_ACTORS: usize = 64;
+/// Room for the learner, the inverse trainer, a supervisor and `iox2` tools.
+pub const SPARE_NODES: usize = 8;
+/// `max_nodes` of every service.
+pub const MAX_NODES: usize = MAX_ACTORS + SPARE_NODES;
+
+/// The largest episode, observation and action sizes of the four tasks (trajectory segments
+/// are static, sized for these).
+pub const MAX_STEPS: usize = 200;
+pub const MAX_OBS_DIM: usize = 46;
+pub const MAX_ACT_DIM: usize = 30;
+
+/// The event id every doorbell service delivers to its listeners when a dead notifier (a
+/// crashed process) is cleaned up.
+pub const DEAD_NOTIFIER_EVENT: usize = 254;
+
+/// How long a sender of a lossless service retries for a receiver whose buffer is full before
+/// it drops that receiver's copy (notes §5: "bounded retry").
+pub const BACKPRESSURE_TIMEOUT: Duration = Duration::from_millis(200);
+
+/// The iceoryx2 configuration of every soil process: the built-in defaults, built in code so
+/// that no config file (`./config/iceoryx2.toml`, `~/.config/iceoryx2/`, `/etc/iceoryx2/`)
+/// is consulted and processes started from different directories share one domain.
+pub fn config() -> &'static Config {
+    static CONFIG: OnceLock<Config> = OnceLock::new();
+    CONFIG.get_or_init(Config::default)
+}
+
+/// iceoryx2's own log level: `IOX2_LOG_LEVEL` if set, else warnings and errors only.
+pub fn init_logging() {
+    iceoryx2::prelude::set_log_level_from_env_or(LogLevel::Warn);
+}
+
+/// Nanoseconds since the Unix epoch (send timestamps; comparable across processes of a host).
+pub fn now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+/// A node named `name` with soil's [`config`].
+pub fn node<S: Service>(name: &str) -> Result<Node<S>, WireError> {
+    let err = |detail: String| WireError::Node {
+        name: name.to_string(),
+        detail,
+    };
+    let node_name = NodeName::new(name).map_err(|e| err(format!("invalid node name: {e:?}")))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .config(config())
+        .create::<S>()
+        .map_err(|e| err(format!("{e:?}")))
+}
