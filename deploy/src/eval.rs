@@ -6,7 +6,6 @@ use soil_actor::rollout::{EpisodeStats, RolloutError};
 use soil_actor::runner::LocalRunner;
 use soil_actor::TaskId;
 use soil_nn::GaussianPolicy;
-use soil_protocol::seeds::{derive, Purpose};
 use soil_protocol::{Mode, Trajectory, WorkItem};
 use std::path::Path;
 use std::time::Instant;
@@ -26,9 +25,7 @@ pub struct EvalReport {
 
 /// The work items of an evaluation: episode j runs on `derive(seed, Eval, 0, j)`.
 pub fn eval_items(seed: u64, episodes: usize, mode: Mode) -> Vec<WorkItem> {
-    (0..episodes as u32)
-        .map(|j| WorkItem { iteration: 0, episode: j, seed: derive(seed, Purpose::Eval, 0, j as u64), mode })
-        .collect()
+    soil_protocol::seeds::eval_items(seed, episodes, mode)
 }
 
 pub struct EvalArgs<'a> {

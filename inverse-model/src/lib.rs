@@ -22,6 +22,7 @@ pub mod checkpoint;
 mod config;
 mod error;
 mod model;
+pub mod process;
 mod trainer;
 
 pub use buffer::{ReplayBuffer, Transition};

@@ -23,13 +23,16 @@ pub mod baseline;
 pub mod batch;
 pub mod bc;
 pub mod cg;
+pub mod checkpoint;
 pub mod demo_term;
 pub mod gauss;
 mod learner;
 pub mod npg;
 pub mod policy_state;
 pub mod ppo;
+pub mod process;
 pub mod returns;
+pub mod rundir;
 
 pub use baseline::{BaselineConfig, MlpBaseline};
 pub use batch::SampleBatch;

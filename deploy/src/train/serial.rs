@@ -20,9 +20,7 @@ use std::time::Instant;
 
 /// The training work items of iteration `k`: episode j runs on `derive(seed, Train, k, j)`.
 pub fn train_items(seed: u64, k: usize, n: usize) -> Vec<WorkItem> {
-    (0..n as u32)
-        .map(|j| WorkItem { iteration: k as u32, episode: j, seed: derive(seed, Purpose::Train, k as u64, j as u64), mode: Mode::Train })
-        .collect()
+    soil_protocol::seeds::train_items(seed, k, n)
 }
 
 /// Loads the run's demonstrations and checks they fit the method.

@@ -58,17 +58,27 @@ pub struct PolicyHeader {
     pub activation: u32,
 }
 
-/// The inverse model's labels of iteration `iteration`: a `[f64]` payload of `rows` × `act_dim`
-/// a′ rows. (Provisional: the inverse trainer's slice defines how rows map to episodes.)
+/// The inverse model's labels of iteration `iteration`: a `[f64]` payload of `pairs` × `act_dim`
+/// a′ rows, one per demo pair in file order (the `Labels::actions` of soil-inverse; the states
+/// s_t^d are the demo file's, which the learner holds). The iteration's statistics
+/// (`InverseStats`) ride in the header so labels and their metrics row can never part.
 #[repr(C)]
-#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("soil::LabelsHeader.v1")]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("soil::LabelsHeader.v2")]
 pub struct LabelsHeader {
     pub sent_ns: u64,
+    pub inv_loss_train: f64,
+    pub inv_err_new: f64,
+    /// Meaningful only when `has_inv_err_demo` is 1 (state-only demos have none).
+    pub inv_err_demo: f64,
+    pub observe_seconds: f64,
+    pub train_seconds: f64,
+    pub label_seconds: f64,
+    pub buffer_size: u64,
     pub iteration: u32,
-    pub rows: u32,
+    pub pairs: u32,
     pub act_dim: u32,
-    pub reserved: u32,
+    pub has_inv_err_demo: u32,
 }
 
 /// The header of the postcard message services; the `[u8]` payload is one postcard value.

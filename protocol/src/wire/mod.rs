@@ -38,6 +38,7 @@
 
 mod error;
 mod headers;
+mod labels;
 mod msg;
 mod policy;
 mod services;
@@ -48,6 +49,7 @@ mod tests;
 
 pub use error::WireError;
 pub use headers::{LabelsHeader, MsgHeader, PolicyHeader, TrajHeader, MAX_POLICY_LAYERS};
+pub use labels::{read_labels, send_labels};
 pub use msg::{ActorMsg, Assign, Control, MsgPublisher, MsgSubscriber, MAX_MSG_BYTES};
 pub use policy::{
     policy_header, policy_payload_len, read_policy, send_policy, write_policy, ACTIVATION_RELU, ACTIVATION_TANH,

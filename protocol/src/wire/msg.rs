@@ -54,6 +54,10 @@ pub struct Assign {
 pub enum Control {
     /// Finish the current step, say `Bye` and exit with status 0.
     Stop,
+    /// The learner collects the `n` training episodes `0..n` of iteration `k`: the inverse
+    /// trainer labels exactly those (or republishes its labels of `k` if it already has them).
+    /// Appended last so that `Stop` keeps its postcard encoding.
+    Iteration { k: u32, n: u32 },
 }
 
 /// A publisher of one message type `M` on a message service.

@@ -73,13 +73,13 @@ fn header_layouts_and_type_names_are_pinned() {
     use std::mem::{align_of, size_of};
     assert_eq!((size_of::<TrajHeader>(), align_of::<TrajHeader>()), (48, 8));
     assert_eq!((size_of::<PolicyHeader>(), align_of::<PolicyHeader>()), (64, 8));
-    assert_eq!((size_of::<LabelsHeader>(), align_of::<LabelsHeader>()), (24, 8));
+    assert_eq!((size_of::<LabelsHeader>(), align_of::<LabelsHeader>()), (80, 8));
     assert_eq!((size_of::<MsgHeader>(), align_of::<MsgHeader>()), (8, 8));
     // SAFETY: type_name only returns a string.
     unsafe {
         assert_eq!(<TrajHeader as ZeroCopySend>::type_name(), "soil::TrajHeader.v1");
         assert_eq!(<PolicyHeader as ZeroCopySend>::type_name(), "soil::PolicyHeader.v1");
-        assert_eq!(<LabelsHeader as ZeroCopySend>::type_name(), "soil::LabelsHeader.v1");
+        assert_eq!(<LabelsHeader as ZeroCopySend>::type_name(), "soil::LabelsHeader.v2");
         assert_eq!(<MsgHeader as ZeroCopySend>::type_name(), "soil::MsgHeader.v1");
     }
     assert_eq!(MAX_TRAJ_PAYLOAD_LEN, 201 * 46 + 200 * 30 + 400);
@@ -438,6 +438,10 @@ fn messages_round_trip_and_bad_bytes_are_errors() {
     let (tx, rx) = (control.publisher().unwrap(), control.subscriber().unwrap());
     tx.send(&Control::Stop).unwrap();
     assert_eq!(rx.receive().unwrap(), Some(Control::Stop));
+    tx.send(&Control::Iteration { k: 7, n: 200 }).unwrap();
+    assert_eq!(rx.receive().unwrap(), Some(Control::Iteration { k: 7, n: 200 }));
+    // appended last: Stop keeps the encoding of protocol 1's only variant
+    assert_eq!(postcard::to_allocvec(&Control::Stop).unwrap(), vec![0]);
 
     assert!(decode::<ActorMsg>(&[0xff, 0xff]).is_err());
     let mut bytes = postcard::to_allocvec(&ActorMsg::Bye { actor: 1 }).unwrap();
@@ -590,4 +594,32 @@ fn run_ids_are_checked() {
         assert!(matches!(Run::new(bad), Err(WireError::InvalidRun { .. })), "{bad:?}");
     }
     assert_eq!(Run::new("door-seed_3.a").unwrap().protocol(), PROTOCOL_VERSION);
+}
+
+#[test]
+fn labels_round_trip_and_bad_lengths_are_errors() {
+    let node = local_node();
+    let run = fresh_run();
+    let ch = run.labels(&node).unwrap();
+    let (tx, rx) = (ch.publisher(6).unwrap(), ch.subscriber().unwrap());
+    let h = LabelsHeader {
+        inv_loss_train: 0.5,
+        inv_err_new: f64::NAN,
+        buffer_size: 99,
+        iteration: 3,
+        pairs: 3,
+        act_dim: 2,
+        ..LabelsHeader::default()
+    };
+    let actions = [0.1, -0.2, 0.3, 1e-300, -1.0, 5.0];
+    assert_eq!(send_labels(&tx, h, &actions).unwrap(), 1);
+    let s = rx.receive().unwrap().unwrap();
+    let got = *s.user_header();
+    assert!(got.sent_ns > 0);
+    assert_eq!((got.iteration, got.pairs, got.buffer_size, got.inv_loss_train), (3, 3, 99, 0.5));
+    assert!(got.inv_err_new.is_nan());
+    assert_eq!(read_labels(&got, s.payload()).unwrap(), actions);
+    assert!(matches!(read_labels(&got, &actions[..4]), Err(WireError::Corrupt { .. })));
+    assert!(matches!(read_labels(&got, &[f64::NAN; 6]), Err(WireError::Corrupt { .. })));
+    assert!(matches!(send_labels(&tx, h, &actions[..5]), Err(WireError::Unsendable { .. })));
 }

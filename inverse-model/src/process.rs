@@ -1,0 +1,257 @@
+//! The `soil-inverse` process (docs/distributed.md): the [`InverseTrainer`] role on a run's
+//! services. It collects the training episodes `0..n` of the iteration the learner announces
+//! (`Control::Iteration{k, n}`), deduplicated by (k, j), diverged ones dropped as
+//! `deploy/src/train/serial.rs` drops them, runs [`InverseTrainer::iteration`] on them in j
+//! order and publishes the labels tagged k on `labels`. It checkpoints after every iteration
+//! and keeps the last labels to republish them when the learner asks for k again (a learner
+//! restart, "Crash consistency" in the design).
+
+use crate::{InverseConfig, InverseStats, InverseTrainer};
+use serde::{Deserialize, Serialize};
+use soil_protocol::demos::{write_atomic, DemoSet};
+use soil_protocol::seeds::{derive, Purpose};
+use soil_protocol::wire::iceoryx2::prelude::{CallbackProgression, WaitSetBuilder};
+use soil_protocol::wire::iceoryx2::service::ipc;
+use soil_protocol::wire::iceoryx2::waitset::WaitSetRunResult;
+use soil_protocol::wire::{self, Control, Episode, LabelsHeader, Run, WireError};
+use soil_protocol::{Mode, Trajectory};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+type Ipc = ipc::Service;
+
+/// The housekeeping tick (signals that arrived just before a wait, dead-node cleanup).
+pub const TICK: Duration = Duration::from_millis(200);
+/// The inverse trainer's checkpoint, in the run directory.
+pub const CHECKPOINT_FILE: &str = "inverse.bin";
+const MAGIC: &[u8; 8] = b"SOILINV1";
+
+pub type Error = Box<dyn std::error::Error + Send + Sync>;
+
+/// The keys of the run's resolved `config.toml` this process reads (the rest belongs to the
+/// learner and the launcher; deploy's `RunConfig` depends on this crate, so it cannot be used).
+#[derive(Debug, Clone, Deserialize)]
+pub struct RunConfigView {
+    pub seed: u64,
+    pub demos: Option<PathBuf>,
+    #[serde(default)]
+    pub inverse: InverseConfig,
+}
+
+impl RunConfigView {
+    pub fn read(path: &Path) -> Result<RunConfigView, Error> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("reading {}: {e}", path.display()))?;
+        Ok(toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?)
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct ProcessConfig {
+    pub run: String,
+    pub run_dir: PathBuf,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    /// Demonstrations in soil's format (`DemoSet::read`).
+    pub demos: PathBuf,
+    pub seed: u64,
+    pub inverse: InverseConfig,
+}
+
+/// The labels of one finished iteration, as sent.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct LastLabels {
+    k: u32,
+    stats: InverseStats,
+    actions: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct InverseCheckpoint {
+    trainer: Vec<u8>,
+    last: Option<LastLabels>,
+}
+
+fn save(dir: &Path, trainer: &InverseTrainer, last: &Option<LastLabels>) -> Result<(), Error> {
+    let mut bytes = MAGIC.to_vec();
+    let ck = InverseCheckpoint { trainer: trainer.to_bytes(), last: last.clone() };
+    bytes.extend(postcard::to_allocvec(&ck)?);
+    let p = dir.join(CHECKPOINT_FILE);
+    write_atomic(&p, &bytes).map_err(|e| format!("writing {}: {e}", p.display()))?;
+    Ok(())
+}
+
+fn load(path: &Path) -> Result<(InverseTrainer, Option<LastLabels>), Error> {
+    let bytes = std::fs::read(path).map_err(|e| format!("reading {}: {e}", path.display()))?;
+    if bytes.len() < 8 || &bytes[..8] != MAGIC {
+        return Err(format!("{}: not a soil inverse-trainer checkpoint", path.display()).into());
+    }
+    let ck: InverseCheckpoint = postcard::from_bytes(&bytes[8..]).map_err(|e| format!("{}: {e}", path.display()))?;
+    let trainer = InverseTrainer::from_bytes(&ck.trainer).map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok((trainer, ck.last))
+}
+
+fn header(k: u32, stats: &InverseStats, pairs: usize, act_dim: usize) -> LabelsHeader {
+    LabelsHeader {
+        sent_ns: 0,
+        inv_loss_train: stats.inv_loss_train,
+        inv_err_new: stats.inv_err_new,
+        inv_err_demo: stats.inv_err_demo.unwrap_or(f64::NAN),
+        observe_seconds: stats.observe_seconds,
+        train_seconds: stats.train_seconds,
+        label_seconds: stats.label_seconds,
+        buffer_size: stats.buffer_size as u64,
+        iteration: k,
+        pairs: pairs as u32,
+        act_dim: act_dim as u32,
+        has_inv_err_demo: stats.inv_err_demo.is_some() as u32,
+    }
+}
+
+/// The statistics a [`LabelsHeader`] carries, as the serial trainer writes them to its row.
+pub fn stats_of(h: &LabelsHeader) -> InverseStats {
+    InverseStats {
+        inv_loss_train: h.inv_loss_train,
+        inv_err_new: h.inv_err_new,
+        inv_err_demo: (h.has_inv_err_demo == 1).then_some(h.inv_err_demo),
+        buffer_size: h.buffer_size as usize,
+        observe_seconds: h.observe_seconds,
+        train_seconds: h.train_seconds,
+        label_seconds: h.label_seconds,
+    }
+}
+
+/// Runs until `Control::Stop`, SIGINT or SIGTERM.
+pub fn run(cfg: &ProcessConfig) -> Result<(), Error> {
+    let demos = DemoSet::read(&cfg.demos).map_err(|e| format!("{}: {e}", cfg.demos.display()))?;
+    let (n, m) = (cfg.obs_dim, cfg.act_dim);
+    let ck_path = cfg.run_dir.join(CHECKPOINT_FILE);
+    let (mut trainer, mut last) = if ck_path.is_file() {
+        let (t, last) = load(&ck_path)?;
+        tracing::info!("inverse: resuming from {} after {} iterations", ck_path.display(), t.iterations());
+        (t, last)
+    } else {
+        // The serial trainer's seed (serial.rs).
+        (InverseTrainer::new(cfg.inverse.clone(), n, m, derive(cfg.seed, Purpose::Inverse, 0, 0))?, None)
+    };
+    if trainer.obs_dim() != n || trainer.act_dim() != m {
+        return Err(format!("{}: dims {}/{} but the task has {n}/{m}", ck_path.display(), trainer.obs_dim(), trainer.act_dim()).into());
+    }
+    let pairs: usize = demos.episodes.iter().map(|e| e.len().saturating_sub(1)).sum();
+
+    let run = Run::new(&cfg.run)?;
+    let node = wire::node::<Ipc>("soil-inverse")?;
+    let _ = node.wait(Duration::ZERO); // installs the signal handlers now (notes §7)
+    let traj = run.trajectories(&node)?;
+    let control = run.control(&node)?;
+    let labels = run.labels(&node)?;
+    let traj_sub = traj.subscriber()?;
+    let traj_ev = traj.listener()?;
+    let control_sub = control.subscriber()?;
+    let control_ev = control.listener()?;
+    // Created after the subscribers: a labels publisher tells the learner that the
+    // trajectories of iteration 0 will reach this process.
+    let labels_pub = labels.publisher(pairs * m)?;
+    let labels_ev = labels.notifier()?;
+
+    let io_err = |what: &str, e: &dyn std::fmt::Debug| -> Error { format!("inverse: {what}: {e:?}").into() };
+    let ws = WaitSetBuilder::new().create::<Ipc>().map_err(|e| io_err("creating the WaitSet", &e))?;
+    let _g = (
+        ws.attach_notification(&traj_ev).map_err(|e| io_err("attaching", &e))?,
+        ws.attach_notification(&control_ev).map_err(|e| io_err("attaching", &e))?,
+        ws.attach_interval(TICK).map_err(|e| io_err("attaching the tick", &e))?,
+    );
+
+    // (k, j) → episode (None: diverged); only iterations not yet labelled.
+    let mut episodes: BTreeMap<(u32, u32), Option<Trajectory>> = BTreeMap::new();
+    let mut want: Option<(u32, u32)> = None;
+    let next_k = |last: &Option<LastLabels>| last.as_ref().map_or(0, |l| l.k + 1);
+    let publish = |l: &LastLabels| -> Result<(), Error> {
+        wire::send_labels(&labels_pub, header(l.k, &l.stats, pairs, m), &l.actions)?;
+        labels_ev.notify().map_err(|e| io_err("notify", &e))?;
+        Ok(())
+    };
+    tracing::info!("inverse: run {} ready at iteration {} ({pairs} demo pairs)", cfg.run, next_k(&last));
+
+    loop {
+        traj_ev.try_wait(|_| {}).map_err(|e| io_err("traj doorbell", &e))?;
+        control_ev.try_wait(|_| {}).map_err(|e| io_err("control doorbell", &e))?;
+        if node.wait(Duration::ZERO).is_err() {
+            break;
+        }
+        let mut stop = false;
+        loop {
+            match control_sub.receive() {
+                Ok(None) => break,
+                Ok(Some(Control::Stop)) => stop = true,
+                Ok(Some(Control::Iteration { k, n: count })) => {
+                    let next = next_k(&last);
+                    match &last {
+                        Some(l) if l.k == k => {
+                            tracing::info!("inverse: iteration {k} asked again; republishing its labels");
+                            publish(l)?;
+                        }
+                        _ if k == next => want = Some((k, count)),
+                        _ => {
+                            return Err(format!(
+                                "inverse: the learner asks for iteration {k}, but this trainer's next is {next} \
+                                 (its checkpoint {} belongs to another point of the run)",
+                                ck_path.display()
+                            )
+                            .into())
+                        }
+                    }
+                }
+                Err(e @ WireError::Corrupt { .. }) => tracing::warn!("inverse: skipping {e}"),
+                Err(e) => return Err(e.into()),
+            }
+        }
+        if stop {
+            tracing::info!("inverse: stop requested by the learner");
+            break;
+        }
+        let next = next_k(&last);
+        while let Some(s) = traj_sub.receive().map_err(|e| WireError::transfer("trajectories", "receive", e))? {
+            let ep = match wire::read_trajectory(s.user_header(), s.payload()) {
+                Ok(ep) => ep,
+                Err(e) => {
+                    tracing::warn!("inverse: skipping {e}");
+                    continue;
+                }
+            };
+            let item = ep.item();
+            if item.mode != Mode::Train || item.iteration < next {
+                continue; // evaluation episodes and stale duplicates
+            }
+            let value = match ep {
+                Episode::Done(t) => Some(t),
+                Episode::Diverged { .. } => None,
+            };
+            episodes.entry((item.iteration, item.episode)).or_insert(value);
+        }
+
+        if let Some((k, count)) = want {
+            if (0..count).all(|j| episodes.contains_key(&(k, j))) {
+                // j order, diverged dropped (serial.rs `collect`).
+                let batch: Vec<Trajectory> = (0..count).filter_map(|j| episodes.remove(&(k, j)).flatten()).collect();
+                let (labels, stats) = trainer.iteration(&batch, &demos)?;
+                let l = LastLabels { k, stats, actions: labels.actions };
+                // Checkpoint before publishing: labels the learner saw are always recoverable.
+                save(&cfg.run_dir, &trainer, &Some(l.clone()))?;
+                publish(&l)?;
+                tracing::info!("inverse: iteration {k}: {} episodes, loss {:.4}", batch.len(), l.stats.inv_loss_train);
+                last = Some(l);
+                want = None;
+                episodes.retain(|&(i, _), _| i > k);
+                continue;
+            }
+        }
+
+        match ws.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, TICK) {
+            Ok(WaitSetRunResult::Interrupt | WaitSetRunResult::TerminationRequest) => break,
+            Ok(_) => {}
+            Err(e) => return Err(io_err("waiting", &e)),
+        }
+    }
+    Ok(())
+}

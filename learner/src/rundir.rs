@@ -1,0 +1,94 @@
+//! A run's directory: `config.toml` (resolved), `metrics.csv` and `metrics.jsonl` (one row per
+//! iteration), `checkpoint.bin` (everything needed to continue the same curve), and the
+//! latest and best policies as JSON. Every file is replaced atomically.
+
+use anyhow::{bail, Context, Result};
+use serde_json::{Map, Value};
+use soil_protocol::demos::write_atomic;
+use std::path::{Path, PathBuf};
+
+pub struct RunDir {
+    root: PathBuf,
+}
+
+pub const CONFIG: &str = "config.toml";
+pub const CHECKPOINT: &str = "checkpoint.bin";
+
+impl RunDir {
+    pub fn create(root: &Path) -> Result<RunDir> {
+        std::fs::create_dir_all(root).with_context(|| format!("creating run directory {}", root.display()))?;
+        Ok(RunDir { root: root.to_path_buf() })
+    }
+
+    pub fn path(&self, name: &str) -> PathBuf {
+        self.root.join(name)
+    }
+
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    pub fn has_checkpoint(&self) -> bool {
+        self.path(CHECKPOINT).is_file()
+    }
+
+    pub fn write(&self, name: &str, bytes: &[u8]) -> Result<()> {
+        write_atomic(&self.path(name), bytes).with_context(|| format!("writing {}", self.path(name).display()))
+    }
+
+    /// The rows written so far (from `metrics.jsonl`).
+    pub fn rows(&self) -> Result<Vec<Map<String, Value>>> {
+        let p = self.path("metrics.jsonl");
+        if !p.exists() {
+            return Ok(Vec::new());
+        }
+        let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+        text.lines()
+            .enumerate()
+            .map(|(i, l)| serde_json::from_str(l).with_context(|| format!("{}: line {} is not JSON", p.display(), i + 1)))
+            .collect()
+    }
+
+    /// Rewrites both metric files with exactly `rows` (used to drop rows past a checkpoint on
+    /// resume, so no row is ever duplicated).
+    pub fn write_rows(&self, rows: &[Map<String, Value>]) -> Result<()> {
+        let mut jsonl = String::new();
+        for r in rows {
+            jsonl.push_str(&serde_json::to_string(r)?);
+            jsonl.push('\n');
+        }
+        self.write("metrics.jsonl", jsonl.as_bytes())?;
+        self.write("metrics.csv", to_csv(rows).as_bytes())
+    }
+
+    /// Appends one row (rewrites the files: they are small, and a crash mid-append must not
+    /// leave a torn line).
+    pub fn append_row(&self, rows: &mut Vec<Map<String, Value>>, row: Map<String, Value>) -> Result<()> {
+        if let Some(first) = rows.first() {
+            if first.keys().ne(row.keys()) {
+                bail!("metric columns changed within a run");
+            }
+        }
+        rows.push(row);
+        self.write_rows(rows)
+    }
+}
+
+fn to_csv(rows: &[Map<String, Value>]) -> String {
+    let Some(first) = rows.first() else { return String::new() };
+    let mut out = first.keys().cloned().collect::<Vec<_>>().join(",");
+    out.push('\n');
+    for r in rows {
+        let cells: Vec<String> = r
+            .values()
+            .map(|v| match v {
+                Value::Null => String::new(),
+                Value::String(s) => s.clone(),
+                other => other.to_string(),
+            })
+            .collect();
+        out.push_str(&cells.join(","));
+        out.push('\n');
+    }
+    out
+}
