@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # The main job: SOIL on door from the 25 human demonstrations used as state-only demos
 # (hand_dapg's door-v0_demos.pickle, read from ../shared/data/dapg or $SOIL_DATA).
-# Re-running continues the same run from its last checkpoint. Extra arguments go to
-# `soil train`, e.g. ./deploy/run.sh --iterations 20 --trajectories 50
+# It runs on the local cluster (learner, inverse-model trainer and one actor process per
+# core, over iceoryx2 shared memory). Re-running continues the same run from its last
+# checkpoint. Extra arguments go to `soil cluster`, e.g. ./deploy/run.sh --actors 4
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash deploy/setup.sh
-cargo build --release --quiet --bin soil
+cargo build --release --quiet --bins
 demos=runs/door-human.demos
 [ -f "$demos" ] || target/release/soil demos import --task door --out "$demos"
-exec target/release/soil train --serial --task door --method soil --demos "$demos" --seed 123 --resume "$@"
+exec target/release/soil cluster --task door --method soil --demos "$demos" --seed 123 --actors auto --resume "$@"

@@ -3,6 +3,7 @@
 //! library is also what the end-to-end tests drive.
 
 pub mod bench;
+pub mod cluster;
 pub mod data;
 pub mod demos;
 pub mod eval;

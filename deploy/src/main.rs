@@ -71,6 +71,8 @@ enum Command {
     Demos(DemosCommand),
     /// Train a policy (Algorithm 1 for soil; npg, bc, bcrl, dapg and PPO variants too)
     Train(TrainArgs),
+    /// A local distributed run: soil-learner, soil-inverse and N soil-actor processes
+    Cluster(RunArgs),
     /// Markdown table of run directories (final/best success, steps, wall time)
     Summarize {
         runs: Vec<PathBuf>,
@@ -87,9 +89,18 @@ enum Command {
 
 #[derive(Args)]
 struct TrainArgs {
-    /// Run learner, inverse trainer and rollouts in this one process
+    /// Run learner, inverse trainer and rollouts in this one process (default: as `soil cluster`)
     #[arg(long)]
     serial: bool,
+    /// Stop after this many iterations (checkpointed; continue later with --resume); --serial only
+    #[arg(long)]
+    stop_after: Option<usize>,
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+#[derive(Args)]
+struct RunArgs {
     #[arg(long)]
     task: Option<TaskId>,
     #[arg(long, value_enum)]
@@ -121,11 +132,44 @@ struct TrainArgs {
     /// No progress bar; one log line per iteration
     #[arg(long)]
     quiet: bool,
-    /// Stop after this many iterations (checkpointed; continue later with --resume)
-    #[arg(long)]
-    stop_after: Option<usize>,
+    /// Actor processes (distributed runs): a number or `auto` (the machine's cores)
+    #[arg(long, default_value = "auto", value_parser = soil_deploy::cluster::parse_actors)]
+    actors: usize,
+    /// Environments per actor process (distributed runs)
+    #[arg(long, default_value_t = 1)]
+    envs: usize,
     #[command(flatten)]
     common: Common,
+}
+
+impl RunArgs {
+    /// The resolved config and the run directory (as `soil train` and `soil cluster` share them).
+    fn resolve(&self) -> Result<(train::RunConfig, PathBuf)> {
+        let mut overrides = self.overrides.clone();
+        let mut put = |k: &str, v: Option<String>| {
+            if let Some(v) = v {
+                overrides.insert(0, format!("{k}={v}"));
+            }
+        };
+        put("seed", self.seed.map(|v| v.to_string()));
+        put("iterations", self.iterations.map(|v| v.to_string()));
+        put("trajectories", self.trajectories.map(|v| v.to_string()));
+        put("eval_episodes", self.eval_episodes.map(|v| v.to_string()));
+        put("demos", self.demos.as_ref().map(|p| format!("{:?}", p.display().to_string())));
+        let cfg = train::RunConfig::resolve(self.config.as_deref(), self.task, self.method, &overrides)?;
+        let out = self.out.clone().unwrap_or_else(|| {
+            PathBuf::from("runs").join(format!("{}-{}-s{}", cfg.task, cfg.method.name(), cfg.seed))
+        });
+        Ok((cfg, out))
+    }
+
+    fn cluster(&self) -> Result<()> {
+        let (cfg, out) = self.resolve()?;
+        soil_deploy::cluster::run(
+            cfg,
+            soil_deploy::cluster::Options { out: &out, resume: self.resume, actors: self.actors, envs: self.envs, quiet: self.quiet },
+        )
+    }
 }
 
 #[derive(Subcommand)]
@@ -263,33 +307,23 @@ fn run(cli: Cli) -> Result<()> {
                 .with_context(|| format!("{}", file.display()))?;
             if json { println!("{}", serde_json::to_string(&info)?) } else { println!("{info}") }
         }
-        Command::Train(a) => {
-            let mut overrides = a.overrides.clone();
-            let mut put = |k: &str, v: Option<String>| {
-                if let Some(v) = v {
-                    overrides.insert(0, format!("{k}={v}"));
+        Command::Train(TrainArgs { serial, stop_after, run: a }) => {
+            if !serial {
+                if stop_after.is_some() {
+                    anyhow::bail!("--stop-after needs --serial (a distributed run stops on Ctrl-C and continues with --resume)");
                 }
-            };
-            put("seed", a.seed.map(|v| v.to_string()));
-            put("iterations", a.iterations.map(|v| v.to_string()));
-            put("trajectories", a.trajectories.map(|v| v.to_string()));
-            put("eval_episodes", a.eval_episodes.map(|v| v.to_string()));
-            put("demos", a.demos.as_ref().map(|p| format!("{:?}", p.display().to_string())));
-            let cfg = train::RunConfig::resolve(a.config.as_deref(), a.task, a.method, &overrides)?;
-            if !a.serial {
-                anyhow::bail!("the distributed runtime is not built yet; pass --serial");
+                return a.cluster();
             }
-            let out = a.out.clone().unwrap_or_else(|| {
-                PathBuf::from("runs").join(format!("{}-{}-s{}", cfg.task, cfg.method.name(), cfg.seed))
-            });
+            let (cfg, out) = a.resolve()?;
             let dir = train::rundir::RunDir::create(&out)?;
             eprintln!("run directory {}", out.display());
             train::serial::run(
                 cfg,
                 &dir,
-                train::serial::Options { assets: &a.common.assets(), threads: a.common.threads(), resume: a.resume, quiet: a.quiet, stop_after: a.stop_after },
+                train::serial::Options { assets: &a.common.assets(), threads: a.common.threads(), resume: a.resume, quiet: a.quiet, stop_after },
             )?;
         }
+        Command::Cluster(a) => a.cluster()?,
         Command::Summarize { runs, threshold, json } => {
             let rows = runs.iter().map(|r| soil_deploy::summarize::summarize(r, threshold)).collect::<Result<Vec<_>>>()?;
             if json { println!("{}", serde_json::to_string(&rows)?) } else { print!("{}", soil_deploy::summarize::markdown(&rows, threshold)) }

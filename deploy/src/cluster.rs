@@ -1,0 +1,454 @@
+//! `soil cluster`: a local distributed run (docs/distributed.md). The run directory is
+//! prepared as `soil train` prepares it (resolved `config.toml`, demonstrations in soil's
+//! format), then a tokio supervisor starts `soil-learner`, `soil-inverse` (methods with an
+//! inverse model) and N `soil-actor` processes found next to the `soil` executable, prefixes
+//! their output with their names, shows progress from `metrics.jsonl`, restarts crashed
+//! actors, and stops everything on Ctrl-C/SIGTERM or when a learner or inverse trainer fails.
+
+use crate::train::rundir::{RunDir, CONFIG};
+use crate::train::{serial, Method, RunConfig};
+use anyhow::{anyhow, bail, Context, Result};
+use indicatif::ProgressBar;
+use soil_protocol::wire;
+use soil_protocol::wire::iceoryx2::node::{Node, NodeState, NodeView};
+use soil_protocol::wire::iceoryx2::prelude::CallbackProgression;
+use soil_protocol::wire::iceoryx2::service::ipc;
+use std::collections::VecDeque;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::process::{ExitStatus, Stdio};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::io::{AsyncBufReadExt, AsyncRead, BufReader};
+use tokio::signal::unix::{signal, SignalKind};
+use tokio::sync::mpsc;
+
+/// Soil-format copy of pickle demonstrations, in the run directory.
+pub const DEMOS: &str = "demos.soil";
+/// A crashed actor is restarted at most this many times per [`RESTART_WINDOW`].
+const MAX_RESTARTS: usize = 3;
+const RESTART_WINDOW: Duration = Duration::from_secs(60);
+/// After the learner finished, the others get this long to see `Stop` and exit.
+const FINISH_GRACE: Duration = Duration::from_secs(15);
+/// After SIGTERM, this long before SIGKILL.
+const TERM_GRACE: Duration = Duration::from_secs(10);
+
+pub struct Options<'a> {
+    pub out: &'a Path,
+    pub resume: bool,
+    pub actors: usize,
+    /// Environments per actor process.
+    pub envs: usize,
+    pub quiet: bool,
+}
+
+/// `--actors`: a number, or `auto` (the machine's cores).
+pub fn parse_actors(s: &str) -> Result<usize, String> {
+    if s == "auto" {
+        return Ok(std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+    }
+    match s.parse::<usize>() {
+        Ok(0) => Err("at least one actor".into()),
+        Ok(n) => Ok(n),
+        Err(e) => Err(format!("{e} (a number or `auto`)")),
+    }
+}
+
+/// The directory the `soil-*` binaries are taken from: the running executable's.
+fn bin_dir() -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("locating the soil executable")?;
+    Ok(exe.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(".")))
+}
+
+fn binary(dir: &Path, name: &str) -> Result<PathBuf> {
+    let p = dir.join(name);
+    if !p.is_file() {
+        bail!(
+            "{name} not found next to soil ({}); build it with `cargo build --release` (it builds soil-learner, soil-inverse and soil-actor too)",
+            p.display()
+        );
+    }
+    Ok(p)
+}
+
+/// Removes the stale resources of dead iceoryx2 nodes (all of them, or only those of `pids`);
+/// returns the nodes of `pids` still found (alive or not removable).
+pub fn clean_dead_nodes(pids: Option<&[u32]>) -> Vec<String> {
+    let mut left = vec![];
+    let _ = Node::<ipc::Service>::list(wire::config(), |state| {
+        let (alive, details) = match &state {
+            NodeState::Alive(v) => (true, v.details().clone()),
+            NodeState::Dead(v) => (false, v.details().clone()),
+            _ => return CallbackProgression::Continue,
+        };
+        let pid = details.as_ref().map(|d| d.process_id().value() as u32);
+        let ours = match (pids, pid) {
+            (None, _) => true,
+            (Some(ps), Some(p)) => ps.contains(&p),
+            (Some(_), None) => false,
+        };
+        if !ours {
+            return CallbackProgression::Continue;
+        }
+        let name = details.map(|d| d.name().to_string()).unwrap_or_default();
+        if let NodeState::Dead(v) = state {
+            if v.try_remove_stale_resources().is_err() {
+                left.push(format!("dead {name}"));
+            }
+        } else if alive && pids.is_some() {
+            left.push(format!("alive {name}"));
+        }
+        CallbackProgression::Continue
+    });
+    left
+}
+
+/// Prepares the run directory and runs the cluster until the learner is done.
+pub fn run(cfg: RunConfig, opt: Options) -> Result<()> {
+    let bins = bin_dir()?;
+    let learner = binary(&bins, "soil-learner")?;
+    let inverse = if cfg.method.inverse_model() { Some(binary(&bins, "soil-inverse")?) } else { None };
+    let actor = binary(&bins, "soil-actor")?;
+    let dir = RunDir::create(opt.out)?;
+    let toml = cfg.to_toml();
+    let resume = dir.has_checkpoint();
+    if resume {
+        if !opt.resume {
+            bail!("{} already holds a run; pass --resume to continue it, or choose another --out", opt.out.display());
+        }
+        let saved = std::fs::read_to_string(dir.path(CONFIG)).unwrap_or_default();
+        if saved != toml {
+            bail!("{}: the resolved config differs from the run's saved {CONFIG}; resume with the same options", opt.out.display());
+        }
+    } else {
+        dir.write(CONFIG, toml.as_bytes())?;
+    }
+    // The processes read soil's format only: a pickle is converted into the run directory.
+    let mut demos_arg = None;
+    if cfg.method.uses_demos() {
+        let Some(path) = &cfg.demos else {
+            bail!("method {} needs demonstrations (--demos FILE)", cfg.method.name());
+        };
+        let set = serial::load_demos(&cfg)?.expect("method uses demos");
+        let is_pickle = std::fs::read(path).map(|b| b.first() == Some(&0x80)).unwrap_or(false);
+        if is_pickle {
+            let p = dir.path(DEMOS);
+            set.write(&p).with_context(|| format!("writing {}", p.display()))?;
+            demos_arg = Some(p);
+        }
+    }
+
+    let run_id = format!("{}-{}-s{}-{}", cfg.task, cfg.method.name(), cfg.seed, wire::now_ns() % 1_000_000_000_000);
+    let config = dir.path(CONFIG);
+    let task = cfg.task;
+    let dims = format!("{},{}", task.obs_dim(), task.act_dim());
+    let mut specs = vec![];
+    {
+        let mut a: Vec<String> = vec!["--run".into(), run_id.clone(), "--task-dims".into(), dims.clone()];
+        a.extend(["--success-threshold".into(), task.success_threshold().to_string()]);
+        a.extend(["--config".into(), config.display().to_string()]);
+        if let Some(d) = &demos_arg {
+            a.extend(["--demos".into(), d.display().to_string()]);
+        }
+        if resume {
+            a.push("--resume".into());
+        }
+        specs.push(Spec { name: "learner".into(), role: Role::Learner, program: learner, args: a });
+    }
+    if let Some(inv) = inverse {
+        let mut a: Vec<String> = vec!["--run".into(), run_id.clone(), "--task-dims".into(), dims.clone()];
+        a.extend(["--config".into(), config.display().to_string()]);
+        if let Some(d) = &demos_arg {
+            a.extend(["--demos".into(), d.display().to_string()]);
+        }
+        specs.push(Spec { name: "inverse".into(), role: Role::Inverse, program: inv, args: a });
+    }
+    for i in 0..opt.actors {
+        let a = vec![
+            "--run".into(), run_id.clone(), "--task".into(), task.name().to_string(),
+            "--actor-id".into(), i.to_string(), "--envs".into(), opt.envs.to_string(),
+        ];
+        specs.push(Spec { name: format!("actor-{i}"), role: Role::Actor, program: actor.clone(), args: a });
+    }
+    eprintln!("run id {run_id} (run directory {})", opt.out.display());
+    eprintln!(
+        "join from another shell with: {} --run {run_id} --task {} --actor-id <N ≥ {}> --envs 1",
+        actor.display(), task.name(), opt.actors
+    );
+    let iterations = if cfg.method == Method::Bc { 1 } else { cfg.iterations };
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().context("starting the tokio runtime")?;
+    let out = opt.out.to_path_buf();
+    let quiet = opt.quiet;
+    rt.block_on(supervise(specs, dir.path("metrics.jsonl"), iterations, quiet, out))
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Role {
+    Learner,
+    Inverse,
+    Actor,
+}
+
+struct Spec {
+    name: String,
+    role: Role,
+    program: PathBuf,
+    args: Vec<String>,
+}
+
+/// Where lines go: above the progress bar when there is one.
+#[derive(Clone)]
+struct Out(Option<ProgressBar>);
+
+impl Out {
+    fn line(&self, s: &str) {
+        match &self.0 {
+            Some(pb) => pb.println(s),
+            None => eprintln!("{s}"),
+        }
+    }
+}
+
+struct Running {
+    pid: Option<u32>,
+    /// When this child was last (re)started by a crash, oldest first.
+    restarts: VecDeque<Instant>,
+}
+
+fn spawn(i: usize, spec: &Spec, out: &Out, tx: &mpsc::UnboundedSender<(usize, std::io::Result<ExitStatus>)>) -> Result<u32> {
+    let mut child = tokio::process::Command::new(&spec.program)
+        .args(&spec.args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .kill_on_drop(true)
+        .spawn()
+        .with_context(|| format!("starting {} ({})", spec.name, spec.program.display()))?;
+    let pid = child.id().ok_or_else(|| anyhow!("{} exited at once", spec.name))?;
+    let prefix: Arc<str> = format!("[{}]", spec.name).into();
+    fn pump<R: AsyncRead + Unpin + Send + 'static>(r: R, prefix: Arc<str>, out: Out) -> tokio::task::JoinHandle<()> {
+        tokio::spawn(async move {
+            let mut lines = BufReader::new(r).lines();
+            while let Ok(Some(l)) = lines.next_line().await {
+                out.line(&format!("{prefix} {l}"));
+            }
+        })
+    }
+    let h1 = child.stdout.take().map(|s| pump(s, prefix.clone(), out.clone()));
+    let h2 = child.stderr.take().map(|s| pump(s, prefix.clone(), out.clone()));
+    let tx = tx.clone();
+    tokio::spawn(async move {
+        let s = child.wait().await;
+        // the last lines before the exit is reported
+        for h in [h1, h2].into_iter().flatten() {
+            let _ = tokio::time::timeout(Duration::from_secs(2), h).await;
+        }
+        let _ = tx.send((i, s));
+    });
+    out.line(&format!("[soil] started {} (pid {pid})", spec.name));
+    Ok(pid)
+}
+
+fn send_signal(pid: u32, sig: libc::c_int) {
+    // SAFETY: kill(2) on a child we spawned and have not yet seen exit.
+    unsafe {
+        libc::kill(pid as libc::pid_t, sig);
+    }
+}
+
+fn describe(s: &std::io::Result<ExitStatus>) -> String {
+    match s {
+        Ok(s) => s.to_string(),
+        Err(e) => format!("an unknown status ({e})"),
+    }
+}
+
+/// Tails `metrics.jsonl`: the rows not shown yet.
+struct Tail {
+    path: PathBuf,
+    shown: usize,
+}
+
+impl Tail {
+    fn new_rows(&mut self) -> Vec<serde_json::Value> {
+        let Ok(text) = std::fs::read_to_string(&self.path) else { return vec![] };
+        let complete: Vec<&str> = text.split_inclusive('\n').filter(|l| l.ends_with('\n')).collect();
+        if complete.len() < self.shown {
+            self.shown = complete.len(); // a resume truncated rows past the checkpoint
+        }
+        let rows = complete[self.shown..].iter().filter_map(|l| serde_json::from_str(l.trim()).ok()).collect();
+        self.shown = complete.len();
+        rows
+    }
+}
+
+async fn supervise(specs: Vec<Spec>, metrics: PathBuf, iterations: usize, quiet: bool, out_dir: PathBuf) -> Result<()> {
+    let bar = if !quiet && std::io::stderr().is_terminal() {
+        let pb = crate::progress::bar(iterations, "iterations");
+        Some(pb)
+    } else {
+        None
+    };
+    let out = Out(bar.clone());
+    let stale = clean_dead_nodes(None);
+    if !stale.is_empty() {
+        tracing::warn!("stale iceoryx2 nodes that could not be removed: {stale:?}");
+    }
+    // On resume, the rows already there are not shown again.
+    let mut tail = Tail { path: metrics, shown: 0 };
+    let done = tail.new_rows().len();
+    if let Some(pb) = &bar {
+        pb.set_position(done as u64);
+    }
+    let (tx, mut rx) = mpsc::unbounded_channel();
+    let mut running: Vec<Running> = vec![];
+    let mut all_pids: Vec<u32> = vec![];
+    let mut failure: Option<String> = None;
+    for (i, s) in specs.iter().enumerate() {
+        match spawn(i, s, &out, &tx) {
+            Ok(pid) => {
+                all_pids.push(pid);
+                running.push(Running { pid: Some(pid), restarts: VecDeque::new() });
+            }
+            Err(e) => {
+                failure = Some(format!("{e:#}"));
+                break;
+            }
+        }
+    }
+    let mut tick = tokio::time::interval(Duration::from_millis(500));
+    let mut sigint = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
+    let mut sigterm = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
+    let mut interrupted = false;
+    let mut finished = false;
+    let show = |tail: &mut Tail| {
+        for r in tail.new_rows() {
+            let f = |k: &str| r.get(k).and_then(|v| v.as_f64()).unwrap_or(f64::NAN);
+            let k = r.get("iteration").and_then(|v| v.as_u64()).unwrap_or(0);
+            let line = format!("[soil] iteration {k}: eval success {:.1} %, eval score {:.2}", f("eval_success"), f("eval_score"));
+            match &bar {
+                Some(pb) => {
+                    pb.set_position(k + 1);
+                    pb.println(line);
+                }
+                None => eprintln!("{line}"),
+            }
+        }
+    };
+
+    if failure.is_none() {
+        loop {
+            tokio::select! {
+                _ = tick.tick() => show(&mut tail),
+                _ = sigint.recv() => { interrupted = true; out.line("[soil] interrupted; stopping"); break; }
+                _ = sigterm.recv() => { interrupted = true; out.line("[soil] terminated; stopping"); break; }
+                Some((i, status)) = rx.recv() => {
+                    running[i].pid = None;
+                    let spec = &specs[i];
+                    let ok = matches!(&status, Ok(s) if s.success());
+                    match spec.role {
+                        Role::Learner if ok => { finished = true; break; }
+                        Role::Learner | Role::Inverse if !ok => {
+                            failure = Some(format!("soil-{} exited with {}", spec.name, describe(&status)));
+                            break;
+                        }
+                        Role::Learner | Role::Inverse => out.line("[soil] inverse exited (0) before the learner"),
+                        Role::Actor if ok => out.line(&format!("[soil] {} exited (0)", spec.name)),
+                        Role::Actor => {
+                            let now = Instant::now();
+                            let r = &mut running[i].restarts;
+                            while r.front().is_some_and(|t| now.duration_since(*t) > RESTART_WINDOW) {
+                                r.pop_front();
+                            }
+                            if r.len() >= MAX_RESTARTS {
+                                failure = Some(format!(
+                                    "soil-{} exited with {} ({MAX_RESTARTS} restarts within {}s already)",
+                                    spec.name, describe(&status), RESTART_WINDOW.as_secs()
+                                ));
+                                break;
+                            }
+                            r.push_back(now);
+                            out.line(&format!("[soil] {} exited with {}; restarting it", spec.name, describe(&status)));
+                            match spawn(i, spec, &out, &tx) {
+                                Ok(pid) => { all_pids.push(pid); running[i].pid = Some(pid); }
+                                Err(e) => { failure = Some(format!("{e:#}")); break; }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    // Stop the others: after the learner is done they see Stop and exit on their own.
+    let mut stop_failure: Option<String> = None;
+    let live = |running: &[Running]| running.iter().filter(|r| r.pid.is_some()).count();
+    if finished && live(&running) > 0 {
+        stop_failure = wait_for(&specs, &mut running, &mut rx, FINISH_GRACE).await.or(stop_failure);
+    }
+    if live(&running) > 0 {
+        for r in &running {
+            if let Some(pid) = r.pid {
+                send_signal(pid, libc::SIGTERM);
+            }
+        }
+        stop_failure = wait_for(&specs, &mut running, &mut rx, TERM_GRACE).await.or(stop_failure);
+    }
+    if live(&running) > 0 {
+        for (i, r) in running.iter().enumerate() {
+            if let Some(pid) = r.pid {
+                out.line(&format!("[soil] {} did not stop; killing it", specs[i].name));
+                send_signal(pid, libc::SIGKILL);
+            }
+        }
+        let _ = wait_for(&specs, &mut running, &mut rx, TERM_GRACE).await;
+    }
+    show(&mut tail);
+    if let Some(pb) = &bar {
+        pb.finish_and_clear();
+    }
+    let left = clean_dead_nodes(Some(&all_pids));
+    if !left.is_empty() {
+        tracing::warn!("iceoryx2 nodes left behind: {left:?}");
+    }
+    let resume_hint = format!("continue with `soil cluster --resume --out {}` and the same options", out_dir.display());
+    if let Some(f) = failure {
+        bail!("{f}; stopped the run ({resume_hint})");
+    }
+    if let Some(f) = stop_failure {
+        bail!("{f}");
+    }
+    if interrupted {
+        eprintln!("[soil] stopped; {resume_hint}");
+    } else {
+        eprintln!("[soil] run finished: {}", out_dir.display());
+    }
+    Ok(())
+}
+
+type Exits = mpsc::UnboundedReceiver<(usize, std::io::Result<ExitStatus>)>;
+
+/// Waits up to `d` for the running children to exit; a failure other than dying of our
+/// SIGTERM/SIGKILL is returned.
+async fn wait_for(specs: &[Spec], running: &mut [Running], rx: &mut Exits, d: Duration) -> Option<String> {
+    let deadline = tokio::time::Instant::now() + d;
+    let mut failed = None;
+    while running.iter().any(|r| r.pid.is_some()) {
+        match tokio::time::timeout_at(deadline, rx.recv()).await {
+            Ok(Some((i, s))) => {
+                running[i].pid = None;
+                if !matches!(&s, Ok(s) if s.success()) && !stop_failure_ok(&s) {
+                    failed = Some(format!("soil-{} exited with {} while stopping", specs[i].name, describe(&s)));
+                }
+            }
+            _ => break,
+        }
+    }
+    failed
+}
+
+/// A child that died of SIGTERM/SIGKILL while we were stopping it.
+fn stop_failure_ok(s: &std::io::Result<ExitStatus>) -> bool {
+    use std::os::unix::process::ExitStatusExt;
+    matches!(s, Ok(s) if matches!(s.signal(), Some(libc::SIGTERM) | Some(libc::SIGKILL)))
+}

@@ -1,0 +1,130 @@
+//! `soil cluster` end to end: the real `soil` binary supervises soil-learner and two
+//! soil-actor processes through a tiny NPG run on door (no demos needed), once plainly and
+//! once with an actor SIGKILLed mid-run (the supervisor restarts it). Afterwards no process
+//! and no iceoryx2 node of the run is left.
+//!
+//! The binaries are the release builds next to this test's executable (`target/release/`);
+//! run with `cargo test --release -p soil-learner -p soil-inverse -p soil-actor -p soil-deploy`
+//! (or after `cargo build --release`). A test whose binaries are missing says so and is skipped.
+
+use soil_protocol::wire;
+use soil_protocol::wire::iceoryx2::node::{Node, NodeState, NodeView};
+use soil_protocol::wire::iceoryx2::prelude::CallbackProgression;
+use soil_protocol::wire::iceoryx2::service::ipc;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+const TIMEOUT: Duration = Duration::from_secs(120);
+
+fn soil_binary() -> Option<PathBuf> {
+    let exe = std::env::current_exe().unwrap();
+    let dir = exe.parent().and_then(Path::parent).expect("target/<profile>/deps/<test>").to_path_buf();
+    let bins = ["soil", "soil-learner", "soil-actor"].map(|b| dir.join(b));
+    if let Some(missing) = bins.iter().find(|b| !b.is_file()) {
+        eprintln!(
+            "skipping: {} is not built; run `cargo test --release -p soil-learner -p soil-inverse -p soil-actor -p soil-deploy`",
+            missing.display()
+        );
+        return None;
+    }
+    Some(bins[0].clone())
+}
+
+/// iceoryx2 nodes (alive or dead) of `pids`.
+fn nodes_of(pids: &[u32]) -> Vec<String> {
+    let mut found = vec![];
+    let _ = Node::<ipc::Service>::list(wire::config(), |state| {
+        let (alive, details) = match &state {
+            NodeState::Alive(v) => (true, v.details().clone()),
+            NodeState::Dead(v) => (false, v.details().clone()),
+            _ => return CallbackProgression::Continue,
+        };
+        if let Some(d) = details.filter(|d| pids.contains(&(d.process_id().value() as u32))) {
+            found.push(format!("{} {}", if alive { "alive" } else { "dead" }, d.name()));
+        }
+        CallbackProgression::Continue
+    });
+    found
+}
+
+fn pgrep(pattern: &str) -> Vec<u32> {
+    let out = Command::new("pgrep").args(["-f", pattern]).output().expect("pgrep");
+    String::from_utf8_lossy(&out.stdout).lines().filter_map(|l| l.trim().parse().ok()).collect()
+}
+
+fn rows(dir: &Path) -> usize {
+    std::fs::read_to_string(dir.join("metrics.jsonl")).map_or(0, |t| t.lines().count())
+}
+
+/// Runs `soil cluster` to completion (killing actor 0 after the first metrics row when
+/// `kill_actor`); returns its stderr.
+fn cluster(soil: &Path, dir: &Path, iterations: usize, kill_actor: bool) -> String {
+    let log = dir.with_extension("log");
+    let mut child = Command::new(soil)
+        .args(["cluster", "--task", "door", "--method", "npg", "--iterations", &iterations.to_string()])
+        .args(["--trajectories", "4", "--eval-episodes", "2", "--actors", "2", "--quiet", "--out"])
+        .arg(dir)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    let read_log = || std::fs::read_to_string(&log).unwrap_or_default();
+    let mut killed = None;
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if kill_actor && killed.is_none() && rows(dir) > 0 {
+            let run = read_log().lines().find_map(|l| l.strip_prefix("run id ").map(|r| r.split(' ').next().unwrap().to_string()));
+            let run = run.expect("soil printed the run id");
+            let pids = pgrep(&format!("soil-actor --run {run} --task door --actor-id 0 "));
+            assert_eq!(pids.len(), 1, "actor 0 of {run}: {pids:?}");
+            eprintln!("killing actor 0 (pid {})", pids[0]);
+            assert!(Command::new("kill").args(["-KILL", &pids[0].to_string()]).status().unwrap().success());
+            killed = Some(pids[0]);
+        }
+        if t0.elapsed() > TIMEOUT {
+            let _ = child.kill();
+            panic!("soil cluster still running after {TIMEOUT:?}:\n{}", read_log());
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let text = read_log();
+    assert!(status.success(), "soil cluster exited with {status}:\n{text}");
+    assert_eq!(rows(dir), iterations, "metrics rows:\n{text}");
+    let run = text.lines().find_map(|l| l.strip_prefix("run id ")).unwrap().split(' ').next().unwrap();
+    let left = pgrep(&format!("--run {run}"));
+    assert!(left.is_empty(), "processes of {run} still running: {left:?}");
+    let pids: Vec<u32> = text
+        .lines()
+        .filter_map(|l| l.strip_prefix("[soil] started ")?.split("(pid ").nth(1)?.trim_end_matches(')').parse().ok())
+        .collect();
+    assert!(pids.len() >= 3, "children started:\n{text}");
+    let nodes = nodes_of(&pids);
+    assert!(nodes.is_empty(), "iceoryx2 nodes of {run} left: {nodes:?}");
+    assert_eq!(killed.is_some(), kill_actor, "actor 0 was not killed mid-run:\n{text}");
+    if killed.is_some() {
+        assert!(text.contains("[soil] actor-0 exited with signal: 9"), "the kill was not seen:\n{text}");
+        assert!(pids.len() >= 4, "actor 0 was not restarted:\n{text}");
+    }
+    text
+}
+
+#[test]
+fn cluster_runs_to_completion_and_leaves_nothing() {
+    let Some(soil) = soil_binary() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let text = cluster(&soil, &tmp.path().join("run"), 2, false);
+    assert!(text.contains("[learner]") && text.contains("[actor-1]"), "prefixed child output:\n{text}");
+    assert!(text.contains("[soil] iteration 1: eval success"), "progress lines:\n{text}");
+}
+
+#[test]
+fn cluster_survives_a_killed_actor() {
+    let Some(soil) = soil_binary() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    cluster(&soil, &tmp.path().join("kill"), 5, true);
+}
