@@ -31,12 +31,7 @@ fn parse_dims(s: &str) -> Result<(usize, usize), String> {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        .init();
-    wire::init_logging();
+    wire::init_process_logging();
     let args = Args::parse();
     let result = RunConfigView::read(&args.config).and_then(|view| {
         let demos = args.demos.or(view.demos).ok_or("no demonstrations (--demos or demos in the config)")?;

@@ -36,12 +36,7 @@ fn parse_dims(s: &str) -> Result<(usize, usize), String> {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        .init();
-    wire::init_logging();
+    wire::init_process_logging();
     let a = Args::parse();
     let cfg = ProcessConfig {
         run: a.run,

@@ -111,6 +111,17 @@ pub fn init_logging() {
     iceoryx2::prelude::set_log_level_from_env_or(LogLevel::Warn);
 }
 
+/// Everything a soil process sets up for logging: `tracing` to stderr (filter from
+/// `RUST_LOG`, default info) and iceoryx2's own level ([`init_logging`]).
+pub fn init_process_logging() {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .init();
+    init_logging();
+}
+
 /// Nanoseconds since the Unix epoch (send timestamps; comparable across processes of a host).
 pub fn now_ns() -> u64 {
     std::time::SystemTime::now()
