@@ -55,12 +55,12 @@ pub fn parse_actors(s: &str) -> Result<usize, String> {
 }
 
 /// The directory the `soil-*` binaries are taken from: the running executable's.
-fn bin_dir() -> Result<PathBuf> {
+pub(crate) fn bin_dir() -> Result<PathBuf> {
     let exe = std::env::current_exe().context("locating the soil executable")?;
     Ok(exe.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(".")))
 }
 
-fn binary(dir: &Path, name: &str) -> Result<PathBuf> {
+pub(crate) fn binary(dir: &Path, name: &str) -> Result<PathBuf> {
     let p = dir.join(name);
     if !p.is_file() {
         bail!(

@@ -237,6 +237,84 @@ enum BenchCommand {
         #[command(flatten)]
         common: Common,
     },
+    /// The local cluster with 1..N actors against the serial trainer and mj_step: throughput,
+    /// iteration time split, latency, idle CPU, memory (writes OUT/report.json)
+    Cluster(BenchClusterArgs),
+}
+
+#[derive(Args)]
+struct BenchClusterArgs {
+    #[arg(long, default_value = "door")]
+    task: TaskId,
+    #[arg(long, value_enum, default_value = "soil")]
+    method: train::Method,
+    /// Demonstrations (soil format or a hand_dapg pickle); default: the task's human demos
+    /// from the data folder
+    #[arg(long)]
+    demos: Option<PathBuf>,
+    /// Iterations per run (iteration 0 is a warm-up, left out of the cluster figures)
+    #[arg(long, default_value_t = 4)]
+    iterations: usize,
+    #[arg(long, default_value_t = 200)]
+    trajectories: usize,
+    #[arg(long, default_value_t = 25)]
+    eval_episodes: usize,
+    /// Actor counts to measure
+    #[arg(long, value_delimiter = ',', default_values_t = vec![1usize, 2])]
+    actors: Vec<usize>,
+    /// Override any config key, as in `soil train`
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
+    /// Seconds over which each waiting process's CPU is measured
+    #[arg(long, default_value_t = 5.0)]
+    idle_seconds: f64,
+    /// Output directory (must be new or empty); default runs/bench/cluster-<task>-<unix time>
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    common: Common,
+}
+
+impl BenchClusterArgs {
+    fn run(&self) -> Result<()> {
+        if cfg!(debug_assertions) {
+            tracing::warn!("debug build: numbers are not representative; use `cargo run --release`");
+        }
+        let demos = match (&self.demos, self.method.uses_demos()) {
+            (Some(d), _) => Some(d.clone()),
+            (None, true) => Some(data::demos_pickle_path(&data::data_dir(self.common.data.as_deref())?, self.task)),
+            (None, false) => None,
+        };
+        let mut o = vec![
+            format!("iterations={}", self.iterations),
+            format!("trajectories={}", self.trajectories),
+            format!("eval_episodes={}", self.eval_episodes),
+        ];
+        if let Some(d) = demos {
+            o.push(format!("demos={:?}", d.display().to_string()));
+        }
+        o.extend(self.overrides.iter().cloned());
+        let cfg = train::RunConfig::resolve(None, Some(self.task), Some(self.method), &o)?;
+        let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+        let out = self.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/bench/cluster-{}-{secs}", self.task)));
+        let assets = self.common.assets();
+        let report = bench::cluster::run(bench::cluster::Options {
+            cfg,
+            actors: self.actors.clone(),
+            out: &out,
+            assets: &assets,
+            idle_seconds: self.idle_seconds,
+        })?;
+        if self.json {
+            println!("{}", serde_json::to_string(&report)?);
+        } else {
+            print!("{}", bench::cluster::markdown(&report));
+            println!("\n(report: {})", out.join("report.json").display());
+        }
+        Ok(())
+    }
 }
 
 fn main() -> ExitCode {
@@ -328,6 +406,7 @@ fn run(cli: Cli) -> Result<()> {
             let rows = runs.iter().map(|r| soil_deploy::summarize::summarize(r, threshold)).collect::<Result<Vec<_>>>()?;
             if json { println!("{}", serde_json::to_string(&rows)?) } else { print!("{}", soil_deploy::summarize::markdown(&rows, threshold)) }
         }
+        Command::Bench(BenchCommand::Cluster(a)) => a.run()?,
         Command::Bench(BenchCommand::Sim { tasks, steps, rounds, json, common }) => {
             if cfg!(debug_assertions) {
                 tracing::warn!("debug build: numbers are not representative; use `cargo run --release`");

@@ -1,7 +1,8 @@
 //! `soil cluster` end to end: the real `soil` binary supervises soil-learner and two
-//! soil-actor processes through a tiny NPG run on door (no demos needed), once plainly and
-//! once with an actor SIGKILLed mid-run (the supervisor restarts it). Afterwards no process
-//! and no iceoryx2 node of the run is left.
+//! soil-actor processes through a tiny NPG run on door (no demos needed), once plainly, once
+//! with an actor SIGKILLed mid-run (the supervisor restarts it), and once inspected mid-run
+//! through iceoryx2's own API (what `iox2 service list|details` and `iox2 node list` show).
+//! Afterwards no process and no iceoryx2 node of the run is left.
 //!
 //! The binaries are the release builds next to this test's executable (`target/release/`);
 //! run with `cargo test --release -p soil-learner -p soil-inverse -p soil-actor -p soil-deploy`
@@ -10,7 +11,8 @@
 use soil_protocol::wire;
 use soil_protocol::wire::iceoryx2::node::{Node, NodeState, NodeView};
 use soil_protocol::wire::iceoryx2::prelude::CallbackProgression;
-use soil_protocol::wire::iceoryx2::service::ipc;
+use soil_protocol::wire::iceoryx2::service::static_config::messaging_pattern::MessagingPattern;
+use soil_protocol::wire::iceoryx2::service::{ipc, Service};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -57,9 +59,70 @@ fn rows(dir: &Path) -> usize {
     std::fs::read_to_string(dir.join("metrics.jsonl")).map_or(0, |t| t.lines().count())
 }
 
-/// Runs `soil cluster` to completion (killing actor 0 after the first metrics row when
-/// `kill_actor`); returns its stderr.
-fn cluster(soil: &Path, dir: &Path, iterations: usize, kill_actor: bool) -> String {
+/// What the test does once the first metrics row is written.
+#[derive(Clone, Copy, PartialEq)]
+enum MidRun {
+    Nothing,
+    KillActor,
+    Inspect,
+}
+
+/// The run's services through iceoryx2's API: name → (user header type, payload type) for
+/// publish-subscribe services, "event" for events.
+fn services_of(run: &str) -> std::collections::BTreeMap<String, String> {
+    let prefix = format!("soil/{run}/");
+    let mut found = std::collections::BTreeMap::new();
+    ipc::Service::list(wire::config(), |s| {
+        let name = s.static_details.name().to_string();
+        if let Some(short) = name.strip_prefix(&prefix) {
+            let kind = match s.static_details.messaging_pattern() {
+                MessagingPattern::PublishSubscribe(ps) => {
+                    let t = ps.message_type_details();
+                    format!("{} + [{}]", t.user_header.type_name(), t.payload.type_name())
+                }
+                MessagingPattern::Event(_) => "event".to_string(),
+                _ => "other".to_string(),
+            };
+            found.insert(short.to_string(), kind);
+        }
+        CallbackProgression::Continue
+    })
+    .unwrap();
+    found
+}
+
+/// Names of the live iceoryx2 nodes of `pids`, sorted.
+fn live_node_names(pids: &[u32]) -> Vec<String> {
+    let mut v: Vec<String> =
+        nodes_of(pids).into_iter().filter_map(|n| n.strip_prefix("alive ").map(str::to_string)).collect();
+    v.sort();
+    v
+}
+
+fn inspect(run: &str, log: &str) {
+    let services = services_of(run);
+    let names: Vec<&str> = services.keys().map(String::as_str).collect();
+    let mut want: Vec<String> = ["control", "labels", "metrics", "policy", "requests", "trajectories", "work"]
+        .iter()
+        .flat_map(|s| [s.to_string(), format!("{s}/ev")])
+        .collect();
+    want.sort();
+    assert_eq!(names, want, "services of run {run}");
+    assert_eq!(services["trajectories"], "soil::TrajHeader.v1 + [f32]");
+    assert_eq!(services["policy"], "soil::PolicyHeader.v1 + [f64]");
+    assert_eq!(services["labels"], "soil::LabelsHeader.v2 + [f64]");
+    assert_eq!(services["trajectories/ev"], "event");
+    let pids: Vec<u32> = log
+        .lines()
+        .filter_map(|l| l.strip_prefix("[soil] started ")?.split("(pid ").nth(1)?.trim_end_matches(')').parse().ok())
+        .collect();
+    assert_eq!(live_node_names(&pids), ["soil-actor-0", "soil-actor-1", "soil-learner"], "nodes of {run}");
+}
+
+/// Runs `soil cluster` to completion (doing `mid` after the first metrics row); returns its
+/// stderr.
+fn cluster(soil: &Path, dir: &Path, iterations: usize, mid: MidRun) -> String {
+    let kill_actor = mid == MidRun::KillActor;
     let log = dir.with_extension("log");
     let mut child = Command::new(soil)
         .args(["cluster", "--task", "door", "--method", "npg", "--iterations", &iterations.to_string()])
@@ -73,6 +136,7 @@ fn cluster(soil: &Path, dir: &Path, iterations: usize, kill_actor: bool) -> Stri
     let t0 = Instant::now();
     let read_log = || std::fs::read_to_string(&log).unwrap_or_default();
     let mut killed = None;
+    let mut inspected = false;
     let status = loop {
         if let Some(s) = child.try_wait().unwrap() {
             break s;
@@ -85,6 +149,12 @@ fn cluster(soil: &Path, dir: &Path, iterations: usize, kill_actor: bool) -> Stri
             eprintln!("killing actor 0 (pid {})", pids[0]);
             assert!(Command::new("kill").args(["-KILL", &pids[0].to_string()]).status().unwrap().success());
             killed = Some(pids[0]);
+        }
+        if mid == MidRun::Inspect && !inspected && rows(dir) > 0 {
+            let text = read_log();
+            let run = text.lines().find_map(|l| l.strip_prefix("run id ")).unwrap().split(' ').next().unwrap().to_string();
+            inspect(&run, &text);
+            inspected = true;
         }
         if t0.elapsed() > TIMEOUT {
             let _ = child.kill();
@@ -106,6 +176,8 @@ fn cluster(soil: &Path, dir: &Path, iterations: usize, kill_actor: bool) -> Stri
     let nodes = nodes_of(&pids);
     assert!(nodes.is_empty(), "iceoryx2 nodes of {run} left: {nodes:?}");
     assert_eq!(killed.is_some(), kill_actor, "actor 0 was not killed mid-run:\n{text}");
+    assert_eq!(inspected, mid == MidRun::Inspect, "the run ended before it could be inspected:\n{text}");
+    assert!(services_of(run).is_empty(), "services of {run} left: {:?}", services_of(run));
     if killed.is_some() {
         assert!(text.contains("[soil] actor-0 exited with signal: 9"), "the kill was not seen:\n{text}");
         assert!(pids.len() >= 4, "actor 0 was not restarted:\n{text}");
@@ -117,7 +189,7 @@ fn cluster(soil: &Path, dir: &Path, iterations: usize, kill_actor: bool) -> Stri
 fn cluster_runs_to_completion_and_leaves_nothing() {
     let Some(soil) = soil_binary() else { return };
     let tmp = tempfile::tempdir().unwrap();
-    let text = cluster(&soil, &tmp.path().join("run"), 2, false);
+    let text = cluster(&soil, &tmp.path().join("run"), 2, MidRun::Nothing);
     assert!(text.contains("[learner]") && text.contains("[actor-1]"), "prefixed child output:\n{text}");
     assert!(text.contains("[soil] iteration 1: eval success"), "progress lines:\n{text}");
 }
@@ -126,5 +198,12 @@ fn cluster_runs_to_completion_and_leaves_nothing() {
 fn cluster_survives_a_killed_actor() {
     let Some(soil) = soil_binary() else { return };
     let tmp = tempfile::tempdir().unwrap();
-    cluster(&soil, &tmp.path().join("kill"), 5, true);
+    cluster(&soil, &tmp.path().join("kill"), 5, MidRun::KillActor);
+}
+
+#[test]
+fn a_running_cluster_shows_its_services_types_and_nodes_through_the_iceoryx2_api() {
+    let Some(soil) = soil_binary() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    cluster(&soil, &tmp.path().join("inspect"), 4, MidRun::Inspect);
 }

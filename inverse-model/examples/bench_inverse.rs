@@ -68,24 +68,29 @@ fn main() {
     let demos = demos(&mut rng);
     println!("demos: {} episodes, {} states", demos.episodes.len(), demos.total_steps());
 
-    let cfg = InverseConfig::default();
-    let mut tr = InverseTrainer::new(cfg, N, M, 1).unwrap();
-    for it in 0..iters {
-        let batch: Vec<Trajectory> = (0..200).map(|j| trajectory(it, j, &mut rng)).collect();
-        let t = Instant::now();
-        let (labels, s) = tr.iteration(&batch, &demos).unwrap();
-        let total = t.elapsed().as_secs_f64();
-        println!(
-            "iteration {it}: {total:.3} s total (inv_err_new on 40k {:.3} s, train {} steps {:.3} s, label {} pairs {:.4} s); \
-             buffer {} transitions; loss {:.4}",
-            s.observe_seconds,
-            tr.config().n_inv,
-            s.train_seconds,
-            labels.len(),
-            s.label_seconds,
-            s.buffer_size,
-            s.inv_loss_train
-        );
+    // grad_shards 1 (one thread) and the default 2 (two threads), same data, in one run.
+    let mut tr = InverseTrainer::new(InverseConfig::default(), N, M, 1).unwrap();
+    for shards in [1, 2] {
+        let cfg = InverseConfig { grad_shards: shards, ..Default::default() };
+        tr = InverseTrainer::new(cfg, N, M, 1).unwrap();
+        let mut rng = Pcg64::seed_from_u64(0);
+        for it in 0..iters {
+            let batch: Vec<Trajectory> = (0..200).map(|j| trajectory(it, j, &mut rng)).collect();
+            let t = Instant::now();
+            let (labels, s) = tr.iteration(&batch, &demos).unwrap();
+            let total = t.elapsed().as_secs_f64();
+            println!(
+                "grad_shards {shards}, iteration {it}: {total:.3} s total (inv_err_new on 40k {:.3} s, train {} steps {:.3} s, \
+                 label {} pairs {:.4} s); buffer {} transitions; loss {:.4}",
+                s.observe_seconds,
+                tr.config().n_inv,
+                s.train_seconds,
+                labels.len(),
+                s.label_seconds,
+                s.buffer_size,
+                s.inv_loss_train
+            );
+        }
     }
     let t = Instant::now();
     let reps = 10;

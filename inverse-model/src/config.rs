@@ -65,6 +65,10 @@ pub struct InverseConfig {
     pub ensemble: usize,
     /// Clip the demo labels a′ to [−1, 1] (§9.3; default false).
     pub label_clip: bool,
+    /// The minibatch gradient is computed as this many row shards, each on its own thread,
+    /// combined in a fixed order (default 2: the inverse trainer runs while the actors wait,
+    /// so a second core is free). Part of the numerics: 1 reproduces runs made before it.
+    pub grad_shards: usize,
 }
 
 impl Default for InverseConfig {
@@ -82,6 +86,7 @@ impl Default for InverseConfig {
             buffer_capacity: 1_000_000,
             ensemble: 1,
             label_clip: false,
+            grad_shards: 2,
         }
     }
 }
@@ -104,6 +109,9 @@ impl InverseConfig {
         }
         if self.buffer == BufferKind::Fifo && self.buffer_capacity == 0 {
             return bad("buffer_capacity must be at least 1 for a fifo buffer".into());
+        }
+        if self.grad_shards == 0 {
+            return bad("grad_shards must be at least 1".into());
         }
         if self.ensemble == 0 {
             return bad("ensemble must be at least 1".into());

@@ -8,7 +8,7 @@ use crate::InverseError;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
-use soil_nn::{mse_step, Adam, MseReduction, MseWorkspace};
+use soil_nn::{mse_grad, mse_step, Adam, MseReduction, MseWorkspace};
 use soil_protocol::demos::DemoSet;
 use soil_protocol::seeds::mix;
 use soil_protocol::Trajectory;
@@ -73,6 +73,9 @@ pub struct InverseStats {
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Scratch {
     mse: MseWorkspace,
+    /// One workspace per extra gradient shard (shards 1..S; shard 0 uses `mse`).
+    shard_ws: Vec<MseWorkspace>,
+    grad: Vec<f64>,
     pred: PredictWorkspace,
     x: Vec<f64>,
     y: Vec<f64>,
@@ -232,9 +235,11 @@ impl InverseTrainer {
         self.model.normalizer = Normalizer::fit(&self.buffer, self.cfg.std_floor);
         let (d, m, bsz) = (self.model.input_dim(), self.act_dim(), self.cfg.batch_size);
         let (steps, mode) = (self.cfg.n_inv, self.cfg.target);
-        let Scratch { mse, x, y, .. } = &mut self.scratch;
+        let shards = self.cfg.grad_shards.clamp(1, bsz);
+        let Scratch { mse, shard_ws, grad, x, y, .. } = &mut self.scratch;
         x.resize(bsz * d, 0.0);
         y.resize(bsz * m, 0.0);
+        shard_ws.resize_with(shards - 1, MseWorkspace::default);
         let mut loss_sum = 0.0;
         let model = &mut self.model;
         for k in 0..model.members.len() {
@@ -247,7 +252,13 @@ impl InverseTrainer {
                         *o = target(mode, a);
                     }
                 }
-                loss_sum += mse_step(&mut model.members[k], &mut self.opts[k], x, y, MseReduction::MeanOverBatch, mse);
+                loss_sum += if shards == 1 {
+                    mse_step(&mut model.members[k], &mut self.opts[k], x, y, MseReduction::MeanOverBatch, mse)
+                } else {
+                    let loss = sharded_grad(&model.members[k], x, y, bsz, shards, mse, shard_ws, grad);
+                    self.opts[k].step(model.members[k].params_mut(), grad);
+                    loss
+                };
             }
         }
         self.train_steps += steps as u64;
@@ -337,4 +348,78 @@ fn check_demos(demos: &DemoSet, n: usize, m: usize) -> Result<(), InverseError> 
         return Err(InverseError::Dims(format!("demos have dims {}/{} but the inverse model {n}/{m}", h.obs_dim, h.act_dim)));
     }
     demos.validate().map_err(|(episode, reason)| InverseError::Demo { episode, reason })
+}
+
+/// The minibatch's L_inv and its gradient (into `grad`), computed as `shards` contiguous row
+/// shards in parallel threads and combined in shard order, weighted by their row counts: the
+/// same numbers whatever the machine (`grad_shards` is part of the config, not a thread count).
+#[allow(clippy::too_many_arguments)]
+fn sharded_grad(
+    net: &soil_nn::Mlp,
+    x: &[f64],
+    y: &[f64],
+    bsz: usize,
+    shards: usize,
+    ws0: &mut MseWorkspace,
+    rest: &mut [MseWorkspace],
+    grad: &mut Vec<f64>,
+) -> f64 {
+    let (d, m) = (x.len() / bsz, y.len() / bsz);
+    let bounds: Vec<usize> = (0..=shards).map(|s| s * bsz / shards).collect();
+    let part = |s: usize| (&x[bounds[s] * d..bounds[s + 1] * d], &y[bounds[s] * m..bounds[s + 1] * m]);
+    let mut losses = vec![0.0; shards];
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = rest
+            .iter_mut()
+            .enumerate()
+            .map(|(i, ws)| {
+                let (xs, ys) = part(i + 1);
+                scope.spawn(move || mse_grad(net, xs, ys, MseReduction::MeanOverBatch, ws))
+            })
+            .collect();
+        let (xs, ys) = part(0);
+        losses[0] = mse_grad(net, xs, ys, MseReduction::MeanOverBatch, ws0);
+        for (i, h) in handles.into_iter().enumerate() {
+            losses[i + 1] = h.join().expect("inverse-model gradient shard panicked");
+        }
+    });
+    let w = |s: usize| (bounds[s + 1] - bounds[s]) as f64 / bsz as f64;
+    grad.clear();
+    grad.extend(ws0.grad().iter().map(|g| w(0) * g));
+    for (s, ws) in rest.iter().enumerate() {
+        for (a, g) in grad.iter_mut().zip(ws.grad()) {
+            *a += w(s + 1) * g;
+        }
+    }
+    (0..shards).map(|s| w(s) * losses[s]).sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::Rng;
+
+    #[test]
+    fn sharded_gradient_is_the_minibatch_gradient() {
+        let mut rng = Pcg64::seed_from_u64(3);
+        let net = soil_nn::Mlp::new(&[6, 16, 16, 3], soil_nn::Activation::Relu, &mut rng);
+        let bsz = 37; // uneven shards
+        let x: Vec<f64> = (0..bsz * 6).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let y: Vec<f64> = (0..bsz * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let mut ws = MseWorkspace::default();
+        let full_loss = mse_grad(&net, &x, &y, MseReduction::MeanOverBatch, &mut ws);
+        let full = ws.grad().to_vec();
+        for shards in [2, 3, 5] {
+            let (mut ws0, mut rest, mut grad) = (MseWorkspace::default(), vec![MseWorkspace::default(); shards - 1], vec![]);
+            let loss = sharded_grad(&net, &x, &y, bsz, shards, &mut ws0, &mut rest, &mut grad);
+            assert!((loss - full_loss).abs() < 1e-12 * full_loss.abs().max(1.0), "{shards} shards: loss {loss} vs {full_loss}");
+            let err = grad.iter().zip(&full).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            let scale = full.iter().map(|g| g.abs()).fold(0.0, f64::max);
+            assert!(err < 1e-12 * scale, "{shards} shards: max gradient difference {err} (scale {scale})");
+            // and the same bits every time
+            let mut again = vec![];
+            sharded_grad(&net, &x, &y, bsz, shards, &mut ws0, &mut rest, &mut again);
+            assert_eq!(grad, again);
+        }
+    }
 }

@@ -117,6 +117,8 @@ struct Queue {
     pending: VecDeque<(u32, WorkItem)>,
     outstanding: HashMap<Key, (u32, u32, WorkItem)>,
     actors: BTreeMap<u32, ActorView>,
+    /// Publish → receive latency (µs) of each trajectory sample received since the last row.
+    latencies_us: Vec<f64>,
 }
 
 impl Queue {
@@ -140,6 +142,15 @@ impl Queue {
 
 /// The serial trainer's eval statistics (soil-actor `EpisodeStats::of`): mean return and
 /// success percentage.
+/// Median and maximum (NaN, NaN for none); sorts `xs`.
+fn median_and_max(xs: &mut [f64]) -> (f64, f64) {
+    if xs.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    xs.sort_by(f64::total_cmp);
+    (xs[xs.len() / 2], xs[xs.len() - 1])
+}
+
 fn eval_stats(trajs: &[Trajectory], threshold: usize) -> (f64, f64) {
     let k = trajs.len().max(1) as f64;
     let mean = trajs.iter().map(Trajectory::total_reward).sum::<f64>() / k;
@@ -311,6 +322,7 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
             }
         }
         while let Some(s) = traj_sub.receive().map_err(|e| WireError::transfer("trajectories", "receive", e))? {
+            q.latencies_us.push(wire::now_ns().saturating_sub(s.user_header().sent_ns) as f64 / 1e3);
             let ep = match wire::read_trajectory(s.user_header(), s.payload()) {
                 Ok(ep) => ep,
                 Err(e) => {
@@ -427,6 +439,7 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
     tracing::info!("learner: run {} from iteration {start} to {end}", cfg.run);
 
     let mut t_sampling = Instant::now();
+    let t_run = t_sampling;
     for k in start..end {
         let ku = k as u32;
         let t_iter = t_sampling;
@@ -454,8 +467,13 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
         row.insert("time_sampling".into(), json!(t_sampling.elapsed().as_secs_f64()));
         row.insert("num_diverged".into(), json!(diverged));
         row.insert("env_steps".into(), json!(batch.iter().map(Trajectory::len).sum::<usize>()));
+        let (lat_p50, lat_max) = median_and_max(&mut q.latencies_us);
+        q.latencies_us.clear();
+        row.insert("time_latency_p50_us".into(), json!(lat_p50));
+        row.insert("time_latency_max_us".into(), json!(lat_max));
 
         // 2–4. The inverse trainer's labels of k.
+        let t_labels = Instant::now();
         let soil_pairs = match &soil_states {
             Some(states) => {
                 let t0 = Instant::now();
@@ -483,6 +501,7 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
                 q.pending.retain(|(_, i)| !(i.mode == Mode::Train && i.iteration <= ku)); // unneeded reruns
                 got_labels.retain(|&i, _| i > ku);
                 merge_into(&mut row, inverse_stats_json(&h));
+                row.insert("time_wait_labels".into(), json!(t_labels.elapsed().as_secs_f64()));
                 if actions.len() / m.max(1) != states.len() / n.max(1) {
                     bail!("labels of iteration {k}: {} pairs, the demos have {}", actions.len() / m.max(1), states.len() / n.max(1));
                 }
@@ -501,6 +520,8 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
         // Policy k+1 out; evaluation of k and sampling of k+1 share the queue.
         let v_next = ku + 1;
         publish_policy(&learner, v_next)?;
+        // Consecutive values give the iteration period (sampling through the next policy).
+        row.insert("time_policy_published".into(), json!(t_run.elapsed().as_secs_f64()));
         let t_eval = Instant::now();
         q.pending.extend(evals.iter().map(|&i| (v_next, i)));
         if k + 1 < end {
@@ -527,6 +548,7 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
         row.insert("eval_score".into(), json!(score));
         row.insert("eval_success".into(), json!(success));
         row.insert("eval_diverged".into(), json!(eval_div));
+        row.insert("eval_env_steps".into(), json!(done.iter().map(Trajectory::len).sum::<usize>()));
         row.insert("time_eval".into(), json!(t_eval.elapsed().as_secs_f64()));
         row.insert("time_iteration".into(), json!(t_iter.elapsed().as_secs_f64()));
 

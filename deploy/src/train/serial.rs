@@ -170,6 +170,7 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
         row.insert("eval_score".into(), json!(stats.return_mean));
         row.insert("eval_success".into(), json!(stats.success_percent));
         row.insert("eval_diverged".into(), json!(eval_div));
+        row.insert("eval_env_steps".into(), json!(eval.iter().map(Trajectory::len).sum::<usize>()));
         row.insert("time_eval".into(), json!(t0.elapsed().as_secs_f64()));
         row.insert("time_iteration".into(), json!(t_iter.elapsed().as_secs_f64()));
 
