@@ -8,6 +8,8 @@ need=()
 dpkg -s libmujoco-dev >/dev/null 2>&1 || need+=(libmujoco-dev)
 # iceoryx2's POSIX layer runs bindgen at build time, which needs libclang.
 dpkg -s libclang-dev >/dev/null 2>&1 || need+=(libclang-dev)
+# `soil plot` renders text with this font file (read at run time; see deploy/src/plot.rs).
+dpkg -s fonts-dejavu-core >/dev/null 2>&1 || need+=(fonts-dejavu-core)
 python3 -m pip --version >/dev/null 2>&1 || need+=(python3-pip)
 if [ ${#need[@]} -gt 0 ]; then
   echo "setup: installing ${need[*]}"
@@ -20,3 +22,8 @@ command -v cargo >/dev/null 2>&1 || {
   exit 1
 }
 bash assets/fetch.sh
+# Optional: iceoryx2's own CLI (`iox2 service list`, `iox2 node list`, ...), see the README.
+if [ "${1:-}" = "--with-iox2" ] && ! command -v iox2 >/dev/null 2>&1; then
+  echo "setup: installing iceoryx2-cli 0.10.0 (cargo install, ~1.5 min)"
+  cargo install iceoryx2-cli --version 0.10.0 --locked
+fi

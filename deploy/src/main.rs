@@ -82,6 +82,32 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Learning curves of run directories as <out>.png and <out>.svg (mean ± std over seeds)
+    Plot {
+        runs: Vec<PathBuf>,
+        /// metrics.csv column on the y axis
+        #[arg(long, default_value = "eval_success")]
+        metric: String,
+        /// A second metric, drawn as a panel to the right (e.g. inv_err_demo beside eval_score)
+        #[arg(long)]
+        second: Option<String>,
+        #[arg(long, value_enum, default_value_t = soil_deploy::plot::XAxis::Iterations)]
+        x: soil_deploy::plot::XAxis,
+        /// One curve per method (seeds aggregated) or per run directory
+        #[arg(long, value_enum, default_value_t = soil_deploy::plot::GroupBy::Method)]
+        group_by: soil_deploy::plot::GroupBy,
+        /// Config key whose value joins the curve label, e.g. learner.lam_1 (repeatable)
+        #[arg(long)]
+        label: Vec<String>,
+        /// Logarithmic y axis (panels with values ≤ 0 stay linear)
+        #[arg(long)]
+        log_y: bool,
+        #[arg(long)]
+        title: Option<String>,
+        /// Output path without extension
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Benchmarks (run with a release build)
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -405,6 +431,12 @@ fn run(cli: Cli) -> Result<()> {
         Command::Summarize { runs, threshold, json } => {
             let rows = runs.iter().map(|r| soil_deploy::summarize::summarize(r, threshold)).collect::<Result<Vec<_>>>()?;
             if json { println!("{}", serde_json::to_string(&rows)?) } else { print!("{}", soil_deploy::summarize::markdown(&rows, threshold)) }
+        }
+        Command::Plot { runs, metric, second, x, group_by, label, log_y, title, out } => {
+            let spec = soil_deploy::plot::PlotSpec { metric, second, x, log_y, group_by, label_keys: label, title, out, ..Default::default() };
+            for f in soil_deploy::plot::plot_runs(&runs, &spec)? {
+                println!("{}", f.display());
+            }
         }
         Command::Bench(BenchCommand::Cluster(a)) => a.run()?,
         Command::Bench(BenchCommand::Sim { tasks, steps, rounds, json, common }) => {

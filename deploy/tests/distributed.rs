@@ -66,8 +66,13 @@ fn config_for(method: Method, demos: &Path) -> RunConfig {
     RunConfig::resolve(None, Some(TASK), Some(method), &o).unwrap()
 }
 
+/// Wall-clock columns: they differ between any two runs.
+fn is_timing(k: &str) -> bool {
+    k.starts_with("time") || k == "t_opt" || k.ends_with("_seconds")
+}
+
 fn untimed(mut row: Map<String, Value>) -> Map<String, Value> {
-    row.retain(|k, _| !k.starts_with("time") && k != "t_opt" && !k.ends_with("_seconds"));
+    row.retain(|k, _| !is_timing(k));
     row
 }
 
@@ -302,9 +307,11 @@ fn check_against_serial(cfg: &RunConfig, root: &Path, bins: &[PathBuf; 3], cases
         let rows: Vec<_> = distributed(&cfg, &dir, actors, &bins, fault).into_iter().map(untimed).collect();
         let actors = format!("{actors} ({fault:?})");
         assert_eq!(rows, want_rows, "{actors} actor(s): metrics differ from the serial run");
+        // The same columns in the same order, beside the distributed run's extra timings.
         let csv = |d: &Path| {
             let t = std::fs::read_to_string(d.join("metrics.csv")).unwrap();
-            t.lines().next().unwrap().to_string()
+            let head = t.lines().next().unwrap().to_string();
+            head.split(',').filter(|k| !is_timing(k)).map(str::to_string).collect::<Vec<_>>()
         };
         assert_eq!(csv(&dir), csv(&serial_dir), "{actors} actor(s): metrics columns");
         let policy = std::fs::read(dir.join("policy.json")).unwrap();

@@ -219,6 +219,19 @@ pub struct Learner {
     running_score: Option<f64>,
     updates: u64,
     scratch: Scratch,
+    /// [`Learner::try_update_policy`] ran; [`Learner::fit_baseline`] has not yet.
+    fit_pending: bool,
+}
+
+/// When the baseline fit of an update runs.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Fit {
+    /// After the policy step, on this thread.
+    After,
+    /// Beside the policy step, on a second thread (`parallel_value_fit`).
+    Beside,
+    /// Later, in [`Learner::fit_baseline`].
+    Deferred,
 }
 
 impl std::fmt::Debug for Learner {
@@ -293,6 +306,7 @@ impl Learner {
             running_score: None,
             updates: 0,
             scratch: Scratch { batch: SampleBatch::new(obs_dim, act_dim), ..Scratch::default() },
+            fit_pending: false,
             cfg,
         })
     }
@@ -375,6 +389,35 @@ impl Learner {
 
     /// As [`Learner::update`], returning input errors (then nothing has changed).
     pub fn try_update(&mut self, batch: &[Trajectory], demos: Option<&DemoPairs>) -> Result<UpdateMetrics, LearnerError> {
+        self.update_impl(batch, demos, if self.cfg.parallel_value_fit { Fit::Beside } else { Fit::After })
+    }
+
+    /// The policy half of [`Learner::try_update`]: everything but the baseline fit, which
+    /// [`Learner::fit_baseline`] must run before the next update or checkpoint. The policy is
+    /// final when this returns, so a distributed learner can publish it and let the actors
+    /// sample while the baseline fits (§4: V is first needed by the next iteration's GAE).
+    /// The two calls give exactly what `try_update` gives.
+    pub fn try_update_policy(&mut self, batch: &[Trajectory], demos: Option<&DemoPairs>) -> Result<UpdateMetrics, LearnerError> {
+        self.update_impl(batch, demos, Fit::Deferred)
+    }
+
+    /// The baseline fit deferred by [`Learner::try_update_policy`] (nothing if none is
+    /// pending): fills `m`'s `time_vf`, `VF_error_before/after` and adds to `time_update`.
+    pub fn fit_baseline(&mut self, m: &mut UpdateMetrics) {
+        if !std::mem::take(&mut self.fit_pending) {
+            return;
+        }
+        let t = Instant::now();
+        let sc = &self.scratch;
+        let (before, after) = self.baseline.fit_with_predictions(&sc.features, &sc.returns, &sc.values, &mut self.vf_rng);
+        m.time_vf = t.elapsed().as_secs_f64();
+        m.vf_error_before = before;
+        m.vf_error_after = after;
+        m.time_update += m.time_vf;
+    }
+
+    fn update_impl(&mut self, batch: &[Trajectory], demos: Option<&DemoPairs>, when: Fit) -> Result<UpdateMetrics, LearnerError> {
+        assert!(!self.fit_pending, "Learner: fit_baseline must follow try_update_policy before the next update");
         let t_all = Instant::now();
         let (n_dim, m_dim) = (self.obs_dim, self.act_dim);
         let num_demo = demos.map(|d| d.check(n_dim, m_dim)).transpose()?;
@@ -466,19 +509,25 @@ impl Learner {
                 m.surr_improvement = s.surr_improvement;
             }
         };
-        let (before, after, time_vf) = if cfg.parallel_value_fit {
-            std::thread::scope(|scope| {
-                let handle = scope.spawn(fit);
+        match when {
+            Fit::Beside => {
+                let (before, after, time_vf) = std::thread::scope(|scope| {
+                    let handle = scope.spawn(fit);
+                    policy_update(&mut m);
+                    handle.join().expect("baseline fit thread panicked")
+                });
+                (m.time_vf, m.vf_error_before, m.vf_error_after) = (time_vf, before, after);
+            }
+            Fit::After => {
                 policy_update(&mut m);
-                handle.join().expect("baseline fit thread panicked")
-            })
-        } else {
-            policy_update(&mut m);
-            fit()
-        };
-        m.time_vf = time_vf;
-        m.vf_error_before = before;
-        m.vf_error_after = after;
+                let (before, after, time_vf) = fit();
+                (m.time_vf, m.vf_error_before, m.vf_error_after) = (time_vf, before, after);
+            }
+            Fit::Deferred => {
+                policy_update(&mut m);
+                self.fit_pending = true;
+            }
+        }
 
         // Rollout statistics (§5.5).
         let (mean, std) = mean_std(&b.path_returns);
@@ -503,6 +552,7 @@ impl Learner {
     }
 
     fn state(&self) -> LearnerState {
+        assert!(!self.fit_pending, "Learner: checkpoint between try_update_policy and fit_baseline");
         LearnerState {
             cfg: self.cfg.clone(),
             obs_dim: self.obs_dim,
@@ -542,6 +592,7 @@ impl Learner {
             running_score: s.running_score,
             updates: s.updates,
             scratch: Scratch { batch: SampleBatch::new(s.obs_dim, s.act_dim), ..Scratch::default() },
+            fit_pending: false,
             cfg: s.cfg,
         })
     }

@@ -33,6 +33,7 @@ pub mod ppo;
 pub mod process;
 pub mod returns;
 pub mod rundir;
+pub mod state_reward;
 
 pub use baseline::{BaselineConfig, MlpBaseline};
 pub use batch::SampleBatch;

@@ -510,11 +510,11 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
             None => None,
         };
 
-        // 5–7. Update.
+        // 5–6. Policy update; the baseline fit (7) waits until policy k+1 is out.
+        let mut metrics = None;
         if !rc.is_bc() {
             let pairs = soil_pairs.as_ref().or(dapg_pairs.as_ref());
-            let metrics = learner.try_update(&batch, pairs)?;
-            merge_into(&mut row, serde_json::to_value(&metrics)?);
+            metrics = Some(learner.try_update_policy(&batch, pairs)?);
         }
 
         // Policy k+1 out; evaluation of k and sampling of k+1 share the queue.
@@ -529,12 +529,33 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
         }
         t_sampling = Instant::now();
 
-        // 8. Evaluate on the fixed seeds.
+        // 7. The baseline fit on a second thread while 8. the evaluation (and k+1's sampling)
+        // runs: V is first needed by k+1's advantages, so the actors need not wait for it.
         eval.clear();
-        while eval.len() < evals.len() {
-            if !pump(&mut q, &mut train, &mut eval, &mut got_labels, ku + 1, v_next)? {
-                return Ok(());
-            }
+        let (fitted, pumped) = std::thread::scope(|scope| {
+            let fit = scope.spawn(|| {
+                if let Some(m) = metrics.as_mut() {
+                    learner.fit_baseline(m);
+                }
+            });
+            let pumped = (|| -> Result<bool> {
+                while eval.len() < evals.len() {
+                    if !pump(&mut q, &mut train, &mut eval, &mut got_labels, ku + 1, v_next)? {
+                        return Ok(false);
+                    }
+                }
+                Ok(true)
+            })();
+            (fit.join(), pumped)
+        });
+        if fitted.is_err() {
+            bail!("learner: the baseline fit of iteration {k} panicked");
+        }
+        if !pumped? {
+            return Ok(());
+        }
+        if let Some(m) = &metrics {
+            merge_into(&mut row, serde_json::to_value(m)?);
         }
         let mut done = vec![];
         let mut eval_div = 0;

@@ -229,3 +229,23 @@ fn parallel_value_fit_gives_the_serial_results() {
         assert_eq!(run(false), run(true), "{alg:?}");
     }
 }
+
+#[test]
+fn policy_update_then_deferred_baseline_fit_gives_the_one_call_results() {
+    for alg in [Algorithm::Npg, Algorithm::Ppo] {
+        let demos = bandit_demos(40, 3);
+        let mut one = Learner::new(cfg(alg), OBS, ACT, 3);
+        let mut two = Learner::new(cfg(alg), OBS, ACT, 3);
+        for i in 0..3 {
+            let batch = bandit_paths(one.policy(), 10, 20, 4000 + i);
+            let a = one.update(&batch, Some(&demos)).without_timings();
+            let mut b = two.try_update_policy(&batch, Some(&demos)).unwrap();
+            assert_eq!(one.policy().params(), two.policy().params(), "{alg:?}: the policy is final before the fit");
+            two.fit_baseline(&mut b);
+            two.fit_baseline(&mut b); // a second call does nothing
+            assert_eq!(a, b.without_timings(), "{alg:?} iteration {i}");
+        }
+        assert_eq!(params_of(&one), params_of(&two));
+        assert_eq!(one.to_bytes(), two.to_bytes());
+    }
+}

@@ -82,8 +82,9 @@ pub struct ClusterResult {
     pub processes: Vec<Peak>,
 }
 
-/// Mean seconds per iteration; `other` = period − the rest (publishing, bookkeeping,
-/// message latency, the inverse trainer's wake-up).
+/// Mean seconds per iteration on the critical path; `learner_update` leaves out the baseline
+/// fit, which overlaps the next sampling; `other` = period − the rest (publishing,
+/// bookkeeping, message latency, the inverse trainer's wake-up).
 #[derive(Debug, Default, Serialize)]
 pub struct Split {
     pub sampling: f64,
@@ -183,10 +184,12 @@ fn summarize_cluster(actors: usize, rows: &[Map<String, Value>], serial_rate: f6
         period += p;
         pure += batch_steps / (serial_rate * actors as f64);
         let inv = f(r, "train_seconds") + f(r, "label_seconds");
+        // The baseline fit runs after policy k+1 is out (learner/src/process.rs), off the path.
+        let update = f(r, "time_update") - f(r, "time_VF");
         split.sampling += f(r, "time_sampling");
         split.inverse_training += inv;
-        split.learner_update += f(r, "time_update");
-        split.other += p - f(r, "time_sampling") - inv - f(r, "time_update");
+        split.learner_update += update;
+        split.other += p - f(r, "time_sampling") - inv - update;
         if let Some(v) = r.get("time_latency_p50_us").and_then(Value::as_f64) {
             p50s.push(v);
         }
