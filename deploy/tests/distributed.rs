@@ -288,6 +288,9 @@ fn learner_inverse_and_actors_give_the_serial_numbers_through_crashes() {
     let npg = [(2, Fault::None), (2, Fault::RestartLearner)];
     check_against_serial(&config_for(Method::Soil, &demos), &tmp.path().join("soil"), &bins, &soil);
     check_against_serial(&config_for(Method::Npg, &demos), &tmp.path().join("npg"), &bins, &npg);
+    // A §11 baseline: the learner process shapes the rewards (the discriminator's state is in
+    // its checkpoint) exactly as the serial trainer does.
+    check_against_serial(&config_for(Method::Density, &demos), &tmp.path().join("density"), &bins, &npg);
 }
 
 fn check_against_serial(cfg: &RunConfig, root: &Path, bins: &[PathBuf; 3], cases: &[(usize, Fault)]) {

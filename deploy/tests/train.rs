@@ -67,7 +67,8 @@ fn untimed(mut row: Map<String, Value>) -> Map<String, Value> {
 fn every_method_runs_two_iterations_on_door() {
     let tmp = tempfile::tempdir().unwrap();
     let Some((with, _)) = demo_files(tmp.path()) else { return };
-    for method in [Method::Npg, Method::Bc, Method::Bcrl, Method::Dapg, Method::Soil, Method::Ppo, Method::PpoDapg, Method::PpoSoil] {
+    use Method::*;
+    for method in [Npg, Bc, Bcrl, Dapg, Soil, Ppo, PpoDapg, PpoSoil, Chamfer, Nearest, Dtw, Density] {
         let demos = method.uses_demos().then_some(with.as_path());
         let rows = train(config(method, demos, 2), &tmp.path().join(method.name()), false).unwrap();
         let expect = if method == Method::Bc { 1 } else { 2 };
@@ -78,11 +79,30 @@ fn every_method_runs_two_iterations_on_door() {
                 assert_eq!(r["num_samples"].as_u64(), Some(600), "{method:?}");
             }
             assert_eq!(r.contains_key("inv_loss_train"), method.inverse_model(), "{method:?}");
+            assert_eq!(r.contains_key("sr_beta"), method.state_reward().is_some(), "{method:?}");
+            if method.state_reward().is_some() {
+                // the learner saw shaped rewards; the row reports the task's own return
+                assert_ne!(r["shaped_pol_mean"], r["stoc_pol_mean"], "{method:?}");
+            }
         }
         assert!(tmp.path().join(method.name()).join("checkpoint.bin").is_file());
         let policy = std::fs::read_to_string(tmp.path().join(method.name()).join("policy.json")).unwrap();
         soil_nn::GaussianPolicy::from_json_str(&policy).unwrap().check_dims(39, 28).unwrap();
     }
+}
+
+#[test]
+fn a_state_only_baseline_with_learned_state_resumes_bit_for_bit() {
+    // the density baseline's discriminator (network, Adam, RNG) is in the checkpoint
+    let tmp = tempfile::tempdir().unwrap();
+    let Some((with, _)) = demo_files(tmp.path()) else { return };
+    let whole = train(config(Method::Density, Some(&with), 3), &tmp.path().join("whole"), false).unwrap();
+    let split = tmp.path().join("split");
+    train_until(config(Method::Density, Some(&with), 3), &split, false, Some(2)).unwrap();
+    let resumed = train(config(Method::Density, Some(&with), 3), &split, true).unwrap();
+    let a: Vec<_> = whole.into_iter().map(untimed).collect();
+    let b: Vec<_> = resumed.into_iter().map(untimed).collect();
+    assert_eq!(a, b);
 }
 
 #[test]
@@ -98,6 +118,7 @@ fn resume_continues_the_same_curve_bit_for_bit() {
     let a: Vec<_> = whole.into_iter().map(untimed).collect();
     let b: Vec<_> = resumed.into_iter().map(untimed).collect();
     assert_eq!(a, b);
+
     let pa = std::fs::read(tmp.path().join("whole/policy.json")).unwrap();
     let pb = std::fs::read(split.join("policy.json")).unwrap();
     assert_eq!(pa, pb, "final policies differ");

@@ -1,12 +1,13 @@
 //! Everything a run needs to continue the exact same curve: the learner's and the inverse
 //! trainer's full state (parameters, optimizers, RNGs, replay buffer), the iteration count and
-//! the best policy so far. `SOILCKPT`, a u32 format version, then postcard.
+//! the best policy so far, and a state-only baseline's state (§11). `SOILCKPT`, a u32 format
+//! version, then postcard. Version 1 (before the baselines) is still read.
 
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
 const MAGIC: &[u8; 8] = b"SOILCKPT";
-const VERSION: u32 = 1;
+const VERSION: u32 = 2;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Checkpoint {
@@ -14,6 +15,8 @@ pub struct Checkpoint {
     pub iterations_done: usize,
     pub learner: Vec<u8>,
     pub inverse: Option<Vec<u8>>,
+    /// [`crate::state_reward::StateReward::to_bytes`] for the §11 baselines (version 2).
+    pub state_reward: Option<Vec<u8>>,
     pub best_eval_score: f64,
     pub best_policy_json: Option<String>,
     /// The resolved config the run started with; a resume must match it.
@@ -33,9 +36,33 @@ impl Checkpoint {
             bail!("{name}: not a soil checkpoint");
         }
         let v = u32::from_le_bytes(bytes[8..12].try_into().unwrap());
-        if v != VERSION {
-            bail!("{name}: checkpoint format version {v}, this soil reads {VERSION}");
+        let corrupt = || format!("{name}: corrupt checkpoint");
+        match v {
+            VERSION => postcard::from_bytes(&bytes[12..]).with_context(corrupt),
+            1 => {
+                let c: CheckpointV1 = postcard::from_bytes(&bytes[12..]).with_context(corrupt)?;
+                Ok(Checkpoint {
+                    iterations_done: c.iterations_done,
+                    learner: c.learner,
+                    inverse: c.inverse,
+                    state_reward: None,
+                    best_eval_score: c.best_eval_score,
+                    best_policy_json: c.best_policy_json,
+                    config_toml: c.config_toml,
+                })
+            }
+            _ => bail!("{name}: checkpoint format version {v}, this soil reads 1 and {VERSION}"),
         }
-        postcard::from_bytes(&bytes[12..]).with_context(|| format!("{name}: corrupt checkpoint"))
     }
+}
+
+/// The version-1 layout (no baseline state).
+#[derive(Deserialize)]
+struct CheckpointV1 {
+    iterations_done: usize,
+    learner: Vec<u8>,
+    inverse: Option<Vec<u8>>,
+    best_eval_score: f64,
+    best_policy_json: Option<String>,
+    config_toml: String,
 }

@@ -20,6 +20,7 @@
 use crate::checkpoint::Checkpoint;
 use crate::rundir::{RunDir, CHECKPOINT, CONFIG};
 use crate::{DemoPairs, Learner, LearnerConfig};
+use crate::state_reward::{shaped_batch, true_return_stats, StateReward, StateRewardConfig};
 use anyhow::{bail, Context, Result};
 use serde::Deserialize;
 use serde_json::{json, Map, Value};
@@ -58,6 +59,9 @@ pub struct RunConfigView {
     pub demos: Option<PathBuf>,
     pub checkpoint_every: usize,
     pub learner: LearnerConfig,
+    /// The §11 baselines' reward model (methods chamfer, nearest, dtw, density).
+    #[serde(default)]
+    pub state_reward: Option<StateRewardConfig>,
 }
 
 impl RunConfigView {
@@ -205,7 +209,7 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
     };
 
     // Fresh start or resume (serial.rs).
-    let (mut learner, start, mut best_score, mut best_policy) = if dir.has_checkpoint() {
+    let (mut learner, mut state_reward, start, mut best_score, mut best_policy) = if dir.has_checkpoint() {
         if !cfg.resume {
             bail!("{} already holds a run; pass --resume to continue it", dir.root().display());
         }
@@ -215,11 +219,15 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
             bail!("{}: the config differs from the run's saved {CONFIG}", dir.root().display());
         }
         let learner = Learner::from_bytes(&ck.learner).with_context(|| format!("{name}: learner state"))?;
+        let state_reward = match &ck.state_reward {
+            Some(b) => Some(StateReward::from_bytes(b).with_context(|| format!("{name}: state-reward state"))?),
+            None => None,
+        };
         let mut rows = dir.rows()?;
         rows.truncate(ck.iterations_done);
         dir.write_rows(&rows)?;
         tracing::info!("learner: resuming {} at iteration {}", dir.root().display(), ck.iterations_done);
-        (learner, ck.iterations_done, ck.best_eval_score, ck.best_policy_json)
+        (learner, state_reward, ck.iterations_done, ck.best_eval_score, ck.best_policy_json)
     } else {
         if !dir.path(CONFIG).is_file() {
             dir.write(CONFIG, config_toml.as_bytes())?;
@@ -232,7 +240,12 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
             let loss = learner.bc_pretrain(set)?;
             tracing::info!("learner: BC pre-training on {} demo steps: final MSE {loss:.4}", set.total_steps());
         }
-        (learner, 0, f64::NEG_INFINITY, None)
+        // The serial trainer's seed for the baseline (deploy/src/train/serial.rs).
+        let state_reward = match (&rc.state_reward, &demos) {
+            (Some(sc), Some(set)) => Some(StateReward::from_demo_set(sc.clone(), set, derive(rc.seed, Purpose::Learner, 0, 2))?),
+            _ => None,
+        };
+        (learner, state_reward, 0, f64::NEG_INFINITY, None)
     };
     let dapg_pairs = match (&demos, rc.demo_term() && !rc.inverse_model()) {
         (Some(set), true) => Some(DemoPairs::from_demo_set(set)?),
@@ -510,11 +523,21 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
             None => None,
         };
 
+        // §11 baselines: the learner sees the shaped rewards.
+        let shaped = match &mut state_reward {
+            Some(sr) => {
+                let (copy, stats) = shaped_batch(sr, k as u64, &batch)?;
+                row.extend(stats.into_iter().map(|(key, v)| (key.to_string(), json!(v))));
+                Some(copy)
+            }
+            None => None,
+        };
+
         // 5–6. Policy update; the baseline fit (7) waits until policy k+1 is out.
         let mut metrics = None;
         if !rc.is_bc() {
             let pairs = soil_pairs.as_ref().or(dapg_pairs.as_ref());
-            metrics = Some(learner.try_update_policy(&batch, pairs)?);
+            metrics = Some(learner.try_update_policy(shaped.as_deref().unwrap_or(&batch), pairs)?);
         }
 
         // Policy k+1 out; evaluation of k and sampling of k+1 share the queue.
@@ -556,6 +579,10 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
         }
         if let Some(m) = &metrics {
             merge_into(&mut row, serde_json::to_value(m)?);
+            if shaped.is_some() {
+                row.insert("shaped_pol_mean".into(), json!(m.stoc_pol_mean));
+                row.extend(true_return_stats(&batch).into_iter().map(|(key, v)| (key.to_string(), json!(v))));
+            }
         }
         let mut done = vec![];
         let mut eval_div = 0;
@@ -597,6 +624,7 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
                 iterations_done: k + 1,
                 learner: learner.to_bytes(),
                 inverse: None, // the inverse trainer keeps its own (inverse.bin)
+                state_reward: state_reward.as_ref().map(StateReward::to_bytes),
                 best_eval_score: best_score,
                 best_policy_json: best_policy.clone(),
                 config_toml: config_toml.clone(),

@@ -5,6 +5,7 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use soil_actor::TaskId;
 use soil_inverse::InverseConfig;
+use soil_learner::state_reward::{RewardKind, StateRewardConfig};
 use soil_learner::LearnerConfig;
 use std::path::{Path, PathBuf};
 
@@ -28,6 +29,14 @@ pub enum Method {
     PpoDapg,
     /// PPO with the demo term on inverse-model labels.
     PpoSoil,
+    /// State-only baseline (§11.1): NPG on r − β_k·(Chamfer cost to the closest demo).
+    Chamfer,
+    /// §11.1 variant: NPG on r − β_k·(distance to the nearest demo state).
+    Nearest,
+    /// §11.1 variant: NPG on r − β_k·(DTW cost to the closest demo).
+    Dtw,
+    /// State-only baseline (§11.2): NPG on r + β_k·(state-discriminator reward).
+    Density,
 }
 
 impl Method {
@@ -51,6 +60,16 @@ impl Method {
     pub fn ppo(self) -> bool {
         matches!(self, Method::Ppo | Method::PpoDapg | Method::PpoSoil)
     }
+    /// The §11 baselines: the demo states enter only through a shaped reward.
+    pub fn state_reward(self) -> Option<RewardKind> {
+        match self {
+            Method::Chamfer => Some(RewardKind::Chamfer),
+            Method::Nearest => Some(RewardKind::Nearest),
+            Method::Dtw => Some(RewardKind::Dtw),
+            Method::Density => Some(RewardKind::Density),
+            _ => None,
+        }
+    }
     pub fn name(self) -> &'static str {
         match self {
             Method::Npg => "npg",
@@ -61,6 +80,10 @@ impl Method {
             Method::Ppo => "ppo",
             Method::PpoDapg => "ppo-dapg",
             Method::PpoSoil => "ppo-soil",
+            Method::Chamfer => "chamfer",
+            Method::Nearest => "nearest",
+            Method::Dtw => "dtw",
+            Method::Density => "density",
         }
     }
 }
@@ -82,6 +105,9 @@ pub struct RunConfig {
     pub checkpoint_every: usize,
     pub learner: LearnerConfig,
     pub inverse: InverseConfig,
+    /// The §11 baselines' reward model (present for those methods only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub state_reward: Option<StateRewardConfig>,
 }
 
 impl RunConfig {
@@ -105,6 +131,7 @@ impl RunConfig {
             checkpoint_every: 1,
             learner,
             inverse: InverseConfig::default(),
+            state_reward: method.state_reward().map(|kind| StateRewardConfig { kind, ..StateRewardConfig::default() }),
         }
     }
 
@@ -156,6 +183,12 @@ impl RunConfig {
         }
         if self.trajectories == 0 || self.iterations == 0 {
             bail!("iterations and trajectories must be positive");
+        }
+        match (self.method.state_reward(), &self.state_reward) {
+            (Some(kind), Some(sr)) if sr.kind == kind => sr.validate()?,
+            (Some(_), Some(sr)) => bail!("method {} cannot use state_reward.kind = {:?}", self.method.name(), sr.kind),
+            (None, Some(_)) => bail!("state_reward settings apply to the methods chamfer, nearest, dtw and density only"),
+            _ => {}
         }
         Ok(())
     }

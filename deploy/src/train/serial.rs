@@ -11,6 +11,7 @@ use serde_json::{json, Map, Value};
 use soil_actor::rollout::{EpisodeStats, RolloutError};
 use soil_actor::runner::LocalRunner;
 use soil_inverse::InverseTrainer;
+use soil_learner::state_reward::{shaped_batch, true_return_stats, StateReward};
 use soil_learner::{DemoPairs, Learner};
 use soil_protocol::demos::DemoSet;
 use soil_protocol::seeds::{derive, Purpose};
@@ -74,7 +75,7 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
     let (n, m) = (task.obs_dim(), task.act_dim());
 
     // Fresh start or resume.
-    let (mut learner, mut inverse, start, mut best_score, mut best_policy) = if dir.has_checkpoint() {
+    let (mut learner, mut inverse, mut state_reward, start, mut best_score, mut best_policy) = if dir.has_checkpoint() {
         if !opt.resume {
             bail!("{} already holds a run; pass --resume to continue it, or choose another --out", dir.root().display());
         }
@@ -88,6 +89,10 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
             Some(b) => Some(InverseTrainer::from_bytes(b).with_context(|| format!("{name}: inverse-model state"))?),
             None => None,
         };
+        let state_reward = match &ck.state_reward {
+            Some(b) => Some(StateReward::from_bytes(b).with_context(|| format!("{name}: state-reward state"))?),
+            None => None,
+        };
         let mut rows = dir.rows()?;
         if rows.len() < ck.iterations_done {
             bail!("{}: metrics hold {} rows but the checkpoint {} iterations", dir.root().display(), rows.len(), ck.iterations_done);
@@ -95,7 +100,7 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
         rows.truncate(ck.iterations_done);
         dir.write_rows(&rows)?;
         tracing::info!("resuming {} at iteration {}", dir.root().display(), ck.iterations_done);
-        (learner, inverse, ck.iterations_done, ck.best_eval_score, ck.best_policy_json)
+        (learner, inverse, state_reward, ck.iterations_done, ck.best_eval_score, ck.best_policy_json)
     } else {
         dir.write(CONFIG, config_toml.as_bytes())?;
         dir.write_rows(&[])?;
@@ -110,7 +115,8 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
             true => Some(InverseTrainer::new(cfg.inverse.clone(), n, m, derive(cfg.seed, Purpose::Inverse, 0, 0))?),
             false => None,
         };
-        (learner, inverse, 0, f64::NEG_INFINITY, None)
+        let state_reward = new_state_reward(&cfg, demos.as_ref())?;
+        (learner, inverse, state_reward, 0, f64::NEG_INFINITY, None)
     };
 
     let dapg_pairs = match (&demos, cfg.method.demo_term() && !cfg.method.inverse_model()) {
@@ -156,11 +162,25 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
             _ => None,
         };
 
+        // §11 baselines: the learner sees the shaped rewards.
+        let shaped = match &mut state_reward {
+            Some(sr) => {
+                let (copy, stats) = shaped_batch(sr, k as u64, &batch)?;
+                row.extend(stats.into_iter().map(|(key, v)| (key.to_string(), json!(v))));
+                Some(copy)
+            }
+            None => None,
+        };
+
         // 5–7. Advantages, policy update, baseline fit (§3–6).
         if cfg.method != Method::Bc {
             let pairs = soil_pairs.as_ref().or(dapg_pairs.as_ref());
-            let metrics = learner.update(&batch, pairs);
+            let metrics = learner.update(shaped.as_deref().unwrap_or(&batch), pairs);
             merge_into(&mut row, serde_json::to_value(&metrics)?);
+            if shaped.is_some() {
+                row.insert("shaped_pol_mean".into(), json!(metrics.stoc_pol_mean));
+                row.extend(true_return_stats(&batch).into_iter().map(|(key, v)| (key.to_string(), json!(v))));
+            }
         }
 
         // 8. Evaluate on the fixed seeds (§7.1 step 7).
@@ -189,6 +209,7 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
                 iterations_done: k + 1,
                 learner: learner.to_bytes(),
                 inverse: inverse.as_ref().map(InverseTrainer::to_bytes),
+                state_reward: state_reward.as_ref().map(StateReward::to_bytes),
                 best_eval_score: best_score,
                 best_policy_json: best_policy.clone(),
                 config_toml: config_toml.clone(),
@@ -204,6 +225,16 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
     }
     pb.finish_and_clear();
     Ok(())
+}
+
+/// The §11 baseline's reward model for a fresh run (None for the other methods).
+pub fn new_state_reward(cfg: &RunConfig, demos: Option<&DemoSet>) -> Result<Option<StateReward>> {
+    match (&cfg.state_reward, demos) {
+        (Some(sc), Some(set)) if cfg.method.state_reward().is_some() => {
+            Ok(Some(StateReward::from_demo_set(sc.clone(), set, derive(cfg.seed, Purpose::Learner, 0, 2))?))
+        }
+        _ => Ok(None),
+    }
 }
 
 fn merge_into(row: &mut Map<String, Value>, v: Value) {

@@ -629,3 +629,30 @@ fn par_map<T: Send>(n: usize, threads: usize, f: impl Fn(usize) -> T + Sync) -> 
         handles.into_iter().flat_map(|h| h.join().expect("state-reward worker panicked")).collect()
     })
 }
+
+/// One iteration of a state-only baseline as both trainers run it (serial and distributed):
+/// the learner updates on a copy of τ_i with shaped rewards (§11); the returned row entries are
+/// the baseline's statistics. k = the iteration index (β_k = β0·λ1^k).
+pub fn shaped_batch(
+    sr: &mut StateReward,
+    k: u64,
+    batch: &[Trajectory],
+) -> Result<(Vec<Trajectory>, Vec<(&'static str, f64)>), LearnerError> {
+    let (shaped, stats) = sr.shape(k, batch)?;
+    let mut copy = batch.to_vec();
+    write_rewards(&mut copy, &shaped);
+    Ok((copy, stats.metrics()))
+}
+
+/// The rollout statistics of §5.5 on the **true** rewards (the learner saw shaped ones):
+/// `stoc_pol_mean/std/max/min`, which replace the learner's in the metrics row, so that every
+/// method's curves report the task's own return.
+pub fn true_return_stats(batch: &[Trajectory]) -> [(&'static str, f64); 4] {
+    let rets: Vec<f64> = batch.iter().map(|t| t.rewards.iter().map(|&r| r as f64).sum()).collect();
+    let n = rets.len().max(1) as f64;
+    let mean = rets.iter().sum::<f64>() / n;
+    let std = (rets.iter().map(|r| (r - mean) * (r - mean)).sum::<f64>() / n).sqrt();
+    let max = rets.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let min = rets.iter().copied().fold(f64::INFINITY, f64::min);
+    [("stoc_pol_mean", mean), ("stoc_pol_std", std), ("stoc_pol_max", max), ("stoc_pol_min", min)]
+}
