@@ -7,6 +7,7 @@ pub mod cluster;
 pub mod data;
 pub mod demos;
 pub mod eval;
+pub mod experiment;
 pub mod plot;
 pub mod progress;
 pub mod summarize;

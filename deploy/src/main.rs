@@ -108,6 +108,9 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Grids of runs from one TOML file: run them (resumable) and show their status
+    #[command(subcommand)]
+    Experiment(ExperimentCommand),
     /// Benchmarks (run with a release build)
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -245,6 +248,27 @@ enum DemosCommand {
         json: bool,
         #[command(flatten)]
         common: Common,
+    },
+}
+
+#[derive(Subcommand)]
+enum ExperimentCommand {
+    /// Run every unfinished run of a grid file; the same command again continues after a stop
+    Run {
+        /// The grid file (TOML: tasks, methods, seeds, overrides; see docs/experiments.md)
+        file: PathBuf,
+        /// List the runs and what would run; start nothing, write nothing
+        #[arg(long)]
+        dry_run: bool,
+        #[command(flatten)]
+        common: Common,
+    },
+    /// Each run's state (done, running, partial, left), seconds per iteration and an estimate
+    Status {
+        file: PathBuf,
+        /// Print one JSON object instead of the table
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -436,6 +460,19 @@ fn run(cli: Cli) -> Result<()> {
             let spec = soil_deploy::plot::PlotSpec { metric, second, x, log_y, group_by, label_keys: label, title, out, ..Default::default() };
             for f in soil_deploy::plot::plot_runs(&runs, &spec)? {
                 println!("{}", f.display());
+            }
+        }
+        Command::Experiment(ExperimentCommand::Run { file, dry_run, common }) => {
+            let opts = soil_deploy::experiment::RunOptions { dry_run, assets: common.assets(), handle_signals: true, ..Default::default() };
+            let report = soil_deploy::experiment::run_grid(&file, &opts)?;
+            print!("{}", report.summary());
+        }
+        Command::Experiment(ExperimentCommand::Status { file, json }) => {
+            let s = soil_deploy::experiment::status(&file)?;
+            if json {
+                println!("{}", serde_json::to_string(&s)?)
+            } else {
+                print!("{}", soil_deploy::experiment::status_table(&s))
             }
         }
         Command::Bench(BenchCommand::Cluster(a)) => a.run()?,
