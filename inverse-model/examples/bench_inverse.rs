@@ -125,4 +125,9 @@ fn main() {
     let dec = t.elapsed().as_secs_f64();
     assert_eq!(back.buffer().len(), full.buffer().len());
     println!("checkpoint of the 1M buffer: {:.1} MB, to_bytes {enc:.3} s, from_bytes {dec:.3} s", bytes.len() as f64 / 1e6);
+    let dir = std::env::temp_dir().join(format!("bench-inverse-{}", std::process::id()));
+    let t = Instant::now();
+    full.save(&dir.join("inverse.bin")).unwrap();
+    println!("save() to {} (write + fsync + rename): {:.3} s", dir.display(), t.elapsed().as_secs_f64());
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -8,7 +8,7 @@
 
 use crate::{InverseConfig, InverseStats, InverseTrainer};
 use serde::{Deserialize, Serialize};
-use soil_protocol::demos::{write_atomic, DemoSet};
+use soil_protocol::demos::DemoSet;
 use soil_protocol::seeds::{derive, Purpose};
 use soil_protocol::wire::iceoryx2::prelude::{CallbackProgression, WaitSetBuilder};
 use soil_protocol::wire::iceoryx2::service::ipc;
@@ -25,7 +25,11 @@ type Ipc = ipc::Service;
 pub const TICK: Duration = Duration::from_millis(200);
 /// The inverse trainer's checkpoint, in the run directory.
 pub const CHECKPOINT_FILE: &str = "inverse.bin";
-const MAGIC: &[u8; 8] = b"SOILINV1";
+/// Version 1: postcard of `InverseCheckpoint` (the trainer's bytes inside; read only).
+const MAGIC_V1: &[u8; 8] = b"SOILINV1";
+/// Version 2: u64 length, postcard of the last labels, then the trainer's checkpoint streamed
+/// as [`InverseTrainer::write_to`] writes it (no copy of the replay buffer in memory).
+const MAGIC: &[u8; 8] = b"SOILINV2";
 
 pub type Error = Box<dyn std::error::Error + Send + Sync>;
 
@@ -66,29 +70,53 @@ struct LastLabels {
     actions: Vec<f64>,
 }
 
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, Deserialize)]
 struct InverseCheckpoint {
     trainer: Vec<u8>,
     last: Option<LastLabels>,
 }
 
 fn save(dir: &Path, trainer: &InverseTrainer, last: &Option<LastLabels>) -> Result<(), Error> {
-    let mut bytes = MAGIC.to_vec();
-    let ck = InverseCheckpoint { trainer: trainer.to_bytes(), last: last.clone() };
-    bytes.extend(postcard::to_allocvec(&ck)?);
+    use std::io::Write;
     let p = dir.join(CHECKPOINT_FILE);
-    write_atomic(&p, &bytes).map_err(|e| format!("writing {}: {e}", p.display()))?;
+    let tmp = dir.join(format!(".{CHECKPOINT_FILE}.tmp{}", std::process::id()));
+    let result = (|| -> std::io::Result<()> {
+        let mut w = std::io::BufWriter::with_capacity(1 << 20, std::fs::File::create(&tmp)?);
+        let labels = postcard::to_allocvec(last).map_err(std::io::Error::other)?;
+        w.write_all(MAGIC)?;
+        w.write_all(&(labels.len() as u64).to_le_bytes())?;
+        w.write_all(&labels)?;
+        trainer.write_to(&mut w)?;
+        w.into_inner().map_err(|e| e.into_error())?.sync_all()?;
+        std::fs::rename(&tmp, &p)
+    })();
+    if let Err(e) = result {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(format!("writing {}: {e}", p.display()).into());
+    }
     Ok(())
 }
 
 fn load(path: &Path) -> Result<(InverseTrainer, Option<LastLabels>), Error> {
     let bytes = std::fs::read(path).map_err(|e| format!("reading {}: {e}", path.display()))?;
-    if bytes.len() < 8 || &bytes[..8] != MAGIC {
-        return Err(format!("{}: not a soil inverse-trainer checkpoint", path.display()).into());
-    }
-    let ck: InverseCheckpoint = postcard::from_bytes(&bytes[8..]).map_err(|e| format!("{}: {e}", path.display()))?;
-    let trainer = InverseTrainer::from_bytes(&ck.trainer).map_err(|e| format!("{}: {e}", path.display()))?;
-    Ok((trainer, ck.last))
+    let bad = |what: &str| -> Error { format!("{}: {what}", path.display()).into() };
+    let (trainer, last) = match bytes.get(..8) {
+        Some(m) if m == MAGIC => {
+            let len = bytes.get(8..16).ok_or_else(|| bad("truncated checkpoint"))?;
+            let len = u64::from_le_bytes(len.try_into().expect("8 bytes")) as usize;
+            let labels = bytes.get(16..16usize.saturating_add(len)).ok_or_else(|| bad("truncated checkpoint"))?;
+            let last: Option<LastLabels> = postcard::from_bytes(labels).map_err(|e| bad(&e.to_string()))?;
+            (&bytes[16 + len..], last)
+        }
+        Some(m) if m == MAGIC_V1 => {
+            let ck: InverseCheckpoint = postcard::from_bytes(&bytes[8..]).map_err(|e| bad(&e.to_string()))?;
+            let t = InverseTrainer::from_bytes(&ck.trainer).map_err(|e| bad(&e.to_string()))?;
+            return Ok((t, ck.last));
+        }
+        _ => return Err(bad("not a soil inverse-trainer checkpoint")),
+    };
+    let trainer = InverseTrainer::from_bytes(trainer).map_err(|e| bad(&e.to_string()))?;
+    Ok((trainer, last))
 }
 
 fn header(k: u32, stats: &InverseStats, pairs: usize, act_dim: usize) -> LabelsHeader {
@@ -162,8 +190,9 @@ pub fn run(cfg: &ProcessConfig) -> Result<(), Error> {
         ws.attach_interval(TICK).map_err(|e| io_err("attaching the tick", &e))?,
     );
 
-    // (k, j) → episode (None: diverged); only iterations not yet labelled.
-    let mut episodes: BTreeMap<(u32, u32), Option<Trajectory>> = BTreeMap::new();
+    // (k, j) → episode (None: diverged) with its inv_err_new part once computed; only
+    // iterations not yet labelled.
+    let mut episodes: BTreeMap<(u32, u32), Option<(Trajectory, Option<f64>)>> = BTreeMap::new();
     let mut want: Option<(u32, u32)> = None;
     let next_k = |last: &Option<LastLabels>| last.as_ref().map_or(0, |l| l.k + 1);
     let publish = |l: &LastLabels| -> Result<(), Error> {
@@ -223,18 +252,33 @@ pub fn run(cfg: &ProcessConfig) -> Result<(), Error> {
             if item.mode != Mode::Train || item.iteration < next {
                 continue; // evaluation episodes and stale duplicates
             }
-            let value = match ep {
-                Episode::Done(t) => Some(t),
-                Episode::Diverged { .. } => None,
+            let std::collections::btree_map::Entry::Vacant(slot) = episodes.entry((item.iteration, item.episode)) else {
+                continue; // a duplicate
             };
-            episodes.entry((item.iteration, item.episode)).or_insert(value);
+            slot.insert(match ep {
+                // Its share of inv_err_new now, while the actors sample the rest: the model
+                // only changes once the batch is complete (off the iteration's critical path).
+                Episode::Done(t) if item.iteration == next => {
+                    let sum = trainer.error_sum(&t)?;
+                    Some((t, Some(sum)))
+                }
+                Episode::Done(t) => Some((t, None)),
+                Episode::Diverged { .. } => None,
+            });
         }
 
         if let Some((k, count)) = want {
             if (0..count).all(|j| episodes.contains_key(&(k, j))) {
                 // j order, diverged dropped (serial.rs `collect`).
-                let batch: Vec<Trajectory> = (0..count).filter_map(|j| episodes.remove(&(k, j)).flatten()).collect();
-                let (labels, stats) = trainer.iteration(&batch, &demos)?;
+                let (mut batch, mut sums) = (vec![], vec![]);
+                for (t, sum) in (0..count).filter_map(|j| episodes.remove(&(k, j)).flatten()) {
+                    sums.push(match sum {
+                        Some(s) => s,
+                        None => trainer.error_sum(&t)?,
+                    });
+                    batch.push(t);
+                }
+                let (labels, stats) = trainer.iteration_with_errors(&batch, &sums, &demos)?;
                 let l = LastLabels { k, stats, actions: labels.actions };
                 // Checkpoint before publishing: labels the learner saw are always recoverable.
                 save(&cfg.run_dir, &trainer, &Some(l.clone()))?;

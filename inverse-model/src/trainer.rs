@@ -182,36 +182,45 @@ impl InverseTrainer {
     }
 
     fn loss_unchecked(&mut self, trajs: &[Trajectory]) -> f64 {
-        let (d, m) = (self.model.input_dim(), self.act_dim());
+        let sums: Vec<f64> = trajs.iter().map(|t| self.error_sum_unchecked(t)).collect();
+        Self::mean_error(trajs, &sums)
+    }
+
+    /// Σ_j sums_j / Σ_j T_j, added in batch order (NaN without transitions).
+    fn mean_error(trajs: &[Trajectory], sums: &[f64]) -> f64 {
+        let count: usize = trajs.iter().map(Trajectory::len).sum();
+        if count == 0 { f64::NAN } else { sums.iter().sum::<f64>() / count as f64 }
+    }
+
+    /// One trajectory's part of `inv_err_new`: Σ_t ‖h(s_t, s_{t+1}) − target(a_t)‖² with the
+    /// current model and normalizer. The distributed inverse trainer computes it as each
+    /// trajectory arrives (the model does not change while a batch is sampled) and hands the
+    /// sums to [`InverseTrainer::iteration_with_errors`]; the serial path computes the same
+    /// sums, so both give the same bits.
+    pub fn error_sum(&mut self, traj: &Trajectory) -> Result<f64, InverseError> {
+        self.check_trajectories(std::slice::from_ref(traj))?;
+        Ok(self.error_sum_unchecked(traj))
+    }
+
+    fn error_sum_unchecked(&mut self, tr: &Trajectory) -> f64 {
+        let d = self.model.input_dim();
         let mode = self.cfg.target;
         let Scratch { pred, x, y, out, .. } = &mut self.scratch;
-        x.clear();
-        y.clear();
-        let (mut total, mut count) = (0.0f64, 0usize);
-        let mut flush = |x: &mut Vec<f64>, y: &mut Vec<f64>| {
-            let rows = y.len() / m;
-            out.resize(rows * m, 0.0);
-            self.model.predict_encoded(x, out, &mut pred.mlp);
-            total += out.iter().zip(y.iter()).map(|(o, t)| (o - t) * (o - t)).sum::<f64>();
-            count += rows;
+        let mut total = 0.0f64;
+        for start in (0..tr.len()).step_by(PREDICT_CHUNK) {
             x.clear();
             y.clear();
-        };
-        for tr in trajs {
-            for t in 0..tr.len() {
+            for t in start..(start + PREDICT_CHUNK).min(tr.len()) {
                 let r = x.len();
                 x.resize(r + d, 0.0);
                 self.model.encode(tr.obs(t), tr.obs(t + 1), &mut x[r..]);
                 y.extend(tr.action(t).iter().map(|&a| target(mode, a)));
-                if y.len() == PREDICT_CHUNK * m {
-                    flush(x, y);
-                }
             }
+            out.resize(y.len(), 0.0);
+            self.model.predict_encoded(x, out, &mut pred.mlp);
+            total += out.iter().zip(y.iter()).map(|(o, t)| (o - t) * (o - t)).sum::<f64>();
         }
-        if !y.is_empty() {
-            flush(x, y);
-        }
-        if count == 0 { f64::NAN } else { total / count as f64 }
+        total
     }
 
     /// §9.5 step 2: computes `inv_err_new` (L_inv on the new batch, before training on it),
@@ -318,9 +327,39 @@ impl InverseTrainer {
     /// One iteration in the paper's order (§9.5 steps 2–4): observe τ_i (inv_err_new, insert),
     /// train, relabel all demos. Inputs are checked before anything changes.
     pub fn iteration(&mut self, trajs: &[Trajectory], demos: &DemoSet) -> Result<(Labels, InverseStats), InverseError> {
+        self.iteration_impl(trajs, None, demos)
+    }
+
+    /// [`InverseTrainer::iteration`] with each trajectory's [`InverseTrainer::error_sum`]
+    /// already computed (same order as `trajs`, by this trainer in its current state).
+    pub fn iteration_with_errors(
+        &mut self,
+        trajs: &[Trajectory],
+        error_sums: &[f64],
+        demos: &DemoSet,
+    ) -> Result<(Labels, InverseStats), InverseError> {
+        if error_sums.len() != trajs.len() {
+            return Err(InverseError::Dims(format!("{} error sums for {} trajectories", error_sums.len(), trajs.len())));
+        }
+        self.iteration_impl(trajs, Some(error_sums), demos)
+    }
+
+    fn iteration_impl(
+        &mut self,
+        trajs: &[Trajectory],
+        error_sums: Option<&[f64]>,
+        demos: &DemoSet,
+    ) -> Result<(Labels, InverseStats), InverseError> {
         check_demos(demos, self.obs_dim(), self.act_dim())?;
         let t0 = Instant::now();
-        let inv_err_new = self.observe_batch(trajs)?;
+        let inv_err_new = match error_sums {
+            None => self.observe_batch(trajs)?,
+            Some(sums) => {
+                self.check_trajectories(trajs)?;
+                self.buffer.push_batch(trajs);
+                Self::mean_error(trajs, sums)
+            }
+        };
         let observe_seconds = t0.elapsed().as_secs_f64();
         let train = self.train();
         let t1 = Instant::now();

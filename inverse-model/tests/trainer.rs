@@ -346,3 +346,25 @@ fn stats_and_labels_serialize() {
     let bytes = postcard::to_allocvec(&out[0].0).unwrap();
     assert_eq!(postcard::from_bytes::<Labels>(&bytes).unwrap(), out[0].0);
 }
+
+#[test]
+fn per_trajectory_errors_computed_early_give_the_same_iteration() {
+    // The distributed trainer sums each trajectory's error on arrival; the result must be the
+    // serial iteration's, bit for bit.
+    let sys = common::LinearSystem::new(5, 3, 11);
+    let demos = sys.demos(&[12, 9], 1);
+    let batches: Vec<Vec<soil_protocol::Trajectory>> = (0..2).map(|k| sys.batch(k, 5, 9, 40 + k as u64)).collect();
+    let cfg = soil_inverse::InverseConfig { n_inv: 7, batch_size: 16, hidden_sizes: vec![8], ..Default::default() };
+    let mut a = soil_inverse::InverseTrainer::new(cfg.clone(), 5, 3, 5).unwrap();
+    let mut b = soil_inverse::InverseTrainer::new(cfg, 5, 3, 5).unwrap();
+    for batch in &batches {
+        let (la, sa) = a.iteration(batch, &demos).unwrap();
+        let sums: Vec<f64> = batch.iter().map(|t| b.error_sum(t).unwrap()).collect();
+        let (lb, sb) = b.iteration_with_errors(batch, &sums, &demos).unwrap();
+        assert_eq!(la, lb);
+        assert_eq!(sa.inv_err_new.to_bits(), sb.inv_err_new.to_bits());
+        assert_eq!(sa.inv_loss_train.to_bits(), sb.inv_loss_train.to_bits());
+    }
+    assert_eq!(a.to_bytes(), b.to_bytes());
+    assert!(b.iteration_with_errors(&batches[0], &[1.0], &demos).is_err(), "wrong number of sums");
+}

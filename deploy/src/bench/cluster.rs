@@ -183,7 +183,7 @@ fn summarize_cluster(actors: usize, rows: &[Map<String, Value>], serial_rate: f6
         let p = f(r, "time_policy_published") - f(prev, "time_policy_published");
         period += p;
         pure += batch_steps / (serial_rate * actors as f64);
-        let inv = f(r, "train_seconds") + f(r, "label_seconds");
+        let inv = f(r, "observe_seconds") + f(r, "train_seconds") + f(r, "label_seconds");
         // The baseline fit runs after policy k+1 is out (learner/src/process.rs), off the path.
         let update = f(r, "time_update") - f(r, "time_VF");
         split.sampling += f(r, "time_sampling");
