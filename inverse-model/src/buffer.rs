@@ -40,6 +40,8 @@ impl Segment {
 /// One stored transition, borrowed from the buffer.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Transition<'a> {
+    /// s_{t−1} (s_0 for t = 0: an episode starts at rest).
+    pub s_prev: &'a [f32],
     /// s_t.
     pub s: &'a [f32],
     /// a_t as sampled (unclipped).
@@ -163,7 +165,13 @@ impl ReplayBuffer {
         let (k, t) = self.locate(i);
         let s = &self.segs[k];
         let (n, m) = (self.obs_dim, self.act_dim);
-        Transition { s: &s.obs[t * n..(t + 1) * n], a: &s.act[t * m..(t + 1) * m], s_next: &s.obs[(t + 1) * n..(t + 2) * n] }
+        let p = t.saturating_sub(1);
+        Transition {
+            s_prev: &s.obs[p * n..(p + 1) * n],
+            s: &s.obs[t * n..(t + 1) * n],
+            a: &s.act[t * m..(t + 1) * m],
+            s_next: &s.obs[(t + 1) * n..(t + 2) * n],
+        }
     }
 
     /// A transition drawn uniformly from the live ones (panics when empty).

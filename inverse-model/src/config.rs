@@ -13,6 +13,20 @@ pub enum InputEncoding {
     ConcatDelta,
     /// `[s̃_t, s̃_{t+1}]`.
     Concat,
+    /// `[s̃_t, s̃_{t+1} − s̃_t, s̃_t − s̃_{t−1}]` (s_{−1} = s_0) — our extension, not the
+    /// paper's: for observations without joint velocities (door), one (s, s′) pair leaves the
+    /// action ambiguous, and the last difference stands in for the velocity.
+    HistoryDelta,
+}
+
+impl InputEncoding {
+    /// States per input: 2, or 3 with the previous state.
+    pub fn states(self) -> usize {
+        match self {
+            InputEncoding::ConcatDelta | InputEncoding::Concat => 2,
+            InputEncoding::HistoryDelta => 3,
+        }
+    }
 }
 
 /// Regression target (§9.2 "Target").
@@ -119,10 +133,10 @@ impl InverseConfig {
         Ok(())
     }
 
-    /// Network layer sizes `[2n, hidden…, m]` for n-dim states and m-dim actions.
+    /// Network layer sizes `[2n or 3n, hidden…, m]` for n-dim states and m-dim actions.
     pub fn layer_sizes(&self, obs_dim: usize, act_dim: usize) -> Vec<usize> {
         let mut s = Vec::with_capacity(self.hidden_sizes.len() + 2);
-        s.push(2 * obs_dim);
+        s.push(self.input.states() * obs_dim);
         s.extend_from_slice(&self.hidden_sizes);
         s.push(act_dim);
         s

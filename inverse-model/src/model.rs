@@ -118,9 +118,9 @@ impl InverseModel {
     pub fn act_dim(&self) -> usize {
         self.act_dim
     }
-    /// Network input width 2n.
+    /// Network input width: 2n, or 3n for [`InputEncoding::HistoryDelta`].
     pub fn input_dim(&self) -> usize {
-        2 * self.obs_dim
+        self.encoding.states() * self.obs_dim
     }
     /// Input encoding.
     pub fn encoding(&self) -> InputEncoding {
@@ -143,25 +143,33 @@ impl InverseModel {
         Ok(())
     }
 
-    /// Writes the network input for one pair (length 2n) into `out`.
+    /// Writes the network input for one transition (length [`InverseModel::input_dim`]) into
+    /// `out`; `s_prev` is read only by [`InputEncoding::HistoryDelta`].
     #[inline]
-    pub fn encode<T: Copy + Into<f64>>(&self, s: &[T], s_next: &[T], out: &mut [f64]) {
+    pub fn encode<T: Copy + Into<f64>>(&self, s_prev: &[T], s: &[T], s_next: &[T], out: &mut [f64]) {
         let n = self.obs_dim;
-        assert!(s.len() == n && s_next.len() == n && out.len() == 2 * n, "encode: lengths");
-        let (lo, hi) = out.split_at_mut(n);
+        assert!(s.len() == n && s_next.len() == n && out.len() == self.input_dim(), "encode: lengths");
         let (mean, std) = (&self.normalizer.mean, &self.normalizer.std);
+        let z = |x: T, i: usize| (x.into() - mean[i]) / std[i];
+        let (lo, rest) = out.split_at_mut(n);
         for i in 0..n {
-            let a = (s[i].into() - mean[i]) / std[i];
-            let b = (s_next[i].into() - mean[i]) / std[i];
+            let a = z(s[i], i);
+            let b = z(s_next[i], i);
             lo[i] = a;
-            hi[i] = match self.encoding {
-                InputEncoding::ConcatDelta => b - a,
+            rest[i] = match self.encoding {
+                InputEncoding::ConcatDelta | InputEncoding::HistoryDelta => b - a,
                 InputEncoding::Concat => b,
             };
         }
+        if self.encoding == InputEncoding::HistoryDelta {
+            assert_eq!(s_prev.len(), n, "encode: s_prev length");
+            for i in 0..n {
+                rest[n + i] = lo[i] - z(s_prev[i], i);
+            }
+        }
     }
 
-    /// Mean prediction for already encoded inputs `x` (rows × 2n) into `out` (rows × m).
+    /// Mean prediction for already encoded inputs `x` (rows × input_dim) into `out` (rows × m).
     pub fn predict_encoded(&self, x: &[f64], out: &mut [f64], ws: &mut MlpWorkspace) {
         let (d, m) = (self.input_dim(), self.act_dim);
         assert_eq!(x.len() % d, 0, "input length");
@@ -213,7 +221,8 @@ impl InverseModel {
         let d = self.input_dim();
         ws.x.resize(rows * d, 0.0);
         for i in 0..rows {
-            self.encode(&s[i * n..(i + 1) * n], &s_next[i * n..(i + 1) * n], &mut ws.x[i * d..(i + 1) * d]);
+            let (si, sn) = (&s[i * n..(i + 1) * n], &s_next[i * n..(i + 1) * n]);
+            self.encode(si, si, sn, &mut ws.x[i * d..(i + 1) * d]);
         }
         match member {
             None => self.predict_encoded(&ws.x, out, &mut ws.mlp),

@@ -213,7 +213,7 @@ impl InverseTrainer {
             for t in start..(start + PREDICT_CHUNK).min(tr.len()) {
                 let r = x.len();
                 x.resize(r + d, 0.0);
-                self.model.encode(tr.obs(t), tr.obs(t + 1), &mut x[r..]);
+                self.model.encode(tr.obs(t.saturating_sub(1)), tr.obs(t), tr.obs(t + 1), &mut x[r..]);
                 y.extend(tr.action(t).iter().map(|&a| target(mode, a)));
             }
             out.resize(y.len(), 0.0);
@@ -256,7 +256,7 @@ impl InverseTrainer {
             for _ in 0..steps {
                 for b in 0..bsz {
                     let tr = self.buffer.sample(rng);
-                    model.encode(tr.s, tr.s_next, &mut x[b * d..(b + 1) * d]);
+                    model.encode(tr.s_prev, tr.s, tr.s_next, &mut x[b * d..(b + 1) * d]);
                     for (o, &a) in y[b * m..(b + 1) * m].iter_mut().zip(tr.a) {
                         *o = target(mode, a);
                     }
@@ -286,11 +286,12 @@ impl InverseTrainer {
         let mut x = Vec::with_capacity(total * d);
         for ep in &demos.episodes {
             for t in 0..ep.len().saturating_sub(1) {
-                let (s, s1) = (&ep.observations[t * n..(t + 1) * n], &ep.observations[(t + 1) * n..(t + 2) * n]);
+                let row = |i: usize| &ep.observations[i * n..(i + 1) * n];
+                let (s0, s, s1) = (row(t.saturating_sub(1)), row(t), row(t + 1));
                 obs.extend_from_slice(s);
                 let r = x.len();
                 x.resize(r + d, 0.0);
-                self.model.encode(s, s1, &mut x[r..]);
+                self.model.encode(s0, s, s1, &mut x[r..]);
             }
         }
         let mut actions = vec![0.0; total * m];
