@@ -263,6 +263,8 @@ enum ExperimentCommand {
         #[command(flatten)]
         common: Common,
     },
+    /// Draw the grid's [[figures]] (one per task) from the runs so far, into <out>/<name>/figures/
+    Figures { file: PathBuf },
     /// Each run's state (done, running, partial, left), seconds per iteration and an estimate
     Status {
         file: PathBuf,
@@ -367,6 +369,18 @@ impl BenchClusterArgs {
     }
 }
 
+/// `soil experiment figures`, also run after `soil experiment run`.
+fn figures(file: &std::path::Path) -> Result<()> {
+    let (written, skipped) = soil_deploy::experiment::figures(file)?;
+    for f in written {
+        println!("{}", f.display());
+    }
+    if !skipped.is_empty() {
+        println!("no runs with metrics yet for: {}", skipped.join(", "));
+    }
+    Ok(())
+}
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
@@ -466,7 +480,11 @@ fn run(cli: Cli) -> Result<()> {
             let opts = soil_deploy::experiment::RunOptions { dry_run, assets: common.assets(), handle_signals: true, ..Default::default() };
             let report = soil_deploy::experiment::run_grid(&file, &opts)?;
             print!("{}", report.summary());
+            if !dry_run {
+                figures(&file)?;
+            }
         }
+        Command::Experiment(ExperimentCommand::Figures { file }) => figures(&file)?,
         Command::Experiment(ExperimentCommand::Status { file, json }) => {
             let s = soil_deploy::experiment::status(&file)?;
             if json {

@@ -106,8 +106,20 @@ fn assert_complete(dir: &Path, iterations: usize) {
 fn a_grid_runs_every_run_side_by_side_and_a_rerun_changes_nothing() {
     let tmp = tempfile::tempdir().unwrap();
     let demos = demo_file(tmp.path());
-    let file = grid(tmp.path(), "full", r#"["npg", "soil"]"#, "[1, 2]", "parallel = 2", Some(&demos));
+    let figs = "parallel = 2\n[[figures]]\nname = \"score\"\nmetric = \"eval_score\"\nx = \"env-steps\"\n\
+                [[figures]]\nname = \"inverse\"\nmetric = \"inv_loss_train\"\nsecond = \"eval_score\"\nmethods = [\"soil\"]\n";
+    let file = grid(tmp.path(), "full", r#"["npg", "soil"]"#, "[1, 2]", figs, Some(&demos));
     let report = experiment::run_grid(&file, &serial(None)).unwrap();
+    // The grid's figures, from its run directories (2 seeds per curve).
+    let (written, skipped) = experiment::figures(&file).unwrap();
+    assert!(skipped.is_empty(), "{skipped:?}");
+    let names: Vec<String> = written.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
+    assert_eq!(names, ["score-door.png", "score-door.svg", "inverse-door.png", "inverse-door.svg"]);
+    for f in &written {
+        assert!(std::fs::metadata(f).unwrap().len() > 5_000, "{}", f.display());
+    }
+    let svg = std::fs::read_to_string(&written[1]).unwrap();
+    assert!(svg.contains("npg (2 seeds)") && svg.contains("soil (2 seeds)"), "legend of {}", written[1].display());
     let root = tmp.path().join("out/full");
     let ids = ["door-npg-s1", "door-soil-s1", "door-npg-s2", "door-soil-s2"];
     assert_eq!(report.plan.iter().map(|(id, _)| id.as_str()).collect::<Vec<_>>(), ids, "seed-major order");

@@ -19,6 +19,13 @@
 //! [[variants]]                 # optional axis: named override sets (applied after `set`)
 //! name = "lam1-0.95"
 //! set = ["learner.lam_1=0.95"]
+//! [[figures]]                  # made by `soil experiment figures` (and after `run`): one per task
+//! name = "success"             # -> <out>/<name>/figures/<figure>-<task>.{png,svg}
+//! metric = "eval_success"      # a metrics.csv column; `second = "..."` adds a right-hand panel
+//! x = "iterations"             # or "env-steps"
+//! label = ["learner.lam_1"]    # config keys that join the curve names (variants)
+//! methods = ["soil", "npg"]    # optional filters: methods, tasks, variants
+//! log_y = false
 //! ```
 
 use crate::train::{Method, RunConfig};
@@ -29,8 +36,9 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 /// Keys of the grid file itself; any other top-level key must be a `RunConfig` key.
-const GRID_KEYS: [&str; 12] =
-    ["name", "out", "tasks", "methods", "seeds", "set", "parallel", "backend", "actors", "envs", "demos", "variants"];
+const GRID_KEYS: [&str; 13] = [
+    "name", "out", "tasks", "methods", "seeds", "set", "parallel", "backend", "actors", "envs", "demos", "variants", "figures",
+];
 /// `RunConfig` keys the grid's axes own.
 const AXIS_KEYS: [(&str, &str); 4] =
     [("task", "tasks = [...]"), ("method", "methods = [...]"), ("seed", "seeds = [...]"), ("demos", "a [demos] table")];
@@ -75,6 +83,43 @@ pub struct Grid {
     /// Ordered seed-major (every task × method × variant of the first seed, then the next
     /// seed), so a stopped grid already holds complete comparisons.
     pub runs: Vec<PlannedRun>,
+    pub figures: Vec<Figure>,
+}
+
+/// A figure of the grid's runs (`[[figures]]`), drawn per task.
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Figure {
+    pub name: String,
+    #[serde(default = "default_metric")]
+    pub metric: String,
+    #[serde(default)]
+    pub second: Option<String>,
+    #[serde(default)]
+    pub x: FigureX,
+    #[serde(default)]
+    pub label: Vec<String>,
+    #[serde(default)]
+    pub log_y: bool,
+    /// Only these methods / tasks / variants (all when absent).
+    #[serde(default)]
+    pub methods: Option<Vec<String>>,
+    #[serde(default)]
+    pub tasks: Option<Vec<String>>,
+    #[serde(default)]
+    pub variants: Option<Vec<String>>,
+}
+
+fn default_metric() -> String {
+    "eval_success".into()
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FigureX {
+    #[default]
+    Iterations,
+    EnvSteps,
 }
 
 /// The iterations a config runs: the trainers run BC's single pass regardless of `iterations`.
@@ -165,6 +210,23 @@ pub fn load(path: &Path) -> Result<Grid> {
         bail!("{file}: variant {d:?} is defined twice");
     }
 
+    let figures: Vec<Figure> = take(&mut table, "figures", &file)?.unwrap_or_default();
+    for f in &figures {
+        check_name(&f.name).map_err(|m| err(format!("figure name {:?}: {m}", f.name)))?;
+        for m in f.methods.iter().flatten() {
+            parse_method(m).map_err(|e| err(format!("figure {}: {e}", f.name)))?;
+        }
+        for t in f.tasks.iter().flatten() {
+            t.parse::<TaskId>().map_err(|e| err(format!("figure {}: unknown task {t:?} ({e})", f.name)))?;
+        }
+        if let Some(v) = f.variants.iter().flatten().find(|v| !variants.iter().any(|w| &w.name == *v)) {
+            bail!("{file}: figure {}: no variant named {v:?}", f.name);
+        }
+    }
+    if let Some(d) = duplicate(&figures.iter().map(|f| f.name.clone()).collect::<Vec<_>>()) {
+        bail!("{file}: figure {d:?} is defined twice");
+    }
+
     // What is left must be common RunConfig keys (`iterations = 100`, `[learner]`, ...).
     let config_keys = run_config_keys()?;
     let mut common = Vec::new();
@@ -223,7 +285,7 @@ pub fn load(path: &Path) -> Result<Grid> {
             }
         }
     }
-    Ok(Grid { file: path.to_path_buf(), name, root, backend, parallel, actors, envs, runs })
+    Ok(Grid { file: path.to_path_buf(), name, root, backend, parallel, actors, envs, runs, figures })
 }
 
 #[derive(serde::Deserialize)]

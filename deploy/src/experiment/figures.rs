@@ -1,0 +1,60 @@
+//! `soil experiment figures`: the grid's `[[figures]]`, one per task, from the runs that have
+//! written at least one metrics row (so a grid in progress plots what it has; seeds aggregate
+//! into mean ± std, `crate::plot`).
+
+use super::grid::{self, Figure, FigureX, Grid, PlannedRun};
+use crate::plot::{plot_runs, GroupBy, PlotSpec, XAxis};
+use anyhow::Result;
+use std::path::{Path, PathBuf};
+
+fn selected<'g>(grid: &'g Grid, f: &Figure, task: &str) -> Vec<&'g PlannedRun> {
+    let keep = |list: &Option<Vec<String>>, v: &str| list.as_ref().is_none_or(|l| l.iter().any(|x| x == v));
+    grid.runs
+        .iter()
+        .filter(|r| r.task.name() == task && keep(&f.methods, r.method.name()))
+        .filter(|r| f.variants.is_none() || r.variant.as_deref().is_some_and(|v| keep(&f.variants, v)))
+        .filter(|r| has_rows(&r.dir))
+        .collect()
+}
+
+fn has_rows(dir: &Path) -> bool {
+    std::fs::read_to_string(dir.join("metrics.csv")).is_ok_and(|t| t.lines().count() > 1)
+}
+
+/// Draws every figure of the grid file; returns the files written (PNG and SVG) and the
+/// figures skipped for want of runs.
+pub fn figures(path: &Path) -> Result<(Vec<PathBuf>, Vec<String>)> {
+    let grid = grid::load(path)?;
+    let dir = grid.root.join("figures");
+    let (mut written, mut skipped) = (vec![], vec![]);
+    let mut tasks: Vec<&str> = grid.runs.iter().map(|r| r.task.name()).collect();
+    tasks.dedup();
+    for f in &grid.figures {
+        for &task in tasks.iter().filter(|t| f.tasks.as_ref().is_none_or(|l| l.iter().any(|x| x == *t))) {
+            let runs = selected(&grid, f, task);
+            let name = format!("{}-{task}", f.name);
+            if runs.is_empty() {
+                skipped.push(name);
+                continue;
+            }
+            std::fs::create_dir_all(&dir)?;
+            let spec = PlotSpec {
+                metric: f.metric.clone(),
+                second: f.second.clone(),
+                x: match f.x {
+                    FigureX::Iterations => XAxis::Iterations,
+                    FigureX::EnvSteps => XAxis::EnvSteps,
+                },
+                log_y: f.log_y,
+                group_by: GroupBy::Method,
+                label_keys: f.label.clone(),
+                title: Some(format!("{} ({task})", f.name)),
+                out: dir.join(&name),
+                ..PlotSpec::default()
+            };
+            let dirs: Vec<PathBuf> = runs.iter().map(|r| r.dir.clone()).collect();
+            written.extend(plot_runs(&dirs, &spec)?);
+        }
+    }
+    Ok((written, skipped))
+}
