@@ -1,7 +1,8 @@
 //! `soil cluster` end to end: the real `soil` binary supervises soil-learner and two
 //! soil-actor processes through a tiny NPG run on door (no demos needed), once plainly, once
 //! with an actor SIGKILLed mid-run (the supervisor restarts it), and once inspected mid-run
-//! through iceoryx2's own API (what `iox2 service list|details` and `iox2 node list` show).
+//! through iceoryx2's own API (what `iox2 service list|details` and `iox2 node list` show)
+//! while a second actor, started by hand with the run's id, joins and runs episodes.
 //! Afterwards no process and no iceoryx2 node of the run is left.
 //!
 //! The binaries are the release builds next to this test's executable (`target/release/`);
@@ -137,6 +138,7 @@ fn cluster(soil: &Path, dir: &Path, iterations: usize, mid: MidRun) -> String {
     let read_log = || std::fs::read_to_string(&log).unwrap_or_default();
     let mut killed = None;
     let mut inspected = false;
+    let mut hand: Option<(std::process::Child, PathBuf)> = None;
     let status = loop {
         if let Some(s) = child.try_wait().unwrap() {
             break s;
@@ -155,6 +157,19 @@ fn cluster(soil: &Path, dir: &Path, iterations: usize, mid: MidRun) -> String {
             let run = text.lines().find_map(|l| l.strip_prefix("run id ")).unwrap().split(' ').next().unwrap().to_string();
             inspect(&run, &text);
             inspected = true;
+            // A second actor started by hand with the run's id joins the running run.
+            let actor = soil.with_file_name("soil-actor");
+            let hand_log = dir.with_extension("hand-actor.log");
+            hand = Some((
+                Command::new(actor)
+                    .args(["--run", &run, "--task", "door", "--actor-id", "7", "--envs", "1"])
+                    .stdin(Stdio::null())
+                    .stdout(Stdio::null())
+                    .stderr(std::fs::File::create(&hand_log).unwrap())
+                    .spawn()
+                    .unwrap(),
+                hand_log,
+            ));
         }
         if t0.elapsed() > TIMEOUT {
             let _ = child.kill();
@@ -164,6 +179,30 @@ fn cluster(soil: &Path, dir: &Path, iterations: usize, mid: MidRun) -> String {
     };
     let text = read_log();
     assert!(status.success(), "soil cluster exited with {status}:\n{text}");
+    if let Some((mut child, log)) = hand {
+        // It hears the learner's Stop like the others and says what it did.
+        let t0 = Instant::now();
+        let st = loop {
+            if let Some(st) = child.try_wait().unwrap() {
+                break st;
+            }
+            if t0.elapsed() > TIMEOUT {
+                let _ = child.kill();
+                panic!("the hand-started actor did not stop:\n{}", std::fs::read_to_string(&log).unwrap_or_default());
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let hl = std::fs::read_to_string(&log).unwrap_or_default();
+        assert!(st.success(), "hand-started actor exited with {st}:\n{hl}");
+        let done: usize = hl
+            .split(" after ")
+            .nth(1)
+            .and_then(|r| r.split(' ').next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("no summary line from the hand-started actor:\n{hl}"));
+        assert!(done > 0, "the hand-started actor ran no episode:\n{hl}");
+        eprintln!("hand-started actor ran {done} trajectories");
+    }
     assert_eq!(rows(dir), iterations, "metrics rows:\n{text}");
     let run = text.lines().find_map(|l| l.strip_prefix("run id ")).unwrap().split(' ').next().unwrap();
     let left = pgrep(&format!("--run {run}"));
@@ -202,8 +241,8 @@ fn cluster_survives_a_killed_actor() {
 }
 
 #[test]
-fn a_running_cluster_shows_its_services_types_and_nodes_through_the_iceoryx2_api() {
+fn a_running_cluster_shows_its_services_types_and_nodes_and_takes_a_hand_started_actor() {
     let Some(soil) = soil_binary() else { return };
     let tmp = tempfile::tempdir().unwrap();
-    cluster(&soil, &tmp.path().join("inspect"), 4, MidRun::Inspect);
+    cluster(&soil, &tmp.path().join("inspect"), 6, MidRun::Inspect);
 }
