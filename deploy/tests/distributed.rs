@@ -170,6 +170,9 @@ enum Fault {
     RestartLearner,
     /// SIGKILL the inverse trainer and start it again (from inverse.bin).
     RestartInverse,
+    /// SIGSTOP actor 0 (alive but silent): after the learner's stall timeout its work goes to
+    /// the other actor; SIGCONT at the end, so that it sees Stop and exits cleanly.
+    StallActor,
 }
 
 fn rows_written(dir: &Path) -> usize {
@@ -194,7 +197,7 @@ fn distributed(cfg: &RunConfig, dir: &Path, actors: usize, bins: &[PathBuf; 3], 
     }
     let mut c = Command::new(&bins[0]);
     c.args(["--run", &run, "--task-dims", &dims])
-        .args(["--success-threshold", &TASK.success_threshold().to_string()])
+        .args(["--success-threshold", &TASK.success_threshold().to_string(), "--stall-timeout", "2"])
         .arg("--config")
         .arg(&config);
     procs.spawn("soil-learner", &mut c);
@@ -207,7 +210,7 @@ fn distributed(cfg: &RunConfig, dir: &Path, actors: usize, bins: &[PathBuf; 3], 
     let learner_cmd = |resume: bool| {
         let mut c = Command::new(&bins[0]);
         c.args(["--run", &run, "--task-dims", &dims])
-            .args(["--success-threshold", &TASK.success_threshold().to_string()])
+            .args(["--success-threshold", &TASK.success_threshold().to_string(), "--stall-timeout", "2"])
             .arg("--config")
             .arg(&config);
         if resume {
@@ -220,7 +223,20 @@ fn distributed(cfg: &RunConfig, dir: &Path, actors: usize, bins: &[PathBuf; 3], 
         Fault::KillActor => Some(li + 1),
         Fault::RestartLearner => Some(li),
         Fault::RestartInverse => Some(0).filter(|_| with_inverse),
+        Fault::StallActor => None,
     };
+    let mut stopped = None;
+    if fault == Fault::StallActor {
+        let t0 = Instant::now();
+        while rows_written(dir) == 0 {
+            assert!(t0.elapsed() < RUN_TIMEOUT, "no metrics row within {RUN_TIMEOUT:?}");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let pid = procs.children[li + 1].1.id();
+        eprintln!("stopping actor 0 (pid {pid}) with SIGSTOP");
+        assert!(Command::new("kill").args(["-STOP", &pid.to_string()]).status().unwrap().success());
+        stopped = Some(pid);
+    }
     if let Some(i) = victim {
         let t0 = Instant::now();
         // The learner dies after its first checkpoint (so it resumes), the others after the
@@ -256,6 +272,9 @@ fn distributed(cfg: &RunConfig, dir: &Path, actors: usize, bins: &[PathBuf; 3], 
     // The learner ends the run and sends Stop; everyone else then exits with 0.
     let s = procs.wait(li, RUN_TIMEOUT);
     assert!(s.success(), "soil-learner exited with {s}");
+    if let Some(pid) = stopped {
+        assert!(Command::new("kill").args(["-CONT", &pid.to_string()]).status().unwrap().success());
+    }
     for i in 0..procs.children.len() {
         let s = procs.wait(i, EXIT_TIMEOUT);
         assert!(s.success(), "{} exited with {s}", procs.children[i].0);
@@ -283,6 +302,7 @@ fn learner_inverse_and_actors_give_the_serial_numbers_through_crashes() {
         (2, Fault::KillActor),
         (2, Fault::RestartLearner),
         (2, Fault::RestartInverse),
+        (2, Fault::StallActor),
     ];
     // NPG: no inverse trainer; the learner hands out work at once.
     let npg = [(2, Fault::None), (2, Fault::RestartLearner)];

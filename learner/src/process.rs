@@ -99,6 +99,8 @@ pub struct ProcessConfig {
     pub demos: Option<PathBuf>,
     /// Continue a run directory that holds a checkpoint.
     pub resume: bool,
+    /// An actor silent this long while it holds work gives the work back (to the others).
+    pub stall_timeout: Duration,
 }
 
 /// Where an item is: (mode, iteration, episode, policy version). Evaluation items all have
@@ -109,10 +111,18 @@ fn key(item: &WorkItem, version: u32) -> Key {
     (item.mode as u8, item.iteration, item.episode, version)
 }
 
-#[derive(Debug, Default)]
+#[derive(Debug)]
 struct ActorView {
     pid: u32,
     want: u32,
+    /// The last message or trajectory from it, or work handed to it, whichever is later.
+    heard: Instant,
+}
+
+impl Default for ActorView {
+    fn default() -> Self {
+        Self { pid: 0, want: 0, heard: Instant::now() }
+    }
 }
 
 /// The work queue and who holds what.
@@ -323,9 +333,13 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
                 Ok(None) => break,
                 Ok(Some(ActorMsg::Hello { actor, pid, .. })) => {
                     // A (re)announcing actor: its demand starts over (msg.rs); its Want follows.
-                    q.actors.insert(actor, ActorView { pid, want: 0 });
+                    q.actors.insert(actor, ActorView { pid, want: 0, heard: Instant::now() });
                 }
-                Ok(Some(ActorMsg::Want { actor, n })) => q.actors.entry(actor).or_default().want += n,
+                Ok(Some(ActorMsg::Want { actor, n })) => {
+                    let v = q.actors.entry(actor).or_default();
+                    v.want += n;
+                    v.heard = Instant::now();
+                }
                 Ok(Some(ActorMsg::Bye { actor })) => {
                     q.actors.remove(&actor);
                     q.give_back(actor, "left");
@@ -336,6 +350,9 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
         }
         while let Some(s) = traj_sub.receive().map_err(|e| WireError::transfer("trajectories", "receive", e))? {
             q.latencies_us.push(wire::now_ns().saturating_sub(s.user_header().sent_ns) as f64 / 1e3);
+            if let Some(v) = q.actors.get_mut(&s.user_header().actor) {
+                v.heard = Instant::now();
+            }
             let ep = match wire::read_trajectory(s.user_header(), s.payload()) {
                 Ok(ep) => ep,
                 Err(e) => {
@@ -387,6 +404,20 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
             q.actors.remove(&a);
             q.give_back(a, "died");
         }
+        // Stalled actors (alive but silent, e.g. stopped or swapped out): their items go to
+        // the others; it may still deliver them (duplicates are dropped) or ask again.
+        let stalled: Vec<(u32, u64)> = q
+            .actors
+            .iter()
+            .filter(|(a, v)| v.heard.elapsed() > cfg.stall_timeout && q.outstanding.values().any(|o| o.0 == **a))
+            .map(|(&a, v)| (a, v.heard.elapsed().as_secs()))
+            .collect();
+        for (a, secs) in stalled {
+            q.give_back(a, &format!("silent for {secs} s with work outstanding (stall timeout {:?})", cfg.stall_timeout));
+            if let Some(v) = q.actors.get_mut(&a) {
+                v.want = 0;
+            }
+        }
         // Late policy subscribers get the history only on update_connections (notes §6).
         let subs = policy_ch.data().dynamic_config().number_of_subscribers();
         if subs != known_policy_subs {
@@ -406,6 +437,7 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
                     items.push(item);
                 }
                 view.want -= items.len() as u32;
+                view.heard = Instant::now(); // the stall clock runs from the hand-out
                 work_pub.send(&Assign { actor, policy_version: version, items })?;
                 sent = true;
             }

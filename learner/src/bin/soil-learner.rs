@@ -28,6 +28,9 @@ struct Args {
     /// Continue the run directory's checkpoint.
     #[arg(long)]
     resume: bool,
+    /// Seconds an actor may stay silent while it holds work before the work goes to others
+    #[arg(long, default_value_t = 60.0)]
+    stall_timeout: f64,
 }
 
 fn parse_dims(s: &str) -> Result<(usize, usize), String> {
@@ -46,6 +49,7 @@ fn main() -> ExitCode {
         success_threshold: a.success_threshold,
         demos: a.demos,
         resume: a.resume,
+        stall_timeout: std::time::Duration::from_secs_f64(a.stall_timeout),
     };
     match process::run(&cfg) {
         Ok(()) => ExitCode::SUCCESS,
