@@ -77,7 +77,9 @@ pub struct InverseConfig {
     pub buffer_capacity: usize,
     /// Ensemble size K (default 1; ablation 5). Prediction = mean of the members.
     pub ensemble: usize,
-    /// Clip the demo labels a′ to [−1, 1] (§9.3; default false).
+    /// Clip the demo labels a′ to [−1, 1] (§9.3's option; default true: on door the unclipped
+    /// labels of an untrained model on out-of-distribution demo states blow NPG steps far past
+    /// δ — KL 7.2 instead of 0.025 at iteration 1, docs/results.md).
     pub label_clip: bool,
     /// The minibatch gradient is computed as this many row shards, each on its own thread,
     /// combined in a fixed order (default 2: the inverse trainer runs while the actors wait,
@@ -99,7 +101,7 @@ impl Default for InverseConfig {
             buffer: BufferKind::Fifo,
             buffer_capacity: 1_000_000,
             ensemble: 1,
-            label_clip: false,
+            label_clip: true,
             grad_shards: 2,
         }
     }

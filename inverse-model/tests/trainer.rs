@@ -207,7 +207,7 @@ fn label_clip_and_state_only_demos() {
     for x in &mut demos.episodes[0].observations {
         *x *= 50.0;
     }
-    let cfg = small_cfg();
+    let cfg = InverseConfig { label_clip: false, ..small_cfg() };
     let (tr, _) = run(&cfg, 1, 1, &sys, &demos);
     let raw = tr.label(&demos).unwrap();
     assert!(raw.actions.iter().any(|a| a.abs() > 1.0), "test needs labels beyond ±1");
@@ -320,7 +320,7 @@ fn config_defaults_and_serde() {
     let c = InverseConfig::default();
     assert_eq!(c.hidden_sizes, [256, 256]);
     assert_eq!((c.lr, c.batch_size, c.n_inv, c.buffer_capacity, c.ensemble), (1e-3, 256, 500, 1_000_000, 1));
-    assert_eq!((c.std_floor, c.target, c.buffer, c.label_clip), (1e-3, TargetMode::Clip, BufferKind::Fifo, false));
+    assert_eq!((c.std_floor, c.target, c.buffer, c.label_clip, c.grad_shards), (1e-3, TargetMode::Clip, BufferKind::Fifo, true, 2));
     let json = serde_json_like(&c);
     assert!(json.contains("\"concat_delta\"") && json.contains("\"relu\"") && json.contains("\"fifo\""), "{json}");
     let partial: InverseConfig = serde_json::from_str(r#"{"buffer": "none", "ensemble": 5, "input": "concat", "target": "raw"}"#).unwrap();
