@@ -188,48 +188,29 @@ fn renders_docs_results() {
     assert_eq!(png_size(&files[0]), (1800, 600));
 }
 
-/// The `soil plot` arguments as main.rs is to declare them (kept here so the snippet is
-/// known to compile and parse).
+/// `soil plot` itself: the real binary on the fixture runs; a bad run directory fails with
+/// its name and a non-zero exit.
 #[test]
-fn cli_arguments_parse() {
-    use clap::Parser;
-    #[derive(Parser)]
-    enum Command {
-        /// Learning curves of run directories as <out>.png and <out>.svg
-        Plot {
-            runs: Vec<PathBuf>,
-            /// metrics.csv column on the y axis
-            #[arg(long, default_value = "eval_success")]
-            metric: String,
-            /// A second metric, drawn as a panel to the right (e.g. inv_err_demo beside eval_score)
-            #[arg(long)]
-            second: Option<String>,
-            #[arg(long, value_enum, default_value_t = soil_deploy::plot::XAxis::Iterations)]
-            x: soil_deploy::plot::XAxis,
-            /// One curve per method (seeds aggregated) or per run directory
-            #[arg(long, value_enum, default_value_t = soil_deploy::plot::GroupBy::Method)]
-            group_by: soil_deploy::plot::GroupBy,
-            /// Config key whose value joins the curve label, e.g. learner.lam_1 (repeatable)
-            #[arg(long)]
-            label: Vec<String>,
-            /// Logarithmic y axis (panels with values ≤ 0 stay linear)
-            #[arg(long)]
-            log_y: bool,
-            #[arg(long)]
-            title: Option<String>,
-            /// Output path without extension
-            #[arg(long)]
-            out: PathBuf,
-        },
-    }
-    let cmd = Command::try_parse_from([
-        "soil", "plot", "a", "b", "--metric", "eval_score", "--x", "env-steps", "--out", "/tmp/s", "--label", "learner.lam_1",
-        "--group-by", "run",
-    ])
-    .unwrap();
-    let Command::Plot { runs, metric, second, x, group_by, label, log_y, title, out } = cmd;
-    let spec = PlotSpec { metric, second, x, log_y, group_by, label_keys: label, title, out, ..PlotSpec::default() };
-    assert_eq!(runs.len(), 2);
-    assert_eq!((spec.x, spec.group_by), (XAxis::EnvSteps, soil_deploy::plot::GroupBy::Run));
-    assert_eq!(spec.label_keys, ["learner.lam_1"]);
+fn the_soil_plot_command() {
+    let tmp = tempfile::tempdir().unwrap();
+    let runs = fixture(tmp.path());
+    let stem = tmp.path().join("cli");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_soil"))
+        .arg("plot")
+        .args(&runs)
+        .args(["--metric", "eval_score", "--x", "env-steps", "--out"])
+        .arg(&stem)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let printed: Vec<PathBuf> = String::from_utf8_lossy(&out.stdout).lines().map(PathBuf::from).collect();
+    assert_eq!(printed, [stem.with_extension("png"), stem.with_extension("svg")]);
+    check_outputs(&printed, &stem, (900, 600), &["npg (2 seeds)"]);
+    let bad = std::process::Command::new(env!("CARGO_BIN_EXE_soil"))
+        .args(["plot", "/nonexistent/run", "--out"])
+        .arg(tmp.path().join("bad"))
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("/nonexistent/run"), "{}", String::from_utf8_lossy(&bad.stderr));
 }

@@ -20,7 +20,7 @@
 use crate::checkpoint::Checkpoint;
 use crate::rundir::{RunDir, CHECKPOINT, CONFIG};
 use crate::{DemoPairs, Learner, LearnerConfig};
-use crate::state_reward::{shaped_batch, true_return_stats, StateReward, StateRewardConfig};
+use crate::state_reward::{report_true_returns, shape_into_row, StateReward, StateRewardConfig};
 use anyhow::{bail, Context, Result};
 use serde::Deserialize;
 use serde_json::{json, Map, Value};
@@ -556,14 +556,7 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
         };
 
         // §11 baselines: the learner sees the shaped rewards.
-        let shaped = match &mut state_reward {
-            Some(sr) => {
-                let (copy, stats) = shaped_batch(sr, k as u64, &batch)?;
-                row.extend(stats.into_iter().map(|(key, v)| (key.to_string(), json!(v))));
-                Some(copy)
-            }
-            None => None,
-        };
+        let shaped = shape_into_row(state_reward.as_mut(), k as u64, &batch, &mut row)?;
 
         // 5–6. Policy update; the baseline fit (7) waits until policy k+1 is out.
         let mut metrics = None;
@@ -612,8 +605,7 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
         if let Some(m) = &metrics {
             merge_into(&mut row, serde_json::to_value(m)?);
             if shaped.is_some() {
-                row.insert("shaped_pol_mean".into(), json!(m.stoc_pol_mean));
-                row.extend(true_return_stats(&batch).into_iter().map(|(key, v)| (key.to_string(), json!(v))));
+                report_true_returns(&mut row, m.stoc_pol_mean, &batch);
             }
         }
         let mut done = vec![];

@@ -11,7 +11,7 @@ use serde_json::{json, Map, Value};
 use soil_actor::rollout::{EpisodeStats, RolloutError};
 use soil_actor::runner::LocalRunner;
 use soil_inverse::InverseTrainer;
-use soil_learner::state_reward::{shaped_batch, true_return_stats, StateReward};
+use soil_learner::state_reward::{report_true_returns, shape_into_row, StateReward};
 use soil_learner::{DemoPairs, Learner};
 use soil_protocol::demos::DemoSet;
 use soil_protocol::seeds::{derive, Purpose};
@@ -163,14 +163,7 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
         };
 
         // §11 baselines: the learner sees the shaped rewards.
-        let shaped = match &mut state_reward {
-            Some(sr) => {
-                let (copy, stats) = shaped_batch(sr, k as u64, &batch)?;
-                row.extend(stats.into_iter().map(|(key, v)| (key.to_string(), json!(v))));
-                Some(copy)
-            }
-            None => None,
-        };
+        let shaped = shape_into_row(state_reward.as_mut(), k as u64, &batch, &mut row)?;
 
         // 5–7. Advantages, policy update, baseline fit (§3–6).
         if cfg.method != Method::Bc {
@@ -178,8 +171,7 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
             let metrics = learner.update(shaped.as_deref().unwrap_or(&batch), pairs);
             merge_into(&mut row, serde_json::to_value(&metrics)?);
             if shaped.is_some() {
-                row.insert("shaped_pol_mean".into(), json!(metrics.stoc_pol_mean));
-                row.extend(true_return_stats(&batch).into_iter().map(|(key, v)| (key.to_string(), json!(v))));
+                report_true_returns(&mut row, metrics.stoc_pol_mean, &batch);
             }
         }
 

@@ -644,6 +644,27 @@ pub fn shaped_batch(
     Ok((copy, stats.metrics()))
 }
 
+/// Both trainers' step for a §11 baseline, before the learner update: the shaped copy of
+/// τ_i for the learner (None without a baseline) and the baseline's `sr_*` row entries.
+pub fn shape_into_row(
+    sr: Option<&mut StateReward>,
+    k: u64,
+    batch: &[Trajectory],
+    row: &mut serde_json::Map<String, serde_json::Value>,
+) -> Result<Option<Vec<Trajectory>>, LearnerError> {
+    let Some(sr) = sr else { return Ok(None) };
+    let (copy, stats) = shaped_batch(sr, k, batch)?;
+    row.extend(stats.into_iter().map(|(key, v)| (key.to_string(), serde_json::json!(v))));
+    Ok(Some(copy))
+}
+
+/// After the update on shaped rewards: the learner's return statistics become
+/// `shaped_pol_mean`, and `stoc_pol_*` report the task's own return ([`true_return_stats`]).
+pub fn report_true_returns(row: &mut serde_json::Map<String, serde_json::Value>, shaped_mean: f64, batch: &[Trajectory]) {
+    row.insert("shaped_pol_mean".into(), serde_json::json!(shaped_mean));
+    row.extend(true_return_stats(batch).into_iter().map(|(key, v)| (key.to_string(), serde_json::json!(v))));
+}
+
 /// The rollout statistics of §5.5 on the **true** rewards (the learner saw shaped ones):
 /// `stoc_pol_mean/std/max/min`, which replace the learner's in the metrics row, so that every
 /// method's curves report the task's own return.
