@@ -103,6 +103,24 @@ pub fn clean_dead_nodes(pids: Option<&[u32]>) -> Vec<String> {
     left
 }
 
+/// The processes read soil's demo format only: a hand_dapg pickle is converted to `soil_copy`
+/// and that path returned (for `--demos`); a soil-format file is read from the config (None).
+pub(crate) fn demos_for_processes(cfg: &RunConfig, soil_copy: &Path) -> Result<Option<PathBuf>> {
+    if !cfg.method.uses_demos() {
+        return Ok(None);
+    }
+    let Some(path) = &cfg.demos else {
+        bail!("method {} needs demonstrations (--demos FILE)", cfg.method.name());
+    };
+    let set = serial::load_demos(cfg)?.expect("method uses demos");
+    let is_pickle = std::fs::read(path).map(|b| b.first() == Some(&0x80)).unwrap_or(false);
+    if !is_pickle {
+        return Ok(None);
+    }
+    set.write(soil_copy).with_context(|| format!("writing {}", soil_copy.display()))?;
+    Ok(Some(soil_copy.to_path_buf()))
+}
+
 /// Prepares the run directory and runs the cluster until the learner is done.
 pub fn run(cfg: RunConfig, opt: Options) -> Result<()> {
     let bins = bin_dir()?;
@@ -123,20 +141,7 @@ pub fn run(cfg: RunConfig, opt: Options) -> Result<()> {
     } else {
         dir.write(CONFIG, toml.as_bytes())?;
     }
-    // The processes read soil's format only: a pickle is converted into the run directory.
-    let mut demos_arg = None;
-    if cfg.method.uses_demos() {
-        let Some(path) = &cfg.demos else {
-            bail!("method {} needs demonstrations (--demos FILE)", cfg.method.name());
-        };
-        let set = serial::load_demos(&cfg)?.expect("method uses demos");
-        let is_pickle = std::fs::read(path).map(|b| b.first() == Some(&0x80)).unwrap_or(false);
-        if is_pickle {
-            let p = dir.path(DEMOS);
-            set.write(&p).with_context(|| format!("writing {}", p.display()))?;
-            demos_arg = Some(p);
-        }
-    }
+    let demos_arg = demos_for_processes(&cfg, &dir.path(DEMOS))?;
 
     let run_id = format!("{}-{}-s{}-{}", cfg.task, cfg.method.name(), cfg.seed, wire::now_ns() % 1_000_000_000_000);
     let config = dir.path(CONFIG);

@@ -254,7 +254,7 @@ fn idle_cpu(cfg: &RunConfig, serial_dir: &Path, out: &Path, seconds: f64) -> Res
             "--run".into(), format!("bench-idle-inverse-{tag}"), "--task-dims".into(), dims,
             "--config".into(), inverse_dir.join(CONFIG).display().to_string(),
         ];
-        if let Some(d) = demos_in_soil_format(cfg, &inverse_dir)? {
+        if let Some(d) = cluster::demos_for_processes(cfg, &inverse_dir.join(cluster::DEMOS))? {
             a.extend(["--demos".into(), d.display().to_string()]);
         }
         cases.push(("soil-inverse".into(), "trajectories (no learner, no actors)".into(), cluster::binary(&bins, "soil-inverse")?, a));
@@ -294,19 +294,6 @@ fn idle_cpu(cfg: &RunConfig, serial_dir: &Path, out: &Path, seconds: f64) -> Res
     }
     cluster::clean_dead_nodes(None);
     Ok(result)
-}
-
-/// The inverse trainer reads soil's demo format only; a pickle is converted next to its config.
-fn demos_in_soil_format(cfg: &RunConfig, dir: &Path) -> Result<Option<PathBuf>> {
-    let Some(path) = &cfg.demos else { return Ok(None) };
-    let is_pickle = std::fs::read(path).map(|b| b.first() == Some(&0x80)).unwrap_or(false);
-    if !is_pickle {
-        return Ok(Some(path.clone()));
-    }
-    let set = serial::load_demos(cfg)?.expect("demos given");
-    let p = dir.join(cluster::DEMOS);
-    set.write(&p).with_context(|| format!("writing {}", p.display()))?;
-    Ok(Some(p))
 }
 
 /// The report as the README/docs tables.

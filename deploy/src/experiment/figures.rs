@@ -27,8 +27,13 @@ pub fn figures(path: &Path) -> Result<(Vec<PathBuf>, Vec<String>)> {
     let grid = grid::load(path)?;
     let dir = grid.root.join("figures");
     let (mut written, mut skipped) = (vec![], vec![]);
-    let mut tasks: Vec<&str> = grid.runs.iter().map(|r| r.task.name()).collect();
-    tasks.dedup();
+    // Runs are seed-major, so a task recurs after every seed: keep its first appearance.
+    let mut tasks: Vec<&str> = vec![];
+    for r in &grid.runs {
+        if !tasks.contains(&r.task.name()) {
+            tasks.push(r.task.name());
+        }
+    }
     for f in &grid.figures {
         for &task in tasks.iter().filter(|t| f.tasks.as_ref().is_none_or(|l| l.iter().any(|x| x == *t))) {
             let runs = selected(&grid, f, task);
