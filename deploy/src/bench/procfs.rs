@@ -96,7 +96,9 @@ impl Sampler {
                 for pid in children(me) {
                     if let Some(r) = read(pid) {
                         let mut map = p.lock().expect("sampler lock");
-                        let e = map.entry(pid).or_insert_with(|| Peak { name: r.name.clone(), pid, ..Peak::default() });
+                        let e = map.entry(pid).or_insert_with(|| Peak { pid, ..Peak::default() });
+                        // The latest name: between fork and exec a child still has its parent's.
+                        e.name = r.name;
                         e.peak_rss_bytes = e.peak_rss_bytes.max(r.peak_rss);
                         e.peak_shm_mapped_bytes = e.peak_shm_mapped_bytes.max(r.shm_mapped);
                         e.cpu_s = e.cpu_s.max(r.cpu_s);
