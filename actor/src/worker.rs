@@ -278,10 +278,13 @@ where
                 Progress::Idle => {}
             }
             match ws.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, TICK) {
-                Ok(WaitSetRunResult::Interrupt | WaitSetRunResult::TerminationRequest) => {
+                Ok(WaitSetRunResult::TerminationRequest) => {
                     state.stop = Some(StopReason::Signal);
                     return Ok(StopReason::Signal);
                 }
+                // EINTR: any signal, e.g. SIGCONT after a SIGSTOP. A real SIGINT/SIGTERM comes
+                // back as TerminationRequest from the next call.
+                Ok(WaitSetRunResult::Interrupt) => {}
                 Ok(_) => {}
                 Err(e) => return Err(err("waiting", &e)),
             }

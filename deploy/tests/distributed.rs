@@ -2,7 +2,8 @@
 //! result cannot depend on the actors"): three SOIL iterations on door run (a) with
 //! `serial::run`, (b) as `soil-learner` + `soil-inverse` + 1 `soil-actor` process and (c) with
 //! 3 actor processes, and with 2 actors through (d) a SIGKILLed actor, (e) a SIGKILLed learner
-//! restarted with `--resume`, (f) a SIGKILLed inverse trainer restarted from its checkpoint;
+//! restarted with `--resume`, (f) a SIGKILLed inverse trainer restarted from its checkpoint,
+//! (g) a SIGSTOPped (stalled) actor and (h) every process paused by SIGSTOP/SIGCONT;
 //! the final `policy.json` bytes and the untimed metrics rows are identical every time. NPG
 //! (no inverse trainer) is checked the same way, plain and through a learner restart.
 //!
@@ -173,6 +174,9 @@ enum Fault {
     /// SIGSTOP actor 0 (alive but silent): after the learner's stall timeout its work goes to
     /// the other actor; SIGCONT at the end, so that it sees Stop and exits cleanly.
     StallActor,
+    /// SIGSTOP every process for a moment, then SIGCONT (Ctrl-Z and `fg`, a debugger, a
+    /// benchmark pausing a run): the EINTR this gives blocked waits is not a stop request.
+    PauseAll,
 }
 
 fn rows_written(dir: &Path) -> usize {
@@ -223,7 +227,7 @@ fn distributed(cfg: &RunConfig, dir: &Path, actors: usize, bins: &[PathBuf; 3], 
         Fault::KillActor => Some(li + 1),
         Fault::RestartLearner => Some(li),
         Fault::RestartInverse => Some(0).filter(|_| with_inverse),
-        Fault::StallActor => None,
+        Fault::StallActor | Fault::PauseAll => None,
     };
     let mut stopped = None;
     if fault == Fault::StallActor {
@@ -236,6 +240,22 @@ fn distributed(cfg: &RunConfig, dir: &Path, actors: usize, bins: &[PathBuf; 3], 
         eprintln!("stopping actor 0 (pid {pid}) with SIGSTOP");
         assert!(Command::new("kill").args(["-STOP", &pid.to_string()]).status().unwrap().success());
         stopped = Some(pid);
+    }
+    if fault == Fault::PauseAll {
+        let t0 = Instant::now();
+        while rows_written(dir) == 0 {
+            assert!(t0.elapsed() < RUN_TIMEOUT, "no metrics row within {RUN_TIMEOUT:?}");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let pids: Vec<String> = procs.children.iter().map(|(_, c)| c.id().to_string()).collect();
+        // Several pauses, so that some catch the processes inside a wait.
+        eprintln!("pausing every process ({pids:?}) with SIGSTOP, 5 × 400 ms");
+        for _ in 0..5 {
+            assert!(Command::new("kill").arg("-STOP").args(&pids).status().unwrap().success());
+            std::thread::sleep(Duration::from_millis(400));
+            assert!(Command::new("kill").arg("-CONT").args(&pids).status().unwrap().success());
+            std::thread::sleep(Duration::from_millis(100));
+        }
     }
     if let Some(i) = victim {
         let t0 = Instant::now();
@@ -303,6 +323,7 @@ fn learner_inverse_and_actors_give_the_serial_numbers_through_crashes() {
         (2, Fault::RestartLearner),
         (2, Fault::RestartInverse),
         (2, Fault::StallActor),
+        (2, Fault::PauseAll),
     ];
     // NPG: no inverse trainer; the learner hands out work at once.
     let npg = [(2, Fault::None), (2, Fault::RestartLearner)];

@@ -160,3 +160,31 @@ fn state_action_methods_refuse_state_only_demos_and_soil_ignores_actions() {
         std::fs::read(tmp.path().join("soil-without/policy.json")).unwrap()
     );
 }
+
+/// `learner.input_transform = "demo_states"` (§9.4 (a)): the policy standardises its input with
+/// the demo states' mean and std (a state-only statistic); NPG, with no demos, is refused.
+#[test]
+fn the_input_transform_can_come_from_the_demo_states() {
+    let tmp = tempfile::tempdir().unwrap();
+    let Some((_, without)) = demo_files(tmp.path()) else { return };
+    let mut cfg = config(Method::Soil, Some(&without), 1);
+    cfg.learner.input_transform = soil_learner::InputTransform::DemoStates;
+    train(cfg, &tmp.path().join("soil"), false).unwrap();
+    let policy: Value = serde_json::from_slice(&std::fs::read(tmp.path().join("soil/policy.json")).unwrap()).unwrap();
+    let set = soil_protocol::demos::DemoSet::read(&without).unwrap();
+    let obs: Vec<f64> = set.episodes.iter().flat_map(|e| e.observations.iter().copied()).collect();
+    let rows = obs.len() / 39;
+    for (d, (shift, scale)) in policy["in_shift"].as_array().unwrap().iter().zip(policy["in_scale"].as_array().unwrap()).enumerate() {
+        let col: Vec<f64> = obs.iter().skip(d).step_by(39).copied().collect();
+        let mean = col.iter().sum::<f64>() / rows as f64;
+        let std = (col.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / rows as f64).sqrt();
+        assert!((shift.as_f64().unwrap() - mean).abs() < 1e-9, "dim {d}: shift");
+        assert!((scale.as_f64().unwrap() - std.max(soil_learner::DEMO_STATE_STD_FLOOR)).abs() < 1e-9, "dim {d}: scale");
+    }
+    assert!(std::fs::read_to_string(tmp.path().join("soil/config.toml")).unwrap().contains("input_transform = \"demo_states\""));
+
+    let mut npg = config(Method::Npg, None, 1);
+    npg.learner.input_transform = soil_learner::InputTransform::DemoStates;
+    let err = format!("{:#}", train(npg, &tmp.path().join("npg"), false).unwrap_err());
+    assert!(err.contains("demo_states") && err.contains("--demos"), "{err}");
+}

@@ -292,7 +292,9 @@ pub fn run(cfg: &ProcessConfig) -> Result<(), Error> {
         }
 
         match ws.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, TICK) {
-            Ok(WaitSetRunResult::Interrupt | WaitSetRunResult::TerminationRequest) => break,
+            Ok(WaitSetRunResult::TerminationRequest) => break,
+            // EINTR (e.g. SIGCONT after SIGSTOP); a real SIGINT/SIGTERM is a TerminationRequest next call.
+            Ok(WaitSetRunResult::Interrupt) => {}
             Ok(_) => {}
             Err(e) => return Err(io_err("waiting", &e)),
         }

@@ -51,10 +51,15 @@ impl Snapshot {
         let n = s.len(m);
         self.means.resize(n * m, 0.0);
         policy.means(s.obs, &mut self.means);
+        self.fill_from_means(policy.log_std(), s.actions);
+    }
+
+    /// With `means` already set (e.g. from a cached forward pass): ℓ and log π of `actions`.
+    pub fn fill_from_means(&mut self, log_std: &[f64], actions: &[f64]) {
         self.log_std.clear();
-        self.log_std.extend_from_slice(policy.log_std());
-        self.log_lik.resize(n, 0.0);
-        log_lik_from_means(&self.means, &self.log_std, s.actions, &mut self.log_lik);
+        self.log_std.extend_from_slice(log_std);
+        self.log_lik.resize(self.means.len() / log_std.len().max(1), 0.0);
+        log_lik_from_means(&self.means, &self.log_std, actions, &mut self.log_lik);
     }
 }
 

@@ -70,7 +70,33 @@ pub struct LearnerConfig {
     pub ppo: PpoConfig,
     /// BC pre-training (5 epochs, batch 32, lr 1e-3).
     pub bc: BcConfig,
+    /// The policy's input transform when no BC pre-training sets it (§9.4 option (a)).
+    #[serde(skip_serializing_if = "InputTransform::is_identity")]
+    pub input_transform: InputTransform,
 }
+
+/// Where the policy's fixed input transform (§1.3) comes from when BC does not set it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InputTransform {
+    /// in_shift 0, in_scale 1 (NPG from scratch; the SOIL default).
+    #[default]
+    Identity,
+    /// \[PROPOSAL\] (§9.4 (a)): per-dimension mean and std of the demonstration states, a
+    /// state-only statistic; stds floored at [`DEMO_STATE_STD_FLOOR`].
+    DemoStates,
+}
+
+impl InputTransform {
+    fn is_identity(&self) -> bool {
+        *self == InputTransform::Identity
+    }
+}
+
+/// Floor of the demo-state stds used as in_scale: near-constant dimensions would otherwise
+/// multiply small departures from the demos by up to 1e8 (the same floor as the inverse
+/// model's input standardisation, §9.2).
+pub const DEMO_STATE_STD_FLOOR: f64 = 1e-3;
 
 impl Default for LearnerConfig {
     fn default() -> Self {
@@ -90,6 +116,7 @@ impl Default for LearnerConfig {
             baseline: BaselineConfig::default(),
             ppo: PpoConfig::default(),
             bc: BcConfig::default(),
+            input_transform: InputTransform::Identity,
         }
     }
 }
@@ -248,9 +275,11 @@ impl std::fmt::Debug for Learner {
     }
 }
 
+/// The learner's state; `C` is how the configuration is encoded: [`ConfigJson`] from format 2
+/// on, positional postcard in format 1.
 #[derive(Serialize, Deserialize)]
-struct LearnerState {
-    cfg: LearnerConfig,
+struct StateOf<C> {
+    cfg: C,
     obs_dim: usize,
     act_dim: usize,
     policy: PolicyState,
@@ -263,8 +292,65 @@ struct LearnerState {
     updates: u64,
 }
 
-/// Leading bytes of a learner checkpoint.
-pub const CHECKPOINT_MAGIC: &[u8; 8] = b"SOILLRN1";
+type LearnerState = StateOf<ConfigJson>;
+
+/// The configuration as a JSON string inside the postcard checkpoint: JSON names its fields, so
+/// a key added to [`LearnerConfig`] later (with its `serde(default)`) leaves older checkpoints
+/// readable, which postcard's positional encoding cannot do.
+struct ConfigJson(LearnerConfig);
+
+impl Serialize for ConfigJson {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&serde_json::to_string(&self.0).map_err(serde::ser::Error::custom)?)
+    }
+}
+
+impl<'de> Deserialize<'de> for ConfigJson {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let text = String::deserialize(d)?;
+        serde_json::from_str(&text).map(ConfigJson).map_err(serde::de::Error::custom)
+    }
+}
+
+/// [`LearnerConfig`] as format 1 encoded it (before `input_transform`).
+#[derive(Deserialize)]
+#[cfg_attr(test, derive(Serialize))]
+struct ConfigV1 {
+    algorithm: Algorithm,
+    gamma: f64,
+    gae_lambda: f64,
+    policy_hidden: Vec<usize>,
+    init_log_std: f64,
+    min_log_std: f64,
+    lam_0: f64,
+    lam_1: f64,
+    time_limit_terminal: bool,
+    success_threshold: usize,
+    parallel_value_fit: bool,
+    npg: NpgConfig,
+    baseline: BaselineConfig,
+    ppo: PpoConfig,
+    bc: BcConfig,
+}
+
+impl<C> StateOf<C> {
+    fn map_cfg<D>(self, f: impl FnOnce(C) -> D) -> StateOf<D> {
+        let StateOf { cfg, obs_dim, act_dim, policy, baseline, ppo_adam, rng, vf_rng, k, running_score, updates } = self;
+        StateOf { cfg: f(cfg), obs_dim, act_dim, policy, baseline, ppo_adam, rng, vf_rng, k, running_score, updates }
+    }
+}
+
+impl From<ConfigV1> for LearnerConfig {
+    fn from(c: ConfigV1) -> Self {
+        let ConfigV1 { algorithm, gamma, gae_lambda, policy_hidden, init_log_std, min_log_std, lam_0, lam_1, time_limit_terminal, success_threshold, parallel_value_fit, npg, baseline, ppo, bc } = c;
+        LearnerConfig { algorithm, gamma, gae_lambda, policy_hidden, init_log_std, min_log_std, lam_0, lam_1, time_limit_terminal, success_threshold, parallel_value_fit, npg, baseline, ppo, bc, input_transform: InputTransform::Identity }
+    }
+}
+
+/// Leading bytes of a learner checkpoint (format 2; [`CHECKPOINT_MAGIC_V1`] is still read).
+pub const CHECKPOINT_MAGIC: &[u8; 8] = b"SOILLRN2";
+/// Format 1: the configuration in positional postcard.
+pub const CHECKPOINT_MAGIC_V1: &[u8; 8] = b"SOILLRN1";
 
 impl Learner {
     /// New learner for a task with `obs_dim`/`act_dim`: policy per §1.2 (PyTorch init, last
@@ -369,6 +455,22 @@ impl Learner {
     /// training. Refuses state-only demos.
     pub fn bc_pretrain(&mut self, demos: &DemoSet) -> Result<f64, LearnerError> {
         self.bc_pretrain_stats(demos).map(|s| s.loss_after)
+    }
+
+    /// Sets the policy's input transform from demonstration states (§9.4 (a)): in_shift = their
+    /// mean, in_scale = their std floored at [`DEMO_STATE_STD_FLOOR`]; the output transform and
+    /// θ are unchanged. Uses only the states, so it is legitimate for state-only methods.
+    pub fn set_input_transform_from_demos(&mut self, demos: &DemoSet) -> Result<(), LearnerError> {
+        let n = self.obs_dim;
+        demos.validate().map_err(|(i, e)| LearnerError::BadDemos(format!("episode {i}: {e}")))?;
+        let obs: Vec<f64> = demos.episodes.iter().flat_map(|ep| ep.observations.iter().copied()).collect();
+        if obs.is_empty() || obs.len() % n != 0 {
+            return Err(LearnerError::BadDemos(format!("{} demo state values for {n}-dim observations", obs.len())));
+        }
+        let (shift, std) = crate::bc::column_mean_std(&obs, n);
+        let scale: Vec<f64> = std.iter().map(|s| s.max(DEMO_STATE_STD_FLOOR)).collect();
+        let (out_shift, out_scale) = (self.policy.out_shift().to_vec(), self.policy.out_scale().to_vec());
+        self.policy.set_transforms(&shift, &scale, &out_shift, &out_scale).map_err(|e| LearnerError::Config(e.to_string()))
     }
 
     /// As [`Learner::bc_pretrain`], with the full report.
@@ -554,7 +656,7 @@ impl Learner {
     fn state(&self) -> LearnerState {
         assert!(!self.fit_pending, "Learner: checkpoint between try_update_policy and fit_baseline");
         LearnerState {
-            cfg: self.cfg.clone(),
+            cfg: ConfigJson(self.cfg.clone()),
             obs_dim: self.obs_dim,
             act_dim: self.act_dim,
             policy: PolicyState::of(&self.policy),
@@ -569,6 +671,7 @@ impl Learner {
     }
 
     fn from_state(s: LearnerState) -> Result<Self, LearnerError> {
+        let s = s.map_cfg(|c| c.0);
         let bad = |m: String| LearnerError::Checkpoint(m);
         s.cfg.validate()?;
         let policy = s.policy.build().map_err(|e| bad(format!("policy: {e}")))?;
@@ -597,7 +700,7 @@ impl Learner {
         })
     }
 
-    /// The full learner state as bytes (`SOILLRN1` + postcard): configuration, policy (θ,
+    /// The full learner state as bytes (`SOILLRN2` + postcard): configuration (as JSON), policy (θ,
     /// transforms, clamp), baseline and its Adam state, PPO's Adam state, both RNG states, k,
     /// the running score and the update count.
     pub fn to_bytes(&self) -> Vec<u8> {
@@ -610,15 +713,23 @@ impl Learner {
     /// learner is bit-identical to the original's.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, LearnerError> {
         let bad = |m: String| LearnerError::Checkpoint(m);
-        if bytes.len() < CHECKPOINT_MAGIC.len() || &bytes[..CHECKPOINT_MAGIC.len()] != CHECKPOINT_MAGIC {
-            return Err(bad("not a learner checkpoint (no SOILLRN1 header)".into()));
+        fn read<'a, T: Deserialize<'a>>(body: &'a [u8]) -> Result<T, LearnerError> {
+            let (s, rest): (T, _) =
+                postcard::take_from_bytes(body).map_err(|e| LearnerError::Checkpoint(format!("corrupt learner checkpoint: {e}")))?;
+            if !rest.is_empty() {
+                return Err(LearnerError::Checkpoint(format!("corrupt learner checkpoint: {} trailing bytes", rest.len())));
+            }
+            Ok(s)
         }
-        let (s, rest): (LearnerState, _) =
-            postcard::take_from_bytes(&bytes[CHECKPOINT_MAGIC.len()..]).map_err(|e| bad(format!("corrupt learner checkpoint: {e}")))?;
-        if !rest.is_empty() {
-            return Err(bad(format!("corrupt learner checkpoint: {} trailing bytes", rest.len())));
+        let (magic, body) = bytes.split_at(CHECKPOINT_MAGIC.len().min(bytes.len()));
+        if magic == CHECKPOINT_MAGIC {
+            Self::from_state(read::<LearnerState>(body)?)
+        } else if magic == CHECKPOINT_MAGIC_V1 {
+            let s = read::<StateOf<ConfigV1>>(body)?;
+            Self::from_state(s.map_cfg(|c| ConfigJson(c.into())))
+        } else {
+            Err(bad("not a learner checkpoint (no SOILLRN2 or SOILLRN1 header)".into()))
         }
-        Self::from_state(s)
     }
 }
 
@@ -632,5 +743,41 @@ impl Serialize for Learner {
 impl<'de> Deserialize<'de> for Learner {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
         Learner::from_state(LearnerState::deserialize(d)?).map_err(serde::de::Error::custom)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A format-1 checkpoint (what every run before `input_transform` wrote) still restores.
+    #[test]
+    fn format_1_checkpoints_are_read() {
+        let mut cfg = LearnerConfig::default();
+        cfg.lam_0 = 0.1;
+        let learner = Learner::new(cfg, 5, 3, 9);
+        let v1 = learner.state().map_cfg(|c| {
+            let LearnerConfig { algorithm, gamma, gae_lambda, policy_hidden, init_log_std, min_log_std, lam_0, lam_1, time_limit_terminal, success_threshold, parallel_value_fit, npg, baseline, ppo, bc, .. } = c.0;
+            ConfigV1 { algorithm, gamma, gae_lambda, policy_hidden, init_log_std, min_log_std, lam_0, lam_1, time_limit_terminal, success_threshold, parallel_value_fit, npg, baseline, ppo, bc }
+        });
+        let mut bytes = CHECKPOINT_MAGIC_V1.to_vec();
+        bytes.extend(postcard::to_allocvec(&v1).unwrap());
+        let restored = Learner::from_bytes(&bytes).unwrap();
+        assert_eq!(restored.to_bytes(), learner.to_bytes());
+        assert_eq!(restored.config().lam_0, 0.1);
+        let err = Learner::from_bytes(b"SOILLRN9....").unwrap_err().to_string();
+        assert!(err.contains("not a learner checkpoint"), "{err}");
+    }
+
+    #[test]
+    fn the_input_transform_round_trips_through_a_checkpoint() {
+        let cfg = LearnerConfig { input_transform: InputTransform::DemoStates, ..LearnerConfig::default() };
+        let learner = Learner::new(cfg, 5, 3, 9);
+        let restored = Learner::from_bytes(&learner.to_bytes()).unwrap();
+        assert_eq!(restored.config().input_transform, InputTransform::DemoStates);
+        // TOML (the run's config.toml) omits the default and names the other
+        let text = |t| toml::to_string(&LearnerConfig { input_transform: t, ..LearnerConfig::default() }).unwrap();
+        assert!(!text(InputTransform::Identity).contains("input_transform"));
+        assert!(text(InputTransform::DemoStates).contains("input_transform = \"demo_states\""));
     }
 }

@@ -103,15 +103,34 @@ pub fn npg_step(
     demo: Option<Samples<'_>>,
     cfg: &NpgConfig,
 ) -> NpgStats {
-    let old = Snapshot::take(policy, pol);
-    let surr_before = cpi_surrogate(&old, &old, adv_hat);
+    let m = policy.act_dim();
+    let n = pol.len(m);
+    assert_eq!(weights.policy.len(), n, "one weight per policy sample");
 
+    // One forward pass at θ_old serves the old-policy log, g and F (the Fisher operator caches
+    // it); the numbers are those of `vanilla_gradient` and `natural_direction`.
     let t = Instant::now();
-    let g = vanilla_gradient(policy, pol, weights, demo);
+    let mut fisher = policy.fisher(pol.obs);
+    let mut old = Snapshot::default();
+    old.means.resize(n * m, 0.0);
+    fisher.means_into(&mut old.means);
+    old.fill_from_means(policy.log_std(), pol.actions);
+    let surr_before = cpi_surrogate(&old, &old, adv_hat);
+    let mut g = vec![0.0; policy.num_params()];
+    fisher.accumulate_grad_log_likelihood(pol.actions, &weights.policy, &mut g);
+    let mut total = n;
+    if let (Some(w_demo), Some(d)) = (weights.demo, demo) {
+        let md = d.len(m);
+        policy.accumulate_grad_log_likelihood(d.obs, d.actions, &vec![w_demo; md], &mut g);
+        total += md;
+    }
+    let scale = weights.sample_coef / total as f64;
+    g.iter_mut().for_each(|x| *x *= scale);
     let time_vpg = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
-    let (x, cg_iters) = natural_direction(policy, pol.obs, &g, cfg);
+    let (x, cg_iters) = cg::solve(|v, out| damped_fvp(&mut fisher, cfg.damping, v, out), &g, cfg.cg_iters, cfg.cg_tol);
+    drop(fisher);
     let alpha = (cfg.delta / (cg::dot(&g, &x) + 1e-20)).abs().sqrt();
     let time_npg = t.elapsed().as_secs_f64();
 

@@ -19,7 +19,7 @@
 
 use crate::checkpoint::Checkpoint;
 use crate::rundir::{RunDir, CHECKPOINT, CONFIG};
-use crate::{DemoPairs, Learner, LearnerConfig};
+use crate::{DemoPairs, InputTransform, Learner, LearnerConfig};
 use crate::state_reward::{report_true_returns, shape_into_row, StateReward, StateRewardConfig};
 use anyhow::{bail, Context, Result};
 use serde::Deserialize;
@@ -249,6 +249,10 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
             let set = demos.as_ref().expect("checked above");
             let loss = learner.bc_pretrain(set)?;
             tracing::info!("learner: BC pre-training on {} demo steps: final MSE {loss:.4}", set.total_steps());
+        } else if rc.learner.input_transform == InputTransform::DemoStates {
+            let set = demos.as_ref().context("learner.input_transform = \"demo_states\" needs demonstrations (--demos)")?;
+            learner.set_input_transform_from_demos(set)?;
+            tracing::info!("learner: policy input transform from {} demo states", set.total_steps());
         }
         // The serial trainer's seed for the baseline (deploy/src/train/serial.rs).
         let state_reward = match (&rc.state_reward, &demos) {
@@ -318,7 +322,10 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
                     eval_version: u32|
      -> Result<bool> {
         match ws.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, TICK) {
-            Ok(WaitSetRunResult::Interrupt | WaitSetRunResult::TerminationRequest) => return Ok(false),
+            Ok(WaitSetRunResult::TerminationRequest) => return Ok(false),
+            // EINTR: any signal, e.g. SIGCONT after a SIGSTOP (which once ended a run here as
+            // if finished). A real SIGINT/SIGTERM is a TerminationRequest on the next call.
+            Ok(WaitSetRunResult::Interrupt) => {}
             Ok(_) => {}
             Err(e) => return Err(ioerr("waiting", &e)),
         }

@@ -211,3 +211,33 @@ fn plain_branch_without_demos_or_with_zero_lambda() {
     let w = gradient_weights(&adv, Some(10), 0.01, 0.95, &mut k);
     assert_eq!((k, w.k), (5, 4));
 }
+
+/// `npg_step` shares one forward pass at θ_old between the old-policy log, g and F; it must
+/// give exactly what the separate functions give.
+#[test]
+fn the_shared_forward_pass_changes_no_bit() {
+    for with_demos in [false, true] {
+        let p0 = small_policy(5, 3, &[16, 16], 41);
+        let (obs, act, adv) = policy_batch(&p0, 3000, 42);
+        let (dobs, dact, _) = policy_batch(&p0, 200, 43);
+        let mut k = 0;
+        let w = gradient_weights(&adv, with_demos.then_some(200), 0.1, 0.95, &mut k);
+        let demo = with_demos.then(|| Samples::new(&dobs, &dact));
+        let cfg = NpgConfig::default();
+        let mut p = p0.clone();
+        let s = npg_step(&mut p, Samples::new(&obs, &act), &adv, &w, demo, &cfg);
+
+        // the same step from the separate pieces
+        let g = vanilla_gradient(&p0, Samples::new(&obs, &act), &w, demo);
+        let (x, iters) = natural_direction(&p0, &obs, &g, &cfg);
+        let gx: f64 = g.iter().zip(&x).map(|(a, b)| a * b).sum();
+        let alpha = (cfg.delta / (gx + 1e-20)).abs().sqrt();
+        let mut q = p0.clone();
+        let theta: Vec<f64> = p0.params().iter().zip(&x).map(|(t, xi)| t + alpha * xi).collect();
+        q.set_params(&theta);
+        assert_eq!(s.cg_iters, iters);
+        assert_eq!(s.alpha.to_bits(), alpha.to_bits(), "demos {with_demos}");
+        assert!(p.params().iter().zip(q.params()).all(|(a, b)| a.to_bits() == b.to_bits()), "demos {with_demos}: θ differs");
+        assert!((s.kl_dist - q.mean_kl(&p0, &obs)).abs() < 1e-12);
+    }
+}

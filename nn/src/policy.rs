@@ -875,6 +875,35 @@ impl FisherOperator<'_> {
         self.policy.apply_out_transform(out);
     }
 
+    /// As [`GaussianPolicy::accumulate_grad_log_likelihood`] on the operator's samples, from its
+    /// cached forward pass (the same numbers, one forward pass fewer): ADDS
+    /// Σ_i w_i ∇θ log π(a_i|s_i) into `grad`. The cached activations are left as they were.
+    pub fn accumulate_grad_log_likelihood(&mut self, act: &[f64], weights: &[f64], grad: &mut [f64]) {
+        let p = self.policy;
+        let (m, net) = (p.act_dim(), p.num_net_params());
+        assert_eq!(grad.len(), p.num_params(), "gradient length");
+        assert_eq!(act.len(), self.n * m, "action batch length");
+        assert_eq!(weights.len(), self.n, "weights length");
+        let ws = self.ws.as_mut().expect("workspace present until drop");
+        grow(&mut ws.buf, self.n * m);
+        ws.small.clear();
+        ws.small.resize(m, 0.0);
+        kernels::score_terms(
+            ws.mlp.output(),
+            act,
+            weights,
+            &p.out_scale,
+            &p.out_shift,
+            &p.inv_var,
+            &mut ws.buf[..self.n * m],
+            &mut ws.small,
+        );
+        p.layout.backward(p.net_params(), &mut ws.mlp, &ws.buf[..self.n * m], &mut grad[..net], None);
+        for (g, s) in grad[net..].iter_mut().zip(&ws.small) {
+            *g += s;
+        }
+    }
+
     /// `out = F v` (both of length `num_params`): (a) forward-mode JVP dz = J_z v_net,
     /// (b) q = out_scale ⊙ dμ ⊘ σ² / N with dμ = out_scale ⊙ dz, (c) backprop q; ℓ block 2 v_ℓ.
     pub fn apply(&mut self, v: &[f64], out: &mut [f64]) {

@@ -12,7 +12,7 @@ use soil_actor::rollout::{EpisodeStats, RolloutError};
 use soil_actor::runner::LocalRunner;
 use soil_inverse::InverseTrainer;
 use soil_learner::state_reward::{report_true_returns, shape_into_row, StateReward};
-use soil_learner::{DemoPairs, Learner};
+use soil_learner::{DemoPairs, InputTransform, Learner};
 use soil_protocol::demos::DemoSet;
 use soil_protocol::seeds::{derive, Purpose};
 use soil_protocol::{Mode, Trajectory, WorkItem};
@@ -110,6 +110,10 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
             let set = demos.as_ref().expect("validated");
             let loss = learner.bc_pretrain(set)?;
             tracing::info!("BC pre-training on {} demo steps: final MSE {loss:.4}", set.total_steps());
+        } else if cfg.learner.input_transform == InputTransform::DemoStates {
+            let set = demos.as_ref().context("learner.input_transform = \"demo_states\" needs demonstrations (--demos)")?;
+            learner.set_input_transform_from_demos(set)?;
+            tracing::info!("policy input transform from {} demo states", set.total_steps());
         }
         let inverse = match cfg.method.inverse_model() {
             true => Some(InverseTrainer::new(cfg.inverse.clone(), n, m, derive(cfg.seed, Purpose::Inverse, 0, 0))?),
