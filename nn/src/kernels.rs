@@ -219,10 +219,24 @@ pub(crate) fn transposed_len(n: usize, k: usize) -> usize {
     k * alias_free_stride(n)
 }
 
+/// `dst (k × n, row stride alias_free_stride(n)) = wᵀ` for `w` (n × k) row-major (a layer's
+/// weight for the loop path, once per forward pass: 3 % of a learner update element by element,
+/// hence the AVX-512 8×8 register transpose).
+pub(crate) fn transpose_into(w: &[f64], n: usize, k: usize, dst: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx512() {
+        assert_eq!(w.len(), n * k);
+        assert!(dst.len() >= k * alias_free_stride(n));
+        // SAFETY: the CPU has AVX-512F; the lengths were checked.
+        unsafe { avx512::transpose_into(w, n, k, dst) };
+        return;
+    }
+    transpose_into_tiles(w, n, k, dst);
+}
+
 dispatch! {
-    /// `dst (k × n, row stride alias_free_stride(n)) = wᵀ` for `w` (n × k) row-major; full 8×8
-    /// blocks go through a register tile, edges element by element.
-    pub(crate) fn transpose_into(w: &[f64], n: usize, k: usize, dst: &mut [f64]) {
+    /// [`transpose_into`] through 8×8 blocks in a local array, edges element by element.
+    pub(crate) fn transpose_into_tiles(w: &[f64], n: usize, k: usize, dst: &mut [f64]) {
         const B: usize = 8;
         let ps = alias_free_stride(n);
         assert_eq!(w.len(), n * k);
@@ -355,12 +369,14 @@ pub(crate) fn mm_atb(
         blocked(n, m, k, d, (1, n), h, k, g, k, init, Post::None);
     } else {
         let ps = alias_free_stride(k);
-        scratch.clear();
-        scratch.resize(m * ps, 0.0);
+        // The padding columns are never read, so a reused buffer needs no zeroing.
+        if scratch.len() < m * ps {
+            scratch.resize(m * ps, 0.0);
+        }
         for (dst, src) in scratch.chunks_exact_mut(ps).zip(h.chunks_exact(k)) {
             dst[..k].copy_from_slice(src);
         }
-        blocked(n, m, k, d, (1, n), scratch, ps, g, k, init, Post::None);
+        blocked(n, m, k, d, (1, n), &scratch[..m * ps], ps, g, k, init, Post::None);
     }
 }
 
@@ -392,12 +408,14 @@ pub(crate) fn mm_ab(
         blocked(m, n, k, d, (n, 1), w, k, o, k, Init::Overwrite, post);
     } else {
         let ps = alias_free_stride(k);
-        scratch.clear();
-        scratch.resize(n * ps, 0.0);
+        // The padding columns are never read, so a reused buffer needs no zeroing.
+        if scratch.len() < n * ps {
+            scratch.resize(n * ps, 0.0);
+        }
         for (dst, src) in scratch.chunks_exact_mut(ps).zip(w.chunks_exact(k)) {
             dst[..k].copy_from_slice(src);
         }
-        blocked(m, n, k, d, (n, 1), scratch, ps, o, k, Init::Overwrite, post);
+        blocked(m, n, k, d, (n, 1), &scratch[..n * ps], ps, o, k, Init::Overwrite, post);
     }
 }
 
@@ -653,6 +671,49 @@ mod avx512 {
                 i += rows;
             }
             j += PANEL;
+        }
+    }
+
+    /// See [`super::transpose_into`]; the caller checked the lengths. Full 8×8 blocks: rows
+    /// interleaved in pairs, then quads, then halves (24 shuffles per 64 elements).
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    pub(super) unsafe fn transpose_into(w: &[f64], n: usize, k: usize, dst: &mut [f64]) {
+        use std::arch::x86_64::*;
+        const B: usize = 8;
+        let ps = super::alias_free_stride(n);
+        let (nf, kf) = (n - n % B, k - k % B);
+        let (wp, dp) = (w.as_ptr(), dst.as_mut_ptr());
+        let (lo4, hi4) = (_mm512_setr_epi64(0, 1, 8, 9, 4, 5, 12, 13), _mm512_setr_epi64(2, 3, 10, 11, 6, 7, 14, 15));
+        let (lo8, hi8) = (_mm512_setr_epi64(0, 1, 2, 3, 8, 9, 10, 11), _mm512_setr_epi64(4, 5, 6, 7, 12, 13, 14, 15));
+        for j0 in (0..nf).step_by(B) {
+            for p0 in (0..kf).step_by(B) {
+                let a: [__m512d; B] = std::array::from_fn(|r| _mm512_loadu_pd(wp.add((j0 + r) * k + p0)));
+                // b: pairs of rows interleaved (even / odd columns)
+                let b = [
+                    _mm512_unpacklo_pd(a[0], a[1]), _mm512_unpackhi_pd(a[0], a[1]),
+                    _mm512_unpacklo_pd(a[2], a[3]), _mm512_unpackhi_pd(a[2], a[3]),
+                    _mm512_unpacklo_pd(a[4], a[5]), _mm512_unpackhi_pd(a[4], a[5]),
+                    _mm512_unpacklo_pd(a[6], a[7]), _mm512_unpackhi_pd(a[6], a[7]),
+                ];
+                // c[q]: columns {q', q'+4} of rows 0–3 (q < 4) or 4–7, q' = [0, 2, 1, 3][q % 4]
+                let c = [
+                    _mm512_permutex2var_pd(b[0], lo4, b[2]), _mm512_permutex2var_pd(b[0], hi4, b[2]),
+                    _mm512_permutex2var_pd(b[1], lo4, b[3]), _mm512_permutex2var_pd(b[1], hi4, b[3]),
+                    _mm512_permutex2var_pd(b[4], lo4, b[6]), _mm512_permutex2var_pd(b[4], hi4, b[6]),
+                    _mm512_permutex2var_pd(b[5], lo4, b[7]), _mm512_permutex2var_pd(b[5], hi4, b[7]),
+                ];
+                // (column, c index of rows 0–3, low or high half)
+                for (col, q, hi) in [(0, 0, false), (4, 0, true), (2, 1, false), (6, 1, true), (1, 2, false), (5, 2, true), (3, 3, false), (7, 3, true)] {
+                    let v = _mm512_permutex2var_pd(c[q], if hi { hi8 } else { lo8 }, c[q + 4]);
+                    _mm512_storeu_pd(dp.add((p0 + col) * ps + j0), v);
+                }
+            }
+        }
+        for j in 0..n {
+            let (lo, row) = (if j < nf { kf } else { 0 }, &w[j * k..(j + 1) * k]);
+            for p in lo..k {
+                dst[p * ps + j] = row[p];
+            }
         }
     }
 
@@ -999,6 +1060,20 @@ mod tests {
 
     /// The AVX2 and portable builds of the blocked kernel (used on CPUs without AVX-512) agree
     /// with the dispatched one for every store mode.
+    #[test]
+    fn the_register_transpose_matches_the_element_copy() {
+        for (n, k) in [(8, 8), (128, 43), (43, 128), (128, 128), (1, 128), (28, 32), (13, 5), (64, 24)] {
+            let w: Vec<f64> = (0..n * k).map(|i| i as f64 + 0.25).collect();
+            let len = transposed_len(n, k);
+            let (mut a, mut b) = (vec![-1.0; len], vec![-1.0; len]);
+            transpose_into(&w, n, k, &mut a);
+            transpose_into_tiles(&w, n, k, &mut b);
+            assert_eq!(a, b, "{n}×{k}");
+            let ps = alias_free_stride(n);
+            assert!((0..n).all(|j| (0..k).all(|p| a[p * ps + j] == w[j * k + p])), "{n}×{k}");
+        }
+    }
+
     #[test]
     fn fast_adam_is_within_a_few_ulp_of_the_exact_update() {
         use rand::{Rng, SeedableRng};
