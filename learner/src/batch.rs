@@ -107,7 +107,8 @@ impl SampleBatch {
                 self.successes += 1;
             }
         }
-        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        // No early exit, so that the check vectorises.
+        let finite = |v: &[f64]| v.iter().fold(true, |ok, x| ok & x.is_finite());
         if !finite(&self.obs) || !finite(&self.actions) || !finite(&self.rewards) {
             return Err(LearnerError::BadTrajectory("batch holds a NaN or infinite value".into()));
         }

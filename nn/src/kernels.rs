@@ -661,6 +661,7 @@ mod avx512 {
                         }
                     }};
                 }
+                // (6-row tiles measured slower: 0.53 s against 0.515 s per learner update)
                 if rows == R {
                     go!(R, i);
                 } else {
@@ -894,11 +895,29 @@ pub(crate) fn sum_rows(n: usize, d: &[f64], acc: &mut [f64]) {
 }
 
 dispatch! {
-    /// `acc (n) += Σ_i d[i,:]` for `d` (m×n): bias gradients (column sums).
+    /// `acc (n) += Σ_i d[i,:]` for `d` (m×n): bias gradients (column sums). Column blocks of
+    /// 32 are summed in registers over all rows (the rows in order, so every sum is the plain
+    /// row-by-row one), instead of reloading and storing `acc` for each row.
     pub(crate) fn add_rows(n: usize, d: &[f64], acc: &mut [f64]) {
-        for row in d.chunks_exact(n) {
-            for (a, &v) in acc.iter_mut().zip(row) {
-                *a += v;
+        const C: usize = 32;
+        let acc = &mut acc[..n];
+        let mut c0 = 0;
+        while c0 + C <= n {
+            let mut s: [f64; C] = acc[c0..c0 + C].try_into().unwrap();
+            for row in d.chunks_exact(n) {
+                let r: &[f64; C] = row[c0..c0 + C].try_into().unwrap();
+                for q in 0..C {
+                    s[q] += r[q];
+                }
+            }
+            acc[c0..c0 + C].copy_from_slice(&s);
+            c0 += C;
+        }
+        if c0 < n {
+            for row in d.chunks_exact(n) {
+                for (a, &v) in acc[c0..].iter_mut().zip(&row[c0..]) {
+                    *a += v;
+                }
             }
         }
     }
