@@ -464,7 +464,7 @@ impl Learner {
         let n = self.obs_dim;
         demos.validate().map_err(|(i, e)| LearnerError::BadDemos(format!("episode {i}: {e}")))?;
         let obs: Vec<f64> = demos.episodes.iter().flat_map(|ep| ep.observations.iter().copied()).collect();
-        if obs.is_empty() || obs.len() % n != 0 {
+        if obs.is_empty() || !obs.len().is_multiple_of(n) {
             return Err(LearnerError::BadDemos(format!("{} demo state values for {n}-dim observations", obs.len())));
         }
         let (shift, std) = crate::bc::column_mean_std(&obs, n);

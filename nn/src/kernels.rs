@@ -27,30 +27,33 @@ pub enum MatmulPath {
     Loops,
 }
 
-/// Generates `fn name(args)` that runs the body compiled with `avx512f` or `avx2,fma` when the CPU
-/// has them, otherwise compiled for the baseline target. Inside the body `FMA` is a const bool telling
-/// whether fused multiply-add is available (use [`fmadd`]).
-macro_rules! dispatch {
-    ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $body:block) => {
+/// Generates `fn name(args) [-> ret]` whose body is compiled for AVX-512, for AVX2+FMA and for
+/// baseline x86-64, and runs the widest variant the CPU has (shared with the learner's
+/// state-reward kernels as `soil_nn::simd_dispatch!`). Inside the body `FMA` is a const bool
+/// telling whether fused multiply-add is available (use [`fmadd`]); without explicit fused
+/// operations every variant computes the same values (Rust does not contract `a·b + c`).
+#[macro_export]
+macro_rules! simd_dispatch {
+    ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident : $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
         $(#[$m])*
         #[allow(clippy::too_many_arguments)]
-        $vis fn $name($($arg: $ty),*) {
+        $vis fn $name($($arg: $ty),*) $(-> $ret)? {
             #[inline(always)]
             #[allow(clippy::too_many_arguments)]
-            fn imp<const FMA: bool>($($arg: $ty),*) $body
+            fn imp<const FMA: bool>($($arg: $ty),*) $(-> $ret)? $body
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx512f,avx2,fma")]
                 #[allow(clippy::too_many_arguments)]
-                unsafe fn wide($($arg: $ty),*) { imp::<true>($($arg),*) }
+                unsafe fn wide($($arg: $ty),*) $(-> $ret)? { imp::<true>($($arg),*) }
                 #[target_feature(enable = "avx2,fma")]
                 #[allow(clippy::too_many_arguments)]
-                unsafe fn fast($($arg: $ty),*) { imp::<true>($($arg),*) }
-                if has_avx512() {
+                unsafe fn fast($($arg: $ty),*) $(-> $ret)? { imp::<true>($($arg),*) }
+                if $crate::cpu::has_avx512() {
                     // SAFETY: the CPU supports the features `wide` was compiled for.
                     return unsafe { wide($($arg),*) };
                 }
-                if has_avx2_fma() {
+                if $crate::cpu::has_avx2_fma() {
                     // SAFETY: the CPU supports the features `fast` was compiled for.
                     return unsafe { fast($($arg),*) };
                 }
@@ -60,29 +63,8 @@ macro_rules! dispatch {
     };
 }
 
-#[inline]
-fn has_avx512() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512f") && has_avx2_fma()
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
-
-#[inline]
-fn has_avx2_fma() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
+use crate::cpu::{has_avx2_fma, has_avx512};
+use crate::simd_dispatch as dispatch;
 
 /// `a*b + c`, fused when the surrounding code was compiled with FMA.
 #[inline(always)]

@@ -30,6 +30,7 @@
 //! ```
 
 pub mod adam;
+pub mod cpu;
 mod kernels;
 pub mod mlp;
 pub mod policy;

@@ -510,14 +510,15 @@ impl StateReward {
         terms
     }
 
-    /// Matching costs of every trajectory, each on its own (threads over trajectories).
+    /// Matching costs of every trajectory, each on its own (threads over trajectories). The demo
+    /// norms are computed once per call and each worker reuses one set of buffers.
     fn matching(&self, feats: &[f64], starts: &[usize], terms: &mut [Vec<f64>], stats: &mut StateRewardStats) {
         let f = self.dims.len();
         let kind = self.cfg.kind;
         let demos: Vec<&[f64]> = self.demo_starts.windows(2).map(|w| &self.demo_feats[w[0] * f..w[1] * f]).collect();
-        let demo_feats = &self.demo_feats;
+        let demos = chamfer::DemoStates::new(&demos, f);
         // (costs, closest demo, distance) of trajectory j; empty trajectories cost nothing.
-        let one = |j: usize| -> (Vec<f64>, usize, f64) {
+        let one = |s: &mut chamfer::Scratch, j: usize| -> (Vec<f64>, usize, f64) {
             let x = &feats[starts[j] * f..starts[j + 1] * f];
             let t_len = starts[j + 1] - starts[j];
             let mut c = vec![0.0; t_len];
@@ -526,20 +527,20 @@ impl StateReward {
             }
             match kind {
                 RewardKind::Chamfer => {
-                    let b = chamfer::chamfer_costs(x, &demos, f, &mut c);
+                    let b = demos.chamfer_costs(x, &mut c, s);
                     (c, b.demo, b.distance)
                 }
                 RewardKind::Dtw => {
-                    let b = dtw::dtw_costs(x, &demos, f, &mut c);
+                    let b = demos.dtw_costs(x, &mut c, s);
                     (c, b.demo, b.distance / t_len as f64)
                 }
                 _ => {
-                    let total = chamfer::nearest_costs(x, demo_feats, f, &mut c);
+                    let total = demos.nearest_costs(x, &mut c, s);
                     (c, usize::MAX, total)
                 }
             }
         };
-        let results = par_map(terms.len(), self.cfg.threads, one);
+        let results = par_map(terms.len(), self.cfg.threads, chamfer::Scratch::new, one);
         let (mut sum_d, mut n_d) = (0.0, 0usize);
         let mut closest = Vec::with_capacity(results.len());
         for (u, (c, d_star, dist)) in terms.iter_mut().zip(results) {
@@ -612,19 +613,26 @@ pub fn write_rewards(trajs: &mut [Trajectory], shaped: &[Vec<f64>]) {
 }
 
 /// `(0..n).map(f)` on up to `threads` scoped threads (0 = all cores), contiguous chunks, in
-/// order. The output does not depend on the thread count.
-fn par_map<T: Send>(n: usize, threads: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
+/// order; each thread passes its own `init()` state (scratch buffers) to every call. The output
+/// does not depend on the thread count as long as `f` does not depend on the state's history.
+fn par_map<S, T: Send>(n: usize, threads: usize, init: impl Fn() -> S + Sync, f: impl Fn(&mut S, usize) -> T + Sync) -> Vec<T> {
     let threads = if threads == 0 { std::thread::available_parallelism().map_or(1, |p| p.get()) } else { threads };
     let threads = threads.min(n).max(1);
     if threads == 1 {
-        return (0..n).map(f).collect();
+        let mut s = init();
+        return (0..n).map(|j| f(&mut s, j)).collect();
     }
     let chunk = n.div_ceil(threads);
-    let f = &f;
+    let (f, init) = (&f, &init);
     std::thread::scope(|sc| {
         let handles: Vec<_> = (0..n)
             .step_by(chunk)
-            .map(|lo| sc.spawn(move || (lo..(lo + chunk).min(n)).map(f).collect::<Vec<T>>()))
+            .map(|lo| {
+                sc.spawn(move || {
+                    let mut s = init();
+                    (lo..(lo + chunk).min(n)).map(|j| f(&mut s, j)).collect::<Vec<T>>()
+                })
+            })
             .collect();
         handles.into_iter().flat_map(|h| h.join().expect("state-reward worker panicked")).collect()
     })
