@@ -63,17 +63,21 @@ pub fn vanilla_gradient(
     assert_eq!(weights.policy.len(), n, "one weight per policy sample");
     let mut g = vec![0.0; policy.num_params()];
     policy.accumulate_grad_log_likelihood(pol.obs, pol.actions, &weights.policy, &mut g);
+    add_demo_term_and_scale(policy, n, weights, demo, &mut g);
+    g
+}
+
+/// The rest of [`vanilla_gradient`] once `g` holds the policy samples' sum: adds the demo
+/// samples' term (when `weights.demo` is set) and applies `sample_coef / (N + M)`.
+fn add_demo_term_and_scale(policy: &GaussianPolicy, n: usize, weights: &GradientWeights, demo: Option<Samples<'_>>, g: &mut [f64]) {
     let mut total = n;
     if let (Some(w_demo), Some(d)) = (weights.demo, demo) {
-        let md = d.len(m);
-        policy.accumulate_grad_log_likelihood(d.obs, d.actions, &vec![w_demo; md], &mut g);
+        let md = d.len(policy.act_dim());
+        policy.accumulate_grad_log_likelihood(d.obs, d.actions, &vec![w_demo; md], g);
         total += md;
     }
     let scale = weights.sample_coef / total as f64;
-    for x in &mut g {
-        *x *= scale;
-    }
-    g
+    g.iter_mut().for_each(|x| *x *= scale);
 }
 
 /// `out = (F + βI) v` (§5.2): the analytic Fisher on the operator's samples plus damping β on
@@ -118,14 +122,7 @@ pub fn npg_step(
     let surr_before = cpi_surrogate(&old, &old, adv_hat);
     let mut g = vec![0.0; policy.num_params()];
     fisher.accumulate_grad_log_likelihood(pol.actions, &weights.policy, &mut g);
-    let mut total = n;
-    if let (Some(w_demo), Some(d)) = (weights.demo, demo) {
-        let md = d.len(m);
-        policy.accumulate_grad_log_likelihood(d.obs, d.actions, &vec![w_demo; md], &mut g);
-        total += md;
-    }
-    let scale = weights.sample_coef / total as f64;
-    g.iter_mut().for_each(|x| *x *= scale);
+    add_demo_term_and_scale(policy, n, weights, demo, &mut g);
     let time_vpg = t.elapsed().as_secs_f64();
 
     let t = Instant::now();

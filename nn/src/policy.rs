@@ -735,10 +735,16 @@ impl GaussianPolicy {
         grad: &mut [f64],
     ) {
         assert_eq!(grad.len(), self.num_params(), "gradient length");
-        let m = self.act_dim();
-        let net = self.num_net_params();
         let mut ws = self.take_ws();
         let bsz = self.forward_net(self.net_params(), obs, &mut ws.mlp);
+        self.score_backward(&mut ws, bsz, act, weights, grad);
+        self.return_ws(ws);
+    }
+
+    /// With the forward pass of `bsz` samples in `ws`: ADDS Σ_i w_i ∇θ log π(a_i|s_i) into
+    /// `grad` (the activations in `ws` are left as they were).
+    fn score_backward(&self, ws: &mut PolicyWorkspace, bsz: usize, act: &[f64], weights: &[f64], grad: &mut [f64]) {
+        let (m, net) = (self.act_dim(), self.num_net_params());
         assert_eq!(act.len(), bsz * m, "action batch length");
         assert_eq!(weights.len(), bsz, "weights length");
         grow(&mut ws.buf, bsz * m);
@@ -754,17 +760,10 @@ impl GaussianPolicy {
             &mut ws.buf[..bsz * m],
             &mut ws.small,
         );
-        self.layout.backward(
-            self.net_params(),
-            &mut ws.mlp,
-            &ws.buf[..bsz * m],
-            &mut grad[..net],
-            None,
-        );
+        self.layout.backward(self.net_params(), &mut ws.mlp, &ws.buf[..bsz * m], &mut grad[..net], None);
         for (g, s) in grad[net..].iter_mut().zip(&ws.small) {
             *g += s;
         }
-        self.return_ws(ws);
     }
 
     /// BC loss (§6.2) L = mean over samples and action dims of (μ(s) − a)², and ∂L/∂θ
@@ -879,29 +878,9 @@ impl FisherOperator<'_> {
     /// cached forward pass (the same numbers, one forward pass fewer): ADDS
     /// Σ_i w_i ∇θ log π(a_i|s_i) into `grad`. The cached activations are left as they were.
     pub fn accumulate_grad_log_likelihood(&mut self, act: &[f64], weights: &[f64], grad: &mut [f64]) {
-        let p = self.policy;
-        let (m, net) = (p.act_dim(), p.num_net_params());
-        assert_eq!(grad.len(), p.num_params(), "gradient length");
-        assert_eq!(act.len(), self.n * m, "action batch length");
-        assert_eq!(weights.len(), self.n, "weights length");
+        assert_eq!(grad.len(), self.policy.num_params(), "gradient length");
         let ws = self.ws.as_mut().expect("workspace present until drop");
-        grow(&mut ws.buf, self.n * m);
-        ws.small.clear();
-        ws.small.resize(m, 0.0);
-        kernels::score_terms(
-            ws.mlp.output(),
-            act,
-            weights,
-            &p.out_scale,
-            &p.out_shift,
-            &p.inv_var,
-            &mut ws.buf[..self.n * m],
-            &mut ws.small,
-        );
-        p.layout.backward(p.net_params(), &mut ws.mlp, &ws.buf[..self.n * m], &mut grad[..net], None);
-        for (g, s) in grad[net..].iter_mut().zip(&ws.small) {
-            *g += s;
-        }
+        self.policy.score_backward(ws, self.n, act, weights, grad);
     }
 
     /// `out = F v` (both of length `num_params`): (a) forward-mode JVP dz = J_z v_net,
