@@ -103,40 +103,17 @@ mod reference {
         prev[d_len - 1]
     }
 
+    /// The old local costs and recursion of the best demo, then the module's backtrack.
     fn dtw_path_costs(traj: &[f64], demo: &[f64], dim: usize, costs: &mut [f64]) {
         let (t_len, d_len) = (traj.len() / dim, demo.len() / dim);
-        let mut acc = vec![0.0; t_len * d_len];
-        let mut c = vec![0.0; d_len];
+        let (mut local, mut acc) = (vec![0.0; t_len * d_len], vec![0.0; t_len * d_len]);
         for t in 0..t_len {
-            local_row(&traj[t * dim..(t + 1) * dim], demo, dim, &mut c);
+            local_row(&traj[t * dim..(t + 1) * dim], demo, dim, &mut local[t * d_len..(t + 1) * d_len]);
             let (done, rest) = acc.split_at_mut(t * d_len);
             let prev = if t == 0 { &[][..] } else { &done[(t - 1) * d_len..] };
-            accumulate_row(&c, prev, &mut rest[..d_len], t == 0);
+            accumulate_row(&local[t * d_len..(t + 1) * d_len], prev, &mut rest[..d_len], t == 0);
         }
-        let local = |t: usize, j: usize| sq_dist(&traj[t * dim..(t + 1) * dim], &demo[j * dim..(j + 1) * dim]);
-        costs.fill(0.0);
-        let (mut t, mut j) = (t_len - 1, d_len - 1);
-        loop {
-            costs[t] += local(t, j);
-            match (t, j) {
-                (0, 0) => break,
-                (0, _) => j -= 1,
-                (_, 0) => t -= 1,
-                _ => {
-                    let diag = acc[(t - 1) * d_len + j - 1];
-                    let up = acc[(t - 1) * d_len + j];
-                    let left = acc[t * d_len + j - 1];
-                    if diag <= up && diag <= left {
-                        (t, j) = (t - 1, j - 1);
-                    } else if up <= left {
-                        t -= 1;
-                    } else {
-                        j -= 1;
-                    }
-                }
-            }
-        }
-        costs.iter_mut().for_each(|c| *c /= t_len as f64);
+        soil_learner::state_reward::dtw::path_costs(&local, &acc, t_len, d_len, costs);
     }
 
     pub fn dtw_costs(traj: &[f64], demos: &[&[f64]], dim: usize, costs: &mut [f64]) -> Closest {

@@ -119,7 +119,7 @@ fn strip(c: &[f64], a: &mut [f64], t: usize, d_len: usize) {
 
 /// The per-step path costs `c_t` (the module's definition, divided by T) from the local costs
 /// `c` and A (both T × T_d, row-major).
-fn path_costs(c: &[f64], acc: &[f64], t_len: usize, d_len: usize, costs: &mut [f64]) {
+pub fn path_costs(c: &[f64], acc: &[f64], t_len: usize, d_len: usize, costs: &mut [f64]) {
     costs.fill(0.0);
     let (mut t, mut j) = (t_len - 1, d_len - 1);
     loop {
