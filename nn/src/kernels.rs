@@ -64,6 +64,7 @@ macro_rules! simd_dispatch {
 }
 
 use crate::cpu::{has_avx2_fma, has_avx512};
+use crate::aligned::AlignedVec;
 use crate::simd_dispatch as dispatch;
 
 /// `a*b + c`, fused when the surrounding code was compiled with FMA.
@@ -325,7 +326,7 @@ pub(crate) fn mm_atb(
     h: &[f64],
     g: &mut [f64],
     accumulate: bool,
-    scratch: &mut Vec<f64>,
+    scratch: &mut AlignedVec,
 ) {
     assert_eq!(d.len(), m * n);
     assert_eq!(h.len(), m * k);
@@ -352,9 +353,7 @@ pub(crate) fn mm_atb(
     } else {
         let ps = alias_free_stride(k);
         // The padding columns are never read, so a reused buffer needs no zeroing.
-        if scratch.len() < m * ps {
-            scratch.resize(m * ps, 0.0);
-        }
+        scratch.grow(m * ps);
         for (dst, src) in scratch.chunks_exact_mut(ps).zip(h.chunks_exact(k)) {
             dst[..k].copy_from_slice(src);
         }
@@ -373,7 +372,7 @@ pub(crate) fn mm_ab(
     w: &[f64],
     o: &mut [f64],
     post: Post<'_>,
-    scratch: &mut Vec<f64>,
+    scratch: &mut AlignedVec,
 ) {
     assert_eq!(d.len(), m * n);
     assert_eq!(w.len(), n * k);
@@ -391,9 +390,7 @@ pub(crate) fn mm_ab(
     } else {
         let ps = alias_free_stride(k);
         // The padding columns are never read, so a reused buffer needs no zeroing.
-        if scratch.len() < n * ps {
-            scratch.resize(n * ps, 0.0);
-        }
+        scratch.grow(n * ps);
         for (dst, src) in scratch.chunks_exact_mut(ps).zip(w.chunks_exact(k)) {
             dst[..k].copy_from_slice(src);
         }
@@ -1238,9 +1235,9 @@ mod tests {
                 }
                 // Aᵀ (k×m) · C (m×n) accumulated onto 1
                 let mut g0 = vec![f64::NAN; k * n];
-                mm_atb(path, m, k, n, &a, &c, &mut g0, false, &mut Vec::new());
+                mm_atb(path, m, k, n, &a, &c, &mut g0, false, &mut AlignedVec::default());
                 let mut g = vec![1.0; k * n];
-                mm_atb(path, m, k, n, &a, &c, &mut g, true, &mut Vec::new());
+                mm_atb(path, m, k, n, &a, &c, &mut g, true, &mut AlignedVec::default());
                 for (x, y) in g.iter().zip(&g0) {
                     assert!(
                         (x - 1.0 - y).abs() < 1e-9 * y.abs().max(1.0),
@@ -1258,7 +1255,7 @@ mod tests {
                 }
                 // C (m×n) · Wn (n×k), overwriting
                 let mut o = vec![7.0; m * k];
-                mm_ab(path, m, n, k, &c, &w, &mut o, Post::None, &mut Vec::new());
+                mm_ab(path, m, n, k, &c, &w, &mut o, Post::None, &mut AlignedVec::default());
                 for i in 0..m {
                     for q in 0..k {
                         let e: f64 = (0..n).map(|j| c[i * n + j] * w[j * k + q]).sum();

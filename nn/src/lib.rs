@@ -30,6 +30,7 @@
 //! ```
 
 pub mod adam;
+mod aligned;
 pub mod cpu;
 mod kernels;
 pub mod mlp;

@@ -59,6 +59,7 @@ use serde::{Deserialize, Serialize};
 use std::ops::Range;
 
 pub use crate::kernels::MatmulPath;
+use crate::aligned::AlignedVec;
 use crate::kernels::{self, mm_ab, mm_abt, mm_atb, Post};
 
 /// Hidden-layer nonlinearity.
@@ -168,7 +169,8 @@ impl MlpLayout {
         let mut t_len = 0;
         for w in sizes.windows(2) {
             t_offsets.push(t_len);
-            t_len += kernels::transposed_len(w[1], w[0]);
+            // whole cache lines, so that every layer's copy starts on one (`AlignedVec`)
+            t_len += kernels::transposed_len(w[1], w[0]).next_multiple_of(8);
         }
         Ok(Self {
             sizes: sizes.to_vec(),
@@ -449,7 +451,7 @@ impl MlpLayout {
     }
 
     /// Transposes of every layer's weight (`Wˡᵀ`, see `kernels::transpose_into`) into `dst`.
-    fn transpose_all(&self, params: &[f64], dst: &mut Vec<f64>) {
+    fn transpose_all(&self, params: &[f64], dst: &mut AlignedVec) {
         grow(dst, self.t_len);
         for l in 0..self.num_layers() {
             let lv = self.layer(params, l);
@@ -628,7 +630,7 @@ impl MlpLayout {
     fn backward_block(
         &self,
         params: &[f64],
-        acts: &[Vec<f64>],
+        acts: &[AlignedVec],
         r0: usize,
         rows: usize,
         dout: &[f64],
@@ -645,7 +647,7 @@ impl MlpLayout {
         let mut dinput = dinput;
         for l in (0..nl).rev() {
             let (n_in, n_out) = (self.sizes[l], self.sizes[l + 1]);
-            let (delta, other): (&[f64], &mut Vec<f64>) = match cur {
+            let (delta, other): (&[f64], &mut AlignedVec) = match cur {
                 None => (dout, &mut *a),
                 Some(true) => (&a[..rows * n_out], &mut *b),
                 Some(false) => (&b[..rows * n_out], &mut *a),
@@ -705,7 +707,7 @@ impl MlpLayout {
     fn jvp_block(
         &self,
         params: &[f64],
-        acts: &[Vec<f64>],
+        acts: &[AlignedVec],
         r0: usize,
         rows: usize,
         tangent: &[f64],
@@ -779,21 +781,19 @@ fn chunks(bsz: usize) -> impl Iterator<Item = (usize, usize)> {
 /// Block-sized scratch buffers.
 #[derive(Clone, Debug, Default)]
 struct Bufs {
-    a: Vec<f64>,
-    b: Vec<f64>,
-    c: Vec<f64>,
+    a: AlignedVec,
+    b: AlignedVec,
+    c: AlignedVec,
     /// Transposed weights of the pass's parameters.
-    wt: Vec<f64>,
+    wt: AlignedVec,
     /// Transposed weights of the JVP tangent.
-    vt: Vec<f64>,
+    vt: AlignedVec,
     /// Alias-free copies of B operands.
-    scratch: Vec<f64>,
+    scratch: AlignedVec,
 }
 
-fn grow(v: &mut Vec<f64>, n: usize) {
-    if v.len() < n {
-        v.resize(n, 0.0);
-    }
+fn grow(v: &mut AlignedVec, n: usize) {
+    v.grow(n);
 }
 
 /// Buffers of a batched pass: every layer's output (what backward and the JVP need) and
@@ -804,7 +804,7 @@ pub struct MlpWorkspace {
     batch: usize,
     sizes: Vec<usize>,
     /// acts[0] = input, acts[l] = output of layer l (post-activation; the last is linear).
-    acts: Vec<Vec<f64>>,
+    acts: Vec<AlignedVec>,
     bufs: Bufs,
     forward_done: bool,
 }
@@ -822,7 +822,7 @@ impl MlpWorkspace {
             self.sizes.clear();
             self.sizes.extend_from_slice(&layout.sizes);
         }
-        self.acts.resize_with(self.sizes.len(), Vec::new);
+        self.acts.resize_with(self.sizes.len(), AlignedVec::default);
         for (v, &n) in self.acts.iter_mut().zip(&self.sizes) {
             grow(v, batch * n);
         }

@@ -2,6 +2,7 @@
 //! The baseline itself (features, minibatching) lives in the learner crate.
 
 use crate::adam::Adam;
+use crate::aligned::AlignedVec;
 use crate::mlp::{Mlp, MlpWorkspace};
 
 /// How the squared error is averaged.
@@ -18,8 +19,9 @@ pub enum MseReduction {
 pub struct MseWorkspace {
     /// Forward/backward buffers.
     pub mlp: MlpWorkspace,
-    dout: Vec<f64>,
-    grad: Vec<f64>,
+    dout: AlignedVec,
+    /// Line-aligned: the backward pass stores into it with full-width vector stores.
+    grad: AlignedVec,
 }
 
 impl MseWorkspace {
@@ -46,22 +48,22 @@ pub fn mse_grad(
     let out = net.forward(input, &mut ws.mlp);
     assert_eq!(out.len(), targets.len(), "target length");
     if bsz == 0 {
-        ws.grad.clear();
-        ws.grad.resize(net.num_params(), 0.0);
+        ws.grad.resize(0);
+        ws.grad.resize(net.num_params());
         return 0.0;
     }
     let denom = match reduction {
         MseReduction::MeanOverElements => targets.len() as f64,
         MseReduction::MeanOverBatch => bsz as f64,
     };
-    ws.dout.clear();
+    ws.dout.resize(out.len());
     let mut loss = 0.0;
-    for (&y, &t) in out.iter().zip(targets) {
+    for ((&y, &t), dl) in out.iter().zip(targets).zip(ws.dout.iter_mut()) {
         let d = y - t;
         loss += d * d;
-        ws.dout.push(2.0 * d / denom);
+        *dl = 2.0 * d / denom;
     }
-    ws.grad.resize(net.num_params(), 0.0);
+    ws.grad.resize(net.num_params());
     net.backward_overwrite(&mut ws.mlp, &ws.dout, &mut ws.grad, None);
     loss / denom
 }
