@@ -297,6 +297,33 @@ fn variants_are_an_axis_with_their_own_overrides() {
     assert!(g.runs[0].dir.ends_with("out/variants/door-npg-d1-s5"));
 }
 
+#[test]
+fn overrides_apply_to_the_tasks_and_methods_they_name_only() {
+    let tmp = tempfile::tempdir().unwrap();
+    let demos = demo_file(tmp.path());
+    let entry = "[[overrides]]\nmethods = [\"soil\"]\ntasks = [\"door\"]\nset = [\"learner.init_log_std=-0.5\"]\n\
+                 [[overrides]]\nset = [\"learner.npg.delta=0.1\"]\n";
+    let file = grid(tmp.path(), "scoped", r#"["npg", "soil"]"#, "[1]", entry, Some(&demos));
+    let g = experiment::load(&file).unwrap();
+    let cfg = |id: &str| g.runs.iter().find(|r| r.id == id).unwrap().cfg.clone();
+    let (npg, soil) = (cfg("door-npg-s1"), cfg("door-soil-s1"));
+    assert_eq!((npg.learner.init_log_std, soil.learner.init_log_std), (0.0, -0.5));
+    assert_eq!((npg.learner.npg.delta, soil.learner.npg.delta), (0.1, 0.1), "an entry without filters applies to all");
+
+    let err = |entry: &str| {
+        let file = grid(tmp.path(), "scoped-bad", r#"["npg"]"#, "[1]", entry, None);
+        let msg = format!("{:#}", experiment::load(&file).unwrap_err());
+        assert!(msg.contains(&file.display().to_string()), "no file name in: {msg}");
+        msg
+    };
+    let m = err("[[overrides]]\nmethods = [\"soil\"]\nset = [\"learner.lam_0=0.1\"]");
+    assert!(m.contains("entry 1 selects no run"), "{m}");
+    let m = err("[[overrides]]\ntasks = [\"dor\"]\nset = []");
+    assert!(m.contains("unknown task \"dor\""), "{m}");
+    let m = err("[[overrides]]\nset = [\"learner.not_a_key=1\"]");
+    assert!(m.contains("not_a_key"), "{m}");
+}
+
 /// The cluster backend: `soil cluster` subprocesses of the release `soil` next to this test
 /// (`target/release/`), skipped when the binaries are not built.
 #[test]

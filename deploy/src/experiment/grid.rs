@@ -16,7 +16,11 @@
 //! envs = 1                     # environments per actor (cluster)
 //! [demos]                      # per task, for the methods that use demos
 //! door = "runs/door-human.demos"
-//! [[variants]]                 # optional axis: named override sets (applied after `set`)
+//! [[overrides]]                # optional: keys for some tasks and/or methods only (after `set`),
+//! tasks = ["door"]             #   e.g. per-task tuning of one method; a missing `tasks` or
+//! methods = ["soil"]           #   `methods` means all; each entry must match some run
+//! set = ["inverse.input=history_delta"]
+//! [[variants]]                 # optional axis: named override sets (applied after those)
 //! name = "lam1-0.95"
 //! set = ["learner.lam_1=0.95"]
 //! [[figures]]                  # made by `soil experiment figures` (and after `run`): one per task
@@ -36,8 +40,9 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 /// Keys of the grid file itself; any other top-level key must be a `RunConfig` key.
-const GRID_KEYS: [&str; 13] = [
-    "name", "out", "tasks", "methods", "seeds", "set", "parallel", "backend", "actors", "envs", "demos", "variants", "figures",
+const GRID_KEYS: [&str; 14] = [
+    "name", "out", "tasks", "methods", "seeds", "set", "overrides", "parallel", "backend", "actors", "envs", "demos", "variants",
+    "figures",
 ];
 /// `RunConfig` keys the grid's axes own.
 const AXIS_KEYS: [(&str, &str); 4] =
@@ -197,9 +202,35 @@ pub fn load(path: &Path) -> Result<Grid> {
     let mut demos = BTreeMap::new();
     for (task, p) in demos_table {
         let t: TaskId = task.parse().map_err(|e| err(format!("[demos]: unknown task {task:?} ({e})")))?;
-        // Absolute, so the saved config does not depend on the directory the grid is run from.
-        let abs = std::fs::canonicalize(&p).with_context(|| format!("{file}: [demos] {task} = {:?}: file not found", p.display()))?;
-        demos.insert(t, abs);
+        // As written, like `soil train --demos`: a relative path is relative to the directory
+        // the grid runs from, and the saved configs carry no machine paths, so a run made by
+        // hand with the same options has the same config.
+        if !p.is_file() {
+            bail!("{file}: [demos] {task} = {:?}: file not found", p.display());
+        }
+        demos.insert(t, p);
+    }
+
+    let overrides: Vec<Override> = take(&mut table, "overrides", &file)?.unwrap_or_default();
+    let mut scoped = Vec::new(); // (tasks, methods, set) of each [[overrides]] entry
+    for (i, o) in overrides.into_iter().enumerate() {
+        let what = format!("[[overrides]] entry {}", i + 1);
+        let ts = match &o.tasks {
+            None => tasks.clone(),
+            Some(v) => v
+                .iter()
+                .map(|t| t.parse::<TaskId>().map_err(|e| err(format!("{what}: unknown task {t:?} ({e})"))))
+                .collect::<Result<Vec<_>>>()?,
+        };
+        let ms = match &o.methods {
+            None => methods.clone(),
+            Some(v) => v.iter().map(|m| parse_method(m).map_err(|e| err(format!("{what}: {e}")))).collect::<Result<Vec<_>>>()?,
+        };
+        // An entry that selects no run of the grid is a typo or a leftover, not a no-op.
+        if !ts.iter().any(|t| tasks.contains(t)) || !ms.iter().any(|m| methods.contains(m)) {
+            bail!("{file}: {what} selects no run of this grid (its tasks and methods must be among the grid's)");
+        }
+        scoped.push((ts, ms, o.set));
     }
 
     let variants: Vec<Variant> = take(&mut table, "variants", &file)?.unwrap_or_default();
@@ -256,9 +287,15 @@ pub fn load(path: &Path) -> Result<Grid> {
                         id += &format!("-{}", v.name);
                     }
                     id += &format!("-s{seed}");
-                    // Layers: method defaults ← common keys ← `set` ← the variant's `set` ← axes.
+                    // Layers: method defaults ← common keys ← `set` ← matching [[overrides]] ←
+                    // the variant's `set` ← axes.
                     let mut overrides = common.clone();
                     overrides.extend(set.iter().cloned());
+                    for (ts, ms, s) in &scoped {
+                        if ts.contains(&task) && ms.contains(&method) {
+                            overrides.extend(s.iter().cloned());
+                        }
+                    }
                     if let Some(v) = variant {
                         overrides.extend(v.set.iter().cloned());
                     }
@@ -286,6 +323,14 @@ pub fn load(path: &Path) -> Result<Grid> {
         }
     }
     Ok(Grid { file: path.to_path_buf(), name, root, backend, parallel, actors, envs, runs, figures })
+}
+
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Override {
+    tasks: Option<Vec<String>>,
+    methods: Option<Vec<String>>,
+    set: Vec<String>,
 }
 
 #[derive(serde::Deserialize)]
