@@ -81,6 +81,9 @@ enum Command {
         threshold: f64,
         #[arg(long)]
         json: bool,
+        /// One row per setting (runs whose configs differ only in the seed): mean ± std over seeds
+        #[arg(long)]
+        by_setting: bool,
     },
     /// Learning curves of run directories as <out>.png and <out>.svg (mean ± std over seeds)
     Plot {
@@ -466,9 +469,15 @@ fn run(cli: Cli) -> Result<()> {
             )?;
         }
         Command::Cluster(a) => a.cluster()?,
-        Command::Summarize { runs, threshold, json } => {
+        Command::Summarize { runs, threshold, json, by_setting } => {
             let rows = runs.iter().map(|r| soil_deploy::summarize::summarize(r, threshold)).collect::<Result<Vec<_>>>()?;
-            if json { println!("{}", serde_json::to_string(&rows)?) } else { print!("{}", soil_deploy::summarize::markdown(&rows, threshold)) }
+            if json {
+                println!("{}", serde_json::to_string(&rows)?)
+            } else if by_setting {
+                print!("{}", soil_deploy::summarize::markdown_by_setting(&rows))
+            } else {
+                print!("{}", soil_deploy::summarize::markdown(&rows, threshold))
+            }
         }
         Command::Plot { runs, metric, second, x, group_by, label, log_y, title, out } => {
             let spec = soil_deploy::plot::PlotSpec { metric, second, x, log_y, group_by, label_keys: label, title, out, ..Default::default() };

@@ -22,6 +22,9 @@ pub struct RunSummary {
     pub first_at_threshold: Option<usize>,
     pub env_steps: u64,
     pub wall_seconds: f64,
+    /// The resolved config without its seed: runs that share it are seeds of one setting.
+    #[serde(skip)]
+    pub setting: String,
 }
 
 pub fn summarize(dir: &Path, threshold: f64) -> Result<RunSummary> {
@@ -29,6 +32,8 @@ pub fn summarize(dir: &Path, threshold: f64) -> Result<RunSummary> {
     let cfg_text = std::fs::read_to_string(run.path(CONFIG)).with_context(|| format!("{}: not a run directory", dir.display()))?;
     let cfg: RunConfig = toml::from_str(&cfg_text).with_context(|| format!("{}: bad {CONFIG}", dir.display()))?;
     let rows = run.rows()?;
+    let mut unseeded: toml::Table = toml::from_str(&cfg_text).with_context(|| format!("{}: bad {CONFIG}", dir.display()))?;
+    unseeded.remove("seed");
     let get = |r: &serde_json::Map<String, Value>, k: &str| r.get(k).and_then(Value::as_f64).unwrap_or(f64::NAN);
     let last = rows.last();
     Ok(RunSummary {
@@ -44,7 +49,87 @@ pub fn summarize(dir: &Path, threshold: f64) -> Result<RunSummary> {
         first_at_threshold: rows.iter().position(|r| get(r, "eval_success") >= threshold),
         env_steps: rows.iter().map(|r| r.get("env_steps").and_then(Value::as_u64).unwrap_or(0)).sum(),
         wall_seconds: rows.iter().map(|r| get(r, "time_iteration")).filter(|x| x.is_finite()).sum(),
+        setting: unseeded.to_string(),
     })
+}
+
+/// One row per setting (runs whose configs differ only in the seed), in first-seen order:
+/// mean ± std over its seeds of the final and best success and the final return.
+pub fn markdown_by_setting(rows: &[RunSummary]) -> String {
+    let mut groups: Vec<Vec<&RunSummary>> = Vec::new();
+    for r in rows {
+        match groups.iter_mut().find(|g| g[0].setting == r.setting) {
+            Some(g) => g.push(r),
+            None => groups.push(vec![r]),
+        }
+    }
+    let mut s = String::from(
+        "| setting | task | method | seeds | iterations | final success % | best success % | final eval return |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for g in groups {
+        let stat = |f: fn(&RunSummary) -> f64, digits: usize| {
+            let xs: Vec<f64> = g.iter().map(|r| f(r)).collect();
+            let (mean, std) = mean_std(&xs);
+            if xs.len() > 1 { format!("{mean:.digits$} ± {std:.digits$}") } else { format!("{mean:.digits$}") }
+        };
+        let seeds: Vec<String> = g.iter().map(|r| r.seed.to_string()).collect();
+        let iters = g.iter().map(|r| r.iterations).min().unwrap_or(0);
+        // The first run's name, its seed suffix dropped: grid runs are `<task>-<method>[-<variant>]-s<seed>`.
+        let name = &g[0].run;
+        let label = name.strip_suffix(&format!("-s{}", g[0].seed)).unwrap_or(name);
+        s += &format!(
+            "| {label} | {} | {} | {} | {iters}/{} | {} | {} | {} |\n",
+            g[0].task,
+            g[0].method,
+            seeds.join(", "),
+            g[0].planned,
+            stat(|r| r.final_success, 0),
+            stat(|r| r.best_success, 0),
+            stat(|r| r.final_score, 1),
+        );
+    }
+    s
+}
+
+/// Mean and sample standard deviation (0 for one value).
+fn mean_std(xs: &[f64]) -> (f64, f64) {
+    let n = xs.len() as f64;
+    let mean = xs.iter().sum::<f64>() / n;
+    let var = if xs.len() > 1 { xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
+    (mean, var.sqrt())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(name: &str, seed: u64, setting: &str, final_success: f64, best: f64) -> RunSummary {
+        RunSummary {
+            run: name.into(),
+            task: "pen".into(),
+            method: "soil".into(),
+            seed,
+            iterations: 100,
+            planned: 100,
+            final_success,
+            best_success: best,
+            final_score: 1.0,
+            first_at_threshold: None,
+            env_steps: 0,
+            wall_seconds: 0.0,
+            setting: setting.into(),
+        }
+    }
+
+    #[test]
+    fn seeds_of_one_setting_share_a_row_with_mean_and_std() {
+        let rows = [run("pen-soil-s1", 1, "a", 60.0, 68.0), run("pen-npg-s1", 1, "b", 0.0, 4.0), run("pen-soil-s2", 2, "a", 40.0, 56.0)];
+        let t = markdown_by_setting(&rows);
+        let lines: Vec<&str> = t.lines().collect();
+        assert_eq!(lines.len(), 4, "{t}");
+        assert_eq!(lines[2], "| pen-soil | pen | soil | 1, 2 | 100/100 | 50 ± 14 | 62 ± 8 | 1.0 ± 0.0 |");
+        assert_eq!(lines[3], "| pen-npg | pen | soil | 1 | 100/100 | 0 | 4 | 1.0 |");
+    }
 }
 
 pub fn markdown(rows: &[RunSummary], threshold: f64) -> String {
