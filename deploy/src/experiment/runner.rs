@@ -21,6 +21,7 @@ use std::time::Duration;
 pub const CLUSTER_LOG: &str = "cluster.log";
 const POLL: Duration = Duration::from_millis(200);
 
+#[derive(Clone)]
 pub struct RunOptions {
     /// Show what would run; start nothing and write nothing.
     pub dry_run: bool,
@@ -101,6 +102,13 @@ pub fn state_name(s: RunState) -> &'static str {
 /// refused (before anything starts). Fails at the end if any run failed (the others still ran).
 pub fn run_grid(path: &Path, opts: &RunOptions) -> Result<Report> {
     let grid = grid::load(path)?;
+    // The path of this executable, taken now: rebuilding `soil` while a grid runs replaces the
+    // file, and the running process's own path then reads "<path> (deleted)".
+    let mut opts = opts.clone();
+    if opts.soil_exe.is_none() && grid.backend == Backend::Cluster {
+        opts.soil_exe = Some(std::env::current_exe().context("locating the soil executable")?);
+    }
+    let opts = &opts;
     if opts.stop_after.is_some() && grid.backend != Backend::Serial {
         bail!("{}: stop_after needs backend = \"serial\" (stop a cluster grid with Ctrl-C)", path.display());
     }
