@@ -298,6 +298,36 @@ fn variants_are_an_axis_with_their_own_overrides() {
 }
 
 #[test]
+fn a_finished_twin_in_another_grid_is_copied_instead_of_run_again() {
+    let tmp = tempfile::tempdir().unwrap();
+    let first = grid(tmp.path(), "first", r#"["npg"]"#, "[1]", "", None);
+    experiment::run_grid(&first, &serial(None)).unwrap();
+    let twin = tmp.path().join("out/first/door-npg-s1");
+    // A second grid holding the same run (same resolved config) and one of its own.
+    let second = grid(tmp.path(), "second", r#"["npg"]"#, "[1, 2]", "", None);
+    let dry = experiment::run_grid(&second, &RunOptions { dry_run: true, ..serial(None) }).unwrap();
+    assert_eq!(dry.reused, [("door-npg-s1".to_string(), twin.clone())]);
+    assert_eq!(dry.started, ["door-npg-s2"]);
+    assert!(dry.summary().contains("would copy"), "{}", dry.summary());
+    assert!(!tmp.path().join("out/second").exists(), "a dry run wrote something");
+
+    let report = experiment::run_grid(&second, &serial(None)).unwrap();
+    assert_eq!(report.started, ["door-npg-s2"], "{report:?}");
+    let copy = tmp.path().join("out/second/door-npg-s1");
+    assert_complete(&copy, 3);
+    for f in ["config.toml", "metrics.jsonl", "metrics.csv", "checkpoint.bin"] {
+        // Byte for byte, timings included: nothing ran again.
+        assert_eq!(std::fs::read(copy.join(f)).unwrap(), std::fs::read(twin.join(f)).unwrap(), "{f}");
+    }
+    let st = experiment::status(&second).unwrap();
+    assert_eq!((st.done, st.left), (2, 0));
+    // A twin with another config (here: another seed count changes nothing, another delta does).
+    let third = grid(tmp.path(), "third", r#"["npg"]"#, "[1]", "[learner.npg]\ndelta = 0.07", None);
+    let dry = experiment::run_grid(&third, &RunOptions { dry_run: true, ..serial(None) }).unwrap();
+    assert!(dry.reused.is_empty() && dry.started == ["door-npg-s1"], "{dry:?}");
+}
+
+#[test]
 fn overrides_apply_to_the_tasks_and_methods_they_name_only() {
     let tmp = tempfile::tempdir().unwrap();
     let demos = demo_file(tmp.path());

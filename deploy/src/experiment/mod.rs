@@ -9,6 +9,7 @@
 pub mod figures;
 pub mod grid;
 pub mod probe;
+pub mod reuse;
 pub mod runner;
 pub mod state;
 pub mod status;

@@ -6,6 +6,7 @@
 
 use super::grid::{self, Backend, Grid, PlannedRun};
 use super::probe::{self, PidFile, RunState, RUN_PID};
+use super::reuse;
 use super::state::{self, now_unix, GridState, RunRecord, RUNNER_PID};
 use crate::train::rundir::{RunDir, CHECKPOINT, CONFIG};
 use crate::train::{serial, RunConfig};
@@ -62,6 +63,8 @@ pub struct Report {
     pub finished: Vec<String>,
     /// Runs it left partial (stopped by `stop_after`).
     pub stopped: Vec<String>,
+    /// Runs it took from a finished twin in another grid (same config): (run, the twin's directory).
+    pub reused: Vec<(String, PathBuf)>,
 }
 
 impl Report {
@@ -70,15 +73,21 @@ impl Report {
         if self.dry_run {
             let mut s = format!("experiment {} ({}): {} runs, {done} done\n", self.name, self.root.display(), self.plan.len());
             for (id, st) in &self.plan {
-                let what = if self.started.contains(id) { "would run" } else { "skip" };
+                let twin = self.reused.iter().find(|(r, _)| r == id).map(|(_, t)| t);
+                let what = match twin {
+                    Some(t) => format!("would copy {}", t.display()),
+                    None if self.started.contains(id) => "would run".into(),
+                    None => "skip".into(),
+                };
                 s += &format!("  {id:<40} {:<9} {what}\n", state_name(*st));
             }
             return s;
         }
         format!(
-            "experiment {}: {} runs; {done} were done already, {} started, {} finished, {} stopped part-way ({})\n",
+            "experiment {}: {} runs; {done} were done already, {} copied from other grids, {} started, {} finished, {} stopped part-way ({})\n",
             self.name,
             self.plan.len(),
+            self.reused.len(),
             self.started.len(),
             self.finished.len(),
             self.stopped.len(),
@@ -124,9 +133,19 @@ pub fn run_grid(path: &Path, opts: &RunOptions) -> Result<Report> {
         started: vec![],
         finished: vec![],
         stopped: vec![],
+        reused: vec![],
     };
     if opts.dry_run {
-        report.started = report.plan.iter().filter(|(_, s)| *s != RunState::Done).map(|(id, _)| id.clone()).collect();
+        for (run, p) in grid.runs.iter().zip(&probes) {
+            match p.state {
+                RunState::Done => {}
+                RunState::Left => match reuse::find_twin(run, &grid.root)? {
+                    Some(twin) => report.reused.push((run.id.clone(), twin)),
+                    None => report.started.push(run.id.clone()),
+                },
+                _ => report.started.push(run.id.clone()),
+            }
+        }
         return Ok(report);
     }
 
@@ -313,6 +332,20 @@ impl<'a> Runner<'a> {
             RunState::Running => return Ok(Launch::Busy(p.pid.unwrap_or(0))),
             RunState::Conflict => probe::refuse_conflicts(&[run], &self.grid.file)?,
             RunState::Left | RunState::Partial => {}
+        }
+        if p.state == RunState::Left {
+            if let Some(twin) = reuse::find_twin(run, &self.grid.root)? {
+                reuse::copy_run(&twin, &run.dir)?;
+                log(&format!("reused {} for {}: a finished run with the same config", twin.display(), run.id));
+                self.report.reused.push((run.id.clone(), twin));
+                let iterations = run.iterations;
+                let rec = self.record(idx);
+                rec.status = "done".into();
+                rec.iterations_done = iterations;
+                rec.error = None;
+                state::save(&self.grid.root, &mut self.state)?;
+                return Ok(Launch::AlreadyDone);
+            }
         }
         let dir = RunDir::create(&run.dir)?;
         let pid_file = PidFile::new(run.dir.join(RUN_PID));

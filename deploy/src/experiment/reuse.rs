@@ -1,0 +1,83 @@
+//! A finished run of another grid with the very same resolved config stands in for a run that
+//! has not started: the same config gives the same run bit for bit, whatever the backend or
+//! the number of actors, so computing it again would only cost hours. The ablation grids'
+//! base variants and the state-only grid's SOIL runs are `state-action`'s runs, for example.
+//! The twin's files are copied (each through a temporary file and a rename, the checkpoint
+//! last), so every run directory stays self-contained and an interrupted copy reads as a
+//! partial run that simply runs again.
+
+use super::grid::PlannedRun;
+use super::probe::{self, RunState, RUN_PID};
+use crate::train::rundir::{CHECKPOINT, CONFIG};
+use anyhow::{Context, Result};
+use std::path::{Path, PathBuf};
+
+/// A finished run under `<out>/<other grid>/<run>/` (`out` = the parent of `grid_root`) whose
+/// saved config is exactly `run`'s; the first in name order.
+pub fn find_twin(run: &PlannedRun, grid_root: &Path) -> Result<Option<PathBuf>> {
+    let Some(out) = grid_root.parent() else { return Ok(None) };
+    let wanted = run.cfg.to_toml();
+    let mut candidates = Vec::new();
+    for grid_dir in sorted_dirs(out)? {
+        if grid_dir == grid_root {
+            continue;
+        }
+        for dir in sorted_dirs(&grid_dir)? {
+            if probe::saved_config(&dir)?.as_deref() == Some(wanted.as_str()) {
+                candidates.push(dir);
+            }
+        }
+    }
+    for dir in candidates {
+        let twin = PlannedRun { dir: dir.clone(), ..run.clone() };
+        // `Done` also means no live process holds it (that would read `Running`).
+        if probe::probe(&twin)?.state == RunState::Done {
+            return Ok(Some(dir));
+        }
+    }
+    Ok(None)
+}
+
+/// Copies the regular files of run directory `from` into `to` (created if needed), the
+/// checkpoint last; the lock file is not copied.
+pub fn copy_run(from: &Path, to: &Path) -> Result<()> {
+    std::fs::create_dir_all(to).with_context(|| format!("creating {}", to.display()))?;
+    let mut files: Vec<PathBuf> = Vec::new();
+    for e in std::fs::read_dir(from).with_context(|| format!("reading {}", from.display()))? {
+        let e = e?;
+        let name = e.file_name();
+        if e.file_type()?.is_file() && name != RUN_PID && !name.to_string_lossy().starts_with('.') {
+            files.push(e.path());
+        }
+    }
+    // Config first, checkpoint last: until the checkpoint lands the copy is a partial run.
+    files.sort_by_key(|p| {
+        let n = p.file_name().unwrap_or_default().to_os_string();
+        (n != CONFIG, n == CHECKPOINT, n)
+    });
+    for src in files {
+        let name = src.file_name().expect("a file name");
+        let tmp = to.join(format!(".{}.copy", name.to_string_lossy()));
+        std::fs::copy(&src, &tmp).with_context(|| format!("copying {} to {}", src.display(), tmp.display()))?;
+        std::fs::rename(&tmp, to.join(name)).with_context(|| format!("renaming {}", tmp.display()))?;
+    }
+    Ok(())
+}
+
+fn sorted_dirs(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut v = Vec::new();
+    match std::fs::read_dir(dir) {
+        Ok(rd) => {
+            for e in rd {
+                let e = e?;
+                if e.file_type()?.is_dir() {
+                    v.push(e.path());
+                }
+            }
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(e) => return Err(e).with_context(|| format!("reading {}", dir.display())),
+    }
+    v.sort();
+    Ok(v)
+}
