@@ -10,5 +10,6 @@ pub mod eval;
 pub mod experiment;
 pub mod plot;
 pub mod progress;
+pub mod report;
 pub mod summarize;
 pub mod train;

@@ -85,6 +85,13 @@ enum Command {
         #[arg(long)]
         by_setting: bool,
     },
+    /// Regenerate the `<!-- soil summarize ... -->` tables of a markdown report from their run directories
+    Report {
+        file: PathBuf,
+        /// Change nothing; fail if a table is stale
+        #[arg(long)]
+        check: bool,
+    },
     /// Learning curves of run directories as <out>.png and <out>.svg (mean ± std over seeds)
     Plot {
         runs: Vec<PathBuf>,
@@ -478,6 +485,10 @@ fn run(cli: Cli) -> Result<()> {
             } else {
                 print!("{}", soil_deploy::summarize::markdown(&rows, threshold))
             }
+        }
+        Command::Report { file, check } => {
+            let changed = soil_deploy::report::update(&file, check)?;
+            println!("{}: {}", file.display(), if changed { "tables regenerated" } else { "tables up to date" });
         }
         Command::Plot { runs, metric, second, x, group_by, label, log_y, title, out } => {
             let spec = soil_deploy::plot::PlotSpec { metric, second, x, log_y, group_by, label_keys: label, title, out, ..Default::default() };
