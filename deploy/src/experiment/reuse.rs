@@ -1,6 +1,6 @@
 //! A finished run of another grid with the very same resolved config stands in for a run that
 //! has not started: the same config gives the same run bit for bit, whatever the backend or
-//! the number of actors, so computing it again would only cost hours. The ablation grids'
+//! the number of actors (with the same build), so computing it again would only cost hours. The ablation grids'
 //! base variants and the state-only grid's SOIL runs are `state-action`'s runs, for example.
 //! The twin's files are copied (each through a temporary file and a rename, the checkpoint
 //! last), so every run directory stays self-contained and an interrupted copy reads as a
