@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# Copies each run's config.toml and metrics (not its checkpoints) from runs/experiments/<grid>/
+# into docs/results/<grid>/, where `soil report docs/results.md` and the figures read them.
+#   deploy/collect-results.sh state-action state-only
+set -euo pipefail
+cd "$(dirname "$0")/.."
+[ $# -gt 0 ] || { echo "usage: $0 GRID..." >&2; exit 2; }
+for grid in "$@"; do
+  src=runs/experiments/$grid
+  [ -d "$src" ] || { echo "$src: no such grid directory" >&2; exit 1; }
+  for run in "$src"/*/; do
+    [ -f "$run/metrics.jsonl" ] || continue
+    dst=docs/results/$grid/$(basename "$run")
+    mkdir -p "$dst"
+    cp "$run/config.toml" "$run/metrics.csv" "$run/metrics.jsonl" "$dst/"
+    echo "$dst ($(wc -l < "$run/metrics.jsonl") iterations)"
+  done
+done
