@@ -77,7 +77,7 @@ enum Command {
     Summarize {
         runs: Vec<PathBuf>,
         /// Success threshold (%) whose first iteration is reported
-        #[arg(long, default_value_t = 80.0)]
+        #[arg(long, default_value_t = soil_deploy::summarize::DEFAULT_THRESHOLD)]
         threshold: f64,
         #[arg(long)]
         json: bool,

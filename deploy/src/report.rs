@@ -11,7 +11,7 @@
 //! glob patterns, relative to the directory the command runs in, `--threshold N`,
 //! `--by-setting`). `--check` writes nothing and fails when a table is stale.
 
-use crate::summarize::{markdown, markdown_by_setting, summarize};
+use crate::summarize::{markdown, markdown_by_setting, summarize, DEFAULT_THRESHOLD};
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 
@@ -62,7 +62,7 @@ pub fn update(path: &Path, check: bool) -> Result<bool> {
 }
 
 fn table(args: &str, base: &Path) -> Result<String> {
-    let (mut threshold, mut by_setting, mut runs) = (80.0, false, Vec::<PathBuf>::new());
+    let (mut threshold, mut by_setting, mut runs) = (DEFAULT_THRESHOLD, false, Vec::<PathBuf>::new());
     let mut it = args.split_whitespace();
     while let Some(a) = it.next() {
         match a {

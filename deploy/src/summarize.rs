@@ -27,6 +27,9 @@ pub struct RunSummary {
     pub setting: String,
 }
 
+/// The success threshold (%) whose first iteration the table reports, unless told otherwise.
+pub const DEFAULT_THRESHOLD: f64 = 80.0;
+
 pub fn summarize(dir: &Path, threshold: f64) -> Result<RunSummary> {
     let run = RunDir::create(dir)?;
     let cfg_text = std::fs::read_to_string(run.path(CONFIG)).with_context(|| format!("{}: not a run directory", dir.display()))?;

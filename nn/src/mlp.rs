@@ -452,7 +452,7 @@ impl MlpLayout {
 
     /// Transposes of every layer's weight (`Wˡᵀ`, see `kernels::transpose_into`) into `dst`.
     fn transpose_all(&self, params: &[f64], dst: &mut AlignedVec) {
-        grow(dst, self.t_len);
+        dst.grow(self.t_len);
         for l in 0..self.num_layers() {
             let lv = self.layer(params, l);
             kernels::transpose_into(lv.weight, lv.n_out, lv.n_in, &mut dst[self.t_offsets[l]..]);
@@ -792,9 +792,6 @@ struct Bufs {
     scratch: AlignedVec,
 }
 
-fn grow(v: &mut AlignedVec, n: usize) {
-    v.grow(n);
-}
 
 /// Buffers of a batched pass: every layer's output (what backward and the JVP need) and
 /// block-sized scratch space. Buffers only grow, so after the first call of the largest batch
@@ -824,7 +821,7 @@ impl MlpWorkspace {
         }
         self.acts.resize_with(self.sizes.len(), AlignedVec::default);
         for (v, &n) in self.acts.iter_mut().zip(&self.sizes) {
-            grow(v, batch * n);
+            v.grow(batch * n);
         }
         self.batch = batch;
         self.forward_done = false;
@@ -834,9 +831,9 @@ impl MlpWorkspace {
     /// Block scratch, grown to `n` entries per buffer.
     fn take_bufs(&mut self, n: usize) -> Bufs {
         let mut b = std::mem::take(&mut self.bufs);
-        grow(&mut b.a, n);
-        grow(&mut b.b, n);
-        grow(&mut b.c, n);
+        b.a.grow(n);
+        b.b.grow(n);
+        b.c.grow(n);
         b
     }
 

@@ -48,8 +48,8 @@ pub fn mse_grad(
     let out = net.forward(input, &mut ws.mlp);
     assert_eq!(out.len(), targets.len(), "target length");
     if bsz == 0 {
-        ws.grad.resize(0);
         ws.grad.resize(net.num_params());
+        ws.grad.fill(0.0);
         return 0.0;
     }
     let denom = match reduction {

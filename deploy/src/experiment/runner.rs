@@ -28,7 +28,8 @@ pub struct RunOptions {
     pub dry_run: bool,
     /// ADROIT assets (serial backend).
     pub assets: PathBuf,
-    /// The `soil` executable that runs `soil cluster` (default: the running executable).
+    /// The `soil` executable that runs `soil cluster` (default: the running executable, as
+    /// `run_grid` starts).
     pub soil_exe: Option<PathBuf>,
     /// Stop after this many iterations in total, checkpointed, as an interruption would
     /// (serial backend only; tests use it to "kill" a grid).
@@ -405,10 +406,7 @@ impl<'a> Runner<'a> {
                 if again.to_toml() != toml {
                     bail!("{}: does not resolve back to the same config; cannot hand it to `soil cluster`", config.display());
                 }
-                let soil = match &self.opts.soil_exe {
-                    Some(p) => p.clone(),
-                    None => std::env::current_exe().context("locating the soil executable")?,
-                };
+                let soil = self.opts.soil_exe.clone().expect("run_grid resolves the executable of a cluster grid");
                 let log = dir.path(CLUSTER_LOG);
                 let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&log).with_context(|| format!("opening {}", log.display()))?;
                 use std::io::Write;
