@@ -4,7 +4,8 @@ use std::path::Path;
 
 fn main() {
     println!("cargo:rerun-if-env-changed=MUJOCO_LIB_DIR");
-    let dir = std::env::var("MUJOCO_LIB_DIR").unwrap_or_else(|_| "/usr/lib/x86_64-linux-gnu".into());
+    let dir =
+        std::env::var("MUJOCO_LIB_DIR").unwrap_or_else(|_| "/usr/lib/x86_64-linux-gnu".into());
     let found = Path::new(&dir).join("libmujoco.so").exists()
         || ["/usr/lib", "/usr/lib/aarch64-linux-gnu", "/usr/local/lib"]
             .iter()

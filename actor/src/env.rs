@@ -21,7 +21,11 @@ pub enum EnvError {
     #[error("{task}: {source}")]
     State { task: TaskId, source: StateError },
     #[error("{task} takes {expected}-dim actions, got {found}")]
-    ActionDim { task: TaskId, expected: usize, found: usize },
+    ActionDim {
+        task: TaskId,
+        expected: usize,
+        found: usize,
+    },
 }
 
 /// What one environment step produced.
@@ -49,7 +53,10 @@ impl Env {
     pub fn new(id: TaskId, assets_dir: &Path) -> Result<Env, EnvError> {
         let path = assets_dir.join(id.xml_file());
         if !path.is_file() {
-            return Err(EnvError::AssetsMissing { path: path.display().to_string(), hint: assets::missing_hint() });
+            return Err(EnvError::AssetsMissing {
+                path: path.display().to_string(),
+                hint: assets::missing_hint(),
+            });
         }
         Env::from_model(id, Model::from_xml_path(&path)?)
     }
@@ -69,7 +76,13 @@ impl Env {
         let mut sim = Sim::new(model);
         sim.forward();
         let obs = vec![0.0; task.obs_dim()];
-        let mut env = Env { sim, task, act_mid, act_half, obs };
+        let mut env = Env {
+            sim,
+            task,
+            act_mid,
+            act_half,
+            obs,
+        };
         env.task.init(&mut env.sim);
         env.observe();
         Ok(env)
@@ -131,8 +144,12 @@ impl Env {
     pub fn set_state(&mut self, state: &EnvState) -> Result<(), EnvError> {
         let id = self.id();
         let (nq, nv) = (self.sim.model().nq(), self.sim.model().nv());
-        let qpos = state.get("qpos", nq).map_err(|source| EnvError::State { task: id, source })?;
-        let qvel = state.get("qvel", nv).map_err(|source| EnvError::State { task: id, source })?;
+        let qpos = state
+            .get("qpos", nq)
+            .map_err(|source| EnvError::State { task: id, source })?;
+        let qvel = state
+            .get("qvel", nv)
+            .map_err(|source| EnvError::State { task: id, source })?;
         self.task
             .set_model_state(self.sim.model_mut(), state)
             .map_err(|source| EnvError::State { task: id, source })?;
@@ -147,7 +164,11 @@ impl Env {
     /// reads observation, reward and success straight from the data, without `mj_forward`.
     pub fn step(&mut self, action: &[f64]) -> Result<Step, EnvError> {
         if action.len() != self.act_dim() {
-            return Err(EnvError::ActionDim { task: self.id(), expected: self.act_dim(), found: action.len() });
+            return Err(EnvError::ActionDim {
+                task: self.id(),
+                expected: self.act_dim(),
+                found: action.len(),
+            });
         }
         let ctrl = self.sim.ctrl_mut();
         for i in 0..action.len() {
@@ -157,7 +178,12 @@ impl Env {
         let warnings = self.sim.step(FRAME_SKIP);
         self.observe();
         let o = self.task.evaluate(&self.sim);
-        Ok(Step { reward: o.reward, goal_achieved: o.goal_achieved, done: o.done, warnings })
+        Ok(Step {
+            reward: o.reward,
+            goal_achieved: o.goal_achieved,
+            done: o.done,
+            warnings,
+        })
     }
 }
 
@@ -165,7 +191,10 @@ impl Env {
 /// ranges given by name. No-ops with these assets, applied for fidelity to the references.
 fn apply_actuator_edits(model: &mut Model) -> Result<(), MjError> {
     for (first, last, gain) in [("A_WRJ1", "A_WRJ0", 10.0), ("A_FFJ3", "A_THJ0", 1.0)] {
-        let (a, b) = (model.id(ObjKind::Actuator, first)?, model.id(ObjKind::Actuator, last)?);
+        let (a, b) = (
+            model.id(ObjKind::Actuator, first)?,
+            model.id(ObjKind::Actuator, last)?,
+        );
         for i in a..=b {
             model.gainprm_of(i)[..3].copy_from_slice(&[gain, 0.0, 0.0]);
             model.biasprm_of(i)[..3].copy_from_slice(&[0.0, -gain, 0.0]);

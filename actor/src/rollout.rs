@@ -17,9 +17,22 @@ pub enum RolloutError {
     Env(#[from] EnvError),
     /// MuJoCo flagged the physics as broken; the trajectory must not reach the learner.
     #[error("{task} episode {episode} (iteration {iteration}, seed {seed}) diverged at step {step}: MuJoCo warning {warnings}")]
-    Diverged { task: TaskId, iteration: u32, episode: u32, seed: u64, step: usize, warnings: Warnings },
+    Diverged {
+        task: TaskId,
+        iteration: u32,
+        episode: u32,
+        seed: u64,
+        step: usize,
+        warnings: Warnings,
+    },
     #[error("policy expects {policy_obs}-dim observations and {policy_act}-dim actions; {task} has {obs} and {act}")]
-    PolicyShape { task: TaskId, policy_obs: usize, policy_act: usize, obs: usize, act: usize },
+    PolicyShape {
+        task: TaskId,
+        policy_obs: usize,
+        policy_act: usize,
+        obs: usize,
+        act: usize,
+    },
 }
 
 /// Warnings that make a step's physics untrustworthy (lost constraints or a reset by MuJoCo).
@@ -73,7 +86,8 @@ pub fn rollout(
     scratch.obs.resize(n, 0.0);
     scratch.action.resize(m, 0.0);
     scratch.obs.copy_from_slice(env.reset(&mut reset_rng));
-    traj.observations.extend(scratch.obs.iter().map(|&x| x as f32));
+    traj.observations
+        .extend(scratch.obs.iter().map(|&x| x as f32));
     for t in 0..horizon {
         match item.mode {
             Mode::Train => policy.sample(&scratch.obs, &mut noise_rng, &mut scratch.action),
@@ -96,7 +110,8 @@ pub fn rollout(
             });
         }
         scratch.obs.copy_from_slice(env.observation());
-        traj.observations.extend(scratch.obs.iter().map(|&x| x as f32));
+        traj.observations
+            .extend(scratch.obs.iter().map(|&x| x as f32));
         traj.rewards.push(step.reward as f32);
         traj.goal_achieved.push(step.goal_achieved);
         if step.done {
@@ -120,14 +135,16 @@ pub struct EpisodeStats {
     pub steps: usize,
 }
 
-
 impl EpisodeStats {
     pub fn of(task: TaskId, trajs: &[Trajectory]) -> EpisodeStats {
         let returns: Vec<f64> = trajs.iter().map(Trajectory::total_reward).collect();
         let k = returns.len().max(1) as f64;
         let mean = returns.iter().sum::<f64>() / k;
         let var = returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / k;
-        let successes = trajs.iter().filter(|t| t.succeeded(task.success_threshold())).count();
+        let successes = trajs
+            .iter()
+            .filter(|t| t.succeeded(task.success_threshold()))
+            .count();
         EpisodeStats {
             episodes: trajs.len(),
             success_percent: 100.0 * successes as f64 / k,

@@ -16,7 +16,10 @@ pub fn euler2quat(e: [f64; 3]) -> [f64; 4] {
     let (cx, sx) = h(e[0]);
     let (cy, sy) = h(e[1]);
     let (cz, sz) = h(e[2]);
-    mul(mul([cx, sx, 0.0, 0.0], [cy, 0.0, sy, 0.0]), [cz, 0.0, 0.0, sz])
+    mul(
+        mul([cx, sx, 0.0, 0.0], [cy, 0.0, sy, 0.0]),
+        [cz, 0.0, 0.0, sz],
+    )
 }
 
 /// The inverse of [`euler2quat`], through the rotation matrix as §1.7 prescribes.
@@ -56,7 +59,12 @@ mod tests {
 
     #[test]
     fn quat2euler_inverts_euler2quat() {
-        for e in [[0.3, -0.2, 1.1], [-1.0, 0.5, -2.0], [0.0, 0.0, 0.0], [1.2, -1.3, 0.1]] {
+        for e in [
+            [0.3, -0.2, 1.1],
+            [-1.0, 0.5, -2.0],
+            [0.0, 0.0, 0.0],
+            [1.2, -1.3, 0.1],
+        ] {
             let back = quat2euler(euler2quat(e));
             for i in 0..3 {
                 assert!((back[i] - e[i]).abs() < 1e-12, "{e:?} -> {back:?}");

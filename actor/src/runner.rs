@@ -59,6 +59,9 @@ impl LocalRunner {
                 });
             }
         });
-        results.into_iter().map(|r| r.into_inner().unwrap().expect("every item ran")).collect()
+        results
+            .into_iter()
+            .map(|r| r.into_inner().unwrap().expect("every item ran"))
+            .collect()
     }
 }

@@ -27,13 +27,15 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::prelude::{CallbackProgression, PortFactory, SynchronousMultiplexing, WaitSetBuilder};
+use iceoryx2::prelude::{
+    CallbackProgression, PortFactory, SynchronousMultiplexing, WaitSetBuilder,
+};
 use iceoryx2::service::Service;
 use iceoryx2::waitset::WaitSetRunResult;
 use soil_nn::GaussianPolicy;
 use soil_protocol::wire::{
-    self, iceoryx2, ActorMsg, Assign, Control, MsgChannel, MsgPublisher, MsgSubscriber, PolicyChannel, PolicyHeader,
-    Run, TrajChannel, TrajHeader, WireError,
+    self, iceoryx2, ActorMsg, Assign, Control, MsgChannel, MsgPublisher, MsgSubscriber,
+    PolicyChannel, PolicyHeader, Run, TrajChannel, TrajHeader, WireError,
 };
 use soil_protocol::{Trajectory, WorkItem};
 use std::collections::VecDeque;
@@ -159,7 +161,10 @@ impl<S: Service> Worker<S> {
     /// itself (`Hello`, `Want{K}`).
     pub fn new(cfg: &WorkerConfig) -> Result<Worker<S>, WorkerError> {
         if cfg.envs == 0 || cfg.envs > MAX_ENVS {
-            return Err(WorkerError::Config(format!("--envs {} (1 to {MAX_ENVS})", cfg.envs)));
+            return Err(WorkerError::Config(format!(
+                "--envs {} (1 to {MAX_ENVS})",
+                cfg.envs
+            )));
         }
         let run = Run::new(&cfg.run)?.with_protocol(cfg.protocol);
         let node = wire::node::<S>(&format!("soil-actor-{}", cfg.actor))?;
@@ -269,7 +274,8 @@ where
                 .map_err(|e| err("attaching the work doorbell", &e))?,
             ws.attach_notification(&io.control_ev)
                 .map_err(|e| err("attaching the control doorbell", &e))?,
-            ws.attach_interval(TICK).map_err(|e| err("attaching the tick", &e))?,
+            ws.attach_interval(TICK)
+                .map_err(|e| err("attaching the tick", &e))?,
         );
         loop {
             match step(io, state)? {
@@ -311,20 +317,31 @@ impl<S: Service> Drop for Worker<S> {
 /// was replaced between two looks leaves the count as it was.
 fn requests_subscribers<S: Service>(io: &Io<S>) -> Vec<UniqueSubscriberId> {
     let mut ids = vec![];
-    io.requests.channel().data().dynamic_config().list_subscribers(|d| {
-        ids.push(d.subscriber_id);
-        CallbackProgression::Continue
-    });
+    io.requests
+        .channel()
+        .data()
+        .dynamic_config()
+        .list_subscribers(|d| {
+            ids.push(d.subscriber_id);
+            CallbackProgression::Continue
+        });
     ids.sort();
     ids
 }
 
-fn ring<S: Service>(actor: u32, notifier: &Notifier<S>, what: &'static str) -> Result<(), WorkerError> {
-    notifier.notify().map(|_| ()).map_err(|e| WorkerError::Iceoryx {
-        actor,
-        what,
-        detail: format!("{e:?}"),
-    })
+fn ring<S: Service>(
+    actor: u32,
+    notifier: &Notifier<S>,
+    what: &'static str,
+) -> Result<(), WorkerError> {
+    notifier
+        .notify()
+        .map(|_| ())
+        .map_err(|e| WorkerError::Iceoryx {
+            actor,
+            what,
+            detail: format!("{e:?}"),
+        })
 }
 
 /// `Hello`, then `Want` for every free environment.
@@ -346,7 +363,10 @@ fn announce<S: Service>(io: &Io<S>, st: &mut State) -> Result<(), WorkerError> {
 }
 
 /// `Ok(None)` at the end of the queue; corrupt messages are logged and skipped.
-fn next_msg<M>(actor: u32, r: Result<Option<M>, WireError>) -> Result<Option<Option<M>>, WorkerError> {
+fn next_msg<M>(
+    actor: u32,
+    r: Result<Option<M>, WireError>,
+) -> Result<Option<Option<M>>, WorkerError> {
     match r {
         Ok(Some(m)) => Ok(Some(Some(m))),
         Ok(None) => Ok(None),
@@ -366,11 +386,13 @@ fn step<S: Service>(io: &Io<S>, st: &mut State) -> Result<Progress, WorkerError>
         (&io.work_ev, "work"),
         (&io.control_ev, "control"),
     ] {
-        listener.try_wait(|_| {}).map_err(|e| WorkerError::Iceoryx {
-            actor,
-            what,
-            detail: format!("{e:?}"),
-        })?;
+        listener
+            .try_wait(|_| {})
+            .map_err(|e| WorkerError::Iceoryx {
+                actor,
+                what,
+                detail: format!("{e:?}"),
+            })?;
     }
     if io.node.wait(Duration::ZERO).is_err() {
         st.stop = Some(StopReason::Signal);
@@ -411,12 +433,16 @@ fn step<S: Service>(io: &Io<S>, st: &mut State) -> Result<Progress, WorkerError>
 
     while let Some(msg) = next_msg(actor, io.work_sub.receive())? {
         if let Some(a) = msg.filter(|a| a.actor == actor) {
-            st.pending.extend(a.items.iter().map(|&item| (a.policy_version, item)));
+            st.pending
+                .extend(a.items.iter().map(|&item| (a.policy_version, item)));
         }
     }
 
     let learners = requests_subscribers(io);
-    if learners.iter().any(|id| st.learners.binary_search(id).is_err()) {
+    if learners
+        .iter()
+        .any(|id| st.learners.binary_search(id).is_err())
+    {
         tracing::info!("actor {actor}: a learner appeared; announcing");
         announce(io, st)?;
     }
@@ -471,7 +497,9 @@ fn step<S: Service>(io: &Io<S>, st: &mut State) -> Result<Progress, WorkerError>
         n: batch.len() as u32,
     })?;
     ring(actor, &io.req_ev, "ringing the requests doorbell")?;
-    Ok(Progress::Busy { episodes: batch.len() })
+    Ok(Progress::Busy {
+        episodes: batch.len(),
+    })
 }
 
 /// Runs `items` (at most one per slot), in parallel when there are several; results in item
@@ -489,11 +517,16 @@ fn run_batch(
         let handles: Vec<_> = slots
             .iter_mut()
             .zip(items)
-            .map(|((env, scratch), &item)| scope.spawn(move || rollout(env, policy, version, item, scratch)))
+            .map(|((env, scratch), &item)| {
+                scope.spawn(move || rollout(env, policy, version, item, scratch))
+            })
             .collect();
         handles
             .into_iter()
-            .map(|h| h.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)))
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+            })
             .collect()
     })
 }
@@ -524,11 +557,19 @@ mod tests {
             run.work(&node).unwrap(),
             run.control(&node).unwrap(),
         );
-        let (traj_ch, req_ch) = (run.trajectories(&node).unwrap(), run.requests(&node).unwrap());
+        let (traj_ch, req_ch) = (
+            run.trajectories(&node).unwrap(),
+            run.requests(&node).unwrap(),
+        );
         let mut rng = rand_pcg::Pcg64::seed_from_u64(3);
         let policy = GaussianPolicy::new(39, 28, &[16], 0.0, &mut rng);
-        let policy_pub = policy_ch.publisher(wire::policy_payload_len(&policy)).unwrap();
-        let (work_pub, control_pub) = (work_ch.publisher().unwrap(), control_ch.publisher().unwrap());
+        let policy_pub = policy_ch
+            .publisher(wire::policy_payload_len(&policy))
+            .unwrap();
+        let (work_pub, control_pub) = (
+            work_ch.publisher().unwrap(),
+            control_ch.publisher().unwrap(),
+        );
         let (traj_sub, req_sub) = (traj_ch.subscriber().unwrap(), req_ch.subscriber().unwrap());
 
         let cfg = WorkerConfig {
@@ -547,7 +588,10 @@ mod tests {
             task: "door".into(),
         };
         assert_eq!(req_sub.receive().unwrap(), Some(hello));
-        assert_eq!(req_sub.receive().unwrap(), Some(ActorMsg::Want { actor: 4, n: 1 }));
+        assert_eq!(
+            req_sub.receive().unwrap(),
+            Some(ActorMsg::Want { actor: 4, n: 1 })
+        );
         assert_eq!(worker.step().unwrap(), Progress::Idle);
 
         let it = WorkItem {
@@ -584,18 +628,29 @@ mod tests {
             .publisher(pen_pub_len.max(wire::policy_payload_len(&policy)))
             .unwrap();
         wire::send_policy(&policy_pub, &pen, 3).unwrap();
-        assert_eq!(worker.step().unwrap(), Progress::Idle, "a pen policy is no door policy");
+        assert_eq!(
+            worker.step().unwrap(),
+            Progress::Idle,
+            "a pen policy is no door policy"
+        );
         assert_eq!(worker.policy_version(), Some(1));
 
         wire::send_policy(&policy_pub, &policy, 2).unwrap();
         assert_eq!(worker.step().unwrap(), Progress::Busy { episodes: 1 });
         let s = traj_sub.receive().unwrap().expect("the trajectory");
-        let Episode::Done(got) = wire::read_trajectory(s.user_header(), s.payload()).unwrap() else {
+        let Episode::Done(got) = wire::read_trajectory(s.user_header(), s.payload()).unwrap()
+        else {
             panic!()
         };
         let mut env = Env::new(TaskId::Door, &cfg.assets).unwrap();
-        assert_eq!(got, rollout(&mut env, &policy, 2, it, &mut Scratch::default()).unwrap());
-        assert_eq!(req_sub.receive().unwrap(), Some(ActorMsg::Want { actor: 4, n: 1 }));
+        assert_eq!(
+            got,
+            rollout(&mut env, &policy, 2, it, &mut Scratch::default()).unwrap()
+        );
+        assert_eq!(
+            req_sub.receive().unwrap(),
+            Some(ActorMsg::Want { actor: 4, n: 1 })
+        );
         assert_eq!(
             worker.stats(),
             WorkerStats {

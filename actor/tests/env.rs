@@ -26,14 +26,22 @@ fn resets_are_seeded_and_randomize_within_the_spec_ranges() {
     for _ in 0..200 {
         e.reset(&mut rng);
         let p = &e.sim().model().body_pos()[3 * frame..3 * frame + 3];
-        assert!((-0.3..-0.2).contains(&p[0]) && (0.25..0.35).contains(&p[1]) && (0.252..0.35).contains(&p[2]), "{p:?}");
+        assert!(
+            (-0.3..-0.2).contains(&p[0])
+                && (0.25..0.35).contains(&p[1])
+                && (0.252..0.35).contains(&p[2]),
+            "{p:?}"
+        );
     }
     let mut e = env(TaskId::Hammer);
     let board = e.sim().model().id(ObjKind::Body, "nail_board").unwrap();
     for _ in 0..200 {
         e.reset(&mut rng);
         let p = &e.sim().model().body_pos()[3 * board..3 * board + 3];
-        assert!(p[0] == 0.05 && p[1] == 0.0 && (0.1..0.25).contains(&p[2]), "{p:?}");
+        assert!(
+            p[0] == 0.05 && p[1] == 0.0 && (0.1..0.25).contains(&p[2]),
+            "{p:?}"
+        );
     }
 }
 
@@ -73,8 +81,15 @@ fn observations_use_stale_kinematics() {
     e.sim_mut().forward();
     let mut probe = env(TaskId::Door);
     probe.set_state(&fresh).unwrap(); // set_state ends with mj_forward: fresh kinematics
-    let diff: f64 = stale.iter().zip(probe.observation()).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
-    assert!(diff > 1e-6, "observation should differ from a forwarded one (max diff {diff})");
+    let diff: f64 = stale
+        .iter()
+        .zip(probe.observation())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        diff > 1e-6,
+        "observation should differ from a forwarded one (max diff {diff})"
+    );
 }
 
 #[test]
@@ -88,10 +103,23 @@ fn zero_action_is_mid_range_control_and_actions_are_clipped() {
     }
     e.step(&vec![7.0; 28]).unwrap();
     for i in 0..28 {
-        assert!((e.sim().ctrl()[i] - range[2 * i + 1]).abs() < 1e-12, "actuator {i} not clipped to its upper limit");
+        assert!(
+            (e.sim().ctrl()[i] - range[2 * i + 1]).abs() < 1e-12,
+            "actuator {i} not clipped to its upper limit"
+        );
     }
     let err = e.step(&[0.0; 5]).unwrap_err();
-    assert!(matches!(err, EnvError::ActionDim { expected: 28, found: 5, .. }), "{err}");
+    assert!(
+        matches!(
+            err,
+            EnvError::ActionDim {
+                expected: 28,
+                found: 5,
+                ..
+            }
+        ),
+        "{err}"
+    );
 }
 
 #[test]
@@ -120,16 +148,29 @@ fn bad_state_and_missing_assets_are_clear_errors() {
     let mut s = e.state();
     s.0.remove("door_body_pos");
     let msg = e.set_state(&s).unwrap_err().to_string();
-    assert!(msg.contains("door") && msg.contains("door_body_pos"), "{msg}");
+    assert!(
+        msg.contains("door") && msg.contains("door_body_pos"),
+        "{msg}"
+    );
     let mut s = e.state();
     s.insert("qpos", vec![0.0; 3]);
     let msg = e.set_state(&s).unwrap_err().to_string();
-    assert!(msg.contains("qpos") && msg.contains("3 values, expected 30"), "{msg}");
+    assert!(
+        msg.contains("qpos") && msg.contains("3 values, expected 30"),
+        "{msg}"
+    );
     let msg = match Env::new(TaskId::Pen, std::path::Path::new("/nonexistent/assets")) {
         Err(e) => e.to_string(),
         Ok(_) => panic!("loaded from a missing folder"),
     };
-    assert!(msg.contains("adroit_pen.xml") && msg.contains("assets/fetch.sh"), "{msg}");
-    assert!("spoon".parse::<TaskId>().unwrap_err().to_string().contains("relocate, pen, door, hammer"));
+    assert!(
+        msg.contains("adroit_pen.xml") && msg.contains("assets/fetch.sh"),
+        "{msg}"
+    );
+    assert!("spoon"
+        .parse::<TaskId>()
+        .unwrap_err()
+        .to_string()
+        .contains("relocate, pen, door, hammer"));
     assert_eq!("door-v0".parse::<TaskId>().unwrap(), TaskId::Door);
 }

@@ -20,8 +20,8 @@ use soil_protocol::wire::iceoryx2::port::update_connections::UpdateConnections;
 use soil_protocol::wire::iceoryx2::prelude::{CallbackProgression, PortFactory};
 use soil_protocol::wire::iceoryx2::service::{ipc, Service};
 use soil_protocol::wire::{
-    self, ActorMsg, Assign, Control, Episode, MsgChannel, MsgPublisher, MsgSubscriber, PolicyChannel, PolicyHeader,
-    Run, TrajChannel, TrajHeader, WireError, PROTOCOL_VERSION,
+    self, ActorMsg, Assign, Control, Episode, MsgChannel, MsgPublisher, MsgSubscriber,
+    PolicyChannel, PolicyHeader, Run, TrajChannel, TrajHeader, WireError, PROTOCOL_VERSION,
 };
 use soil_protocol::{Mode, Trajectory, WorkItem};
 use std::collections::VecDeque;
@@ -117,7 +117,10 @@ impl Actor {
                 return s;
             }
             if start.elapsed() > timeout {
-                panic!("soil-actor did not exit within {timeout:?}; its log:\n{}", self.log());
+                panic!(
+                    "soil-actor did not exit within {timeout:?}; its log:\n{}",
+                    self.log()
+                );
             }
             std::thread::sleep(Duration::from_millis(20));
         }
@@ -235,7 +238,10 @@ impl Learner {
     /// One round of the learner loop: sleep on the trajectories doorbell (at most 50 ms),
     /// deliver the policy history to new subscribers, answer requests, collect trajectories.
     fn poll(&mut self) {
-        self.traj_rings += self.traj_ev.timed_wait(|_| {}, Duration::from_millis(50)).unwrap();
+        self.traj_rings += self
+            .traj_ev
+            .timed_wait(|_| {}, Duration::from_millis(50))
+            .unwrap();
         self.req_ev.try_wait(|_| {}).unwrap();
         let subs = self.policy.data().dynamic_config().number_of_subscribers();
         if subs != self.policy_subscribers {
@@ -255,7 +261,9 @@ impl Learner {
         while self.demand > 0 && !self.queue.is_empty() {
             let version = self.queue[0].0;
             let mut items = vec![];
-            while items.len() < self.demand as usize && self.queue.front().is_some_and(|(v, _)| *v == version) {
+            while items.len() < self.demand as usize
+                && self.queue.front().is_some_and(|(v, _)| *v == version)
+            {
                 items.push(self.queue.pop_front().unwrap().1);
             }
             self.demand -= items.len() as u32;
@@ -280,7 +288,13 @@ impl Learner {
     }
 
     /// Polls until `done`, failing with the actor's log if it exits or time runs out.
-    fn until(&mut self, actor: &mut Actor, what: &str, timeout: Duration, done: impl Fn(&Learner) -> bool) {
+    fn until(
+        &mut self,
+        actor: &mut Actor,
+        what: &str,
+        timeout: Duration,
+        done: impl Fn(&Learner) -> bool,
+    ) {
         let start = Instant::now();
         while !done(self) {
             self.poll();
@@ -336,7 +350,10 @@ fn assert_bit_identical(got: &Trajectory, want: &Trajectory) {
         bits32(&got.rewards) == bits32(&want.rewards),
         "episode {j}: rewards differ"
     );
-    assert_eq!(got.goal_achieved, want.goal_achieved, "episode {j}: goal flags");
+    assert_eq!(
+        got.goal_achieved, want.goal_achieved,
+        "episode {j}: goal flags"
+    );
 }
 
 /// Every node of process `pid` (alive or dead) in soil's iceoryx2 domain.
@@ -346,7 +363,9 @@ fn nodes_of(pid: u32) -> Vec<String> {
         let (kind, details) = match &state {
             NodeState::Alive(v) => ("alive", v.details().clone()),
             NodeState::Dead(v) => ("dead", v.details().clone()),
-            NodeState::Inaccessible(_) | NodeState::Undefined(_) => return CallbackProgression::Continue,
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => {
+                return CallbackProgression::Continue
+            }
         };
         if let Some(d) = details.filter(|d| d.process_id().value() as u32 == pid) {
             found.push(format!("{kind} {}", d.name()));
@@ -453,7 +472,9 @@ fn the_actor_process_returns_exactly_the_in_process_rollouts_and_stops_on_reques
     learner.queue.extend(items.iter().map(|&it| (3, it)));
 
     let mut actor = Actor::spawn(&run, 2, 7, &[]);
-    learner.until(&mut actor, "Hello", EPISODE_TIMEOUT, |l| !l.hellos.is_empty());
+    learner.until(&mut actor, "Hello", EPISODE_TIMEOUT, |l| {
+        !l.hellos.is_empty()
+    });
     assert_eq!(
         learner.hellos[0],
         ActorMsg::Hello {
@@ -463,8 +484,13 @@ fn the_actor_process_returns_exactly_the_in_process_rollouts_and_stops_on_reques
             task: "door".into()
         }
     );
-    learner.until(&mut actor, "4 trajectories", EPISODE_TIMEOUT, |l| l.received.len() >= 4);
-    assert!(learner.traj_rings > 0, "trajectories arrived without a doorbell");
+    learner.until(&mut actor, "4 trajectories", EPISODE_TIMEOUT, |l| {
+        l.received.len() >= 4
+    });
+    assert!(
+        learner.traj_rings > 0,
+        "trajectories arrived without a doorbell"
+    );
 
     let mut env = Env::new(TASK, &assets_dir()).unwrap();
     let mut scratch = Scratch::default();
@@ -474,7 +500,10 @@ fn the_actor_process_returns_exactly_the_in_process_rollouts_and_stops_on_reques
             .iter()
             .find(|(_, e)| e.item() == want_item)
             .unwrap_or_else(|| panic!("no trajectory for {want_item:?}"));
-        assert_eq!((header.actor, header.policy_version, header.diverged), (7, 3, 0));
+        assert_eq!(
+            (header.actor, header.policy_version, header.diverged),
+            (7, 3, 0)
+        );
         let Episode::Done(got) = episode else {
             panic!("{want_item:?} came back as {episode:?}")
         };
@@ -561,7 +590,11 @@ fn the_actor_finds_a_late_and_a_restarted_learner_and_exits_cleanly_on_sigterm()
     learner.until(&mut actor, "the trajectory", EPISODE_TIMEOUT, |l| {
         !l.received.is_empty()
     });
-    assert!(actor.log().contains("a learner appeared"), "{}", actor.log());
+    assert!(
+        actor.log().contains("a learner appeared"),
+        "{}",
+        actor.log()
+    );
     let Episode::Done(got) = &learner.received[0].1 else {
         panic!("{:?}", learner.received[0])
     };
@@ -581,9 +614,12 @@ fn the_actor_finds_a_late_and_a_restarted_learner_and_exits_cleanly_on_sigterm()
     learner.publish_policy(&policy, 2);
     let it = item(2, 0, Mode::Eval);
     learner.queue.push_back((2, it));
-    learner.until(&mut actor, "a trajectory for the new learner", EPISODE_TIMEOUT, |l| {
-        !l.received.is_empty()
-    });
+    learner.until(
+        &mut actor,
+        "a trajectory for the new learner",
+        EPISODE_TIMEOUT,
+        |l| !l.received.is_empty(),
+    );
     assert_eq!(learner.hellos.len(), 1);
     let Episode::Done(got) = &learner.received[0].1 else {
         panic!("{:?}", learner.received[0])
@@ -640,11 +676,19 @@ fn a_process_of_another_protocol_version_is_refused() {
     drop(node);
 
     // the binary: it must fail with the same message, not hang or panic
-    let mut actor = Actor::spawn(&run, 1, 21, &["--protocol", &(PROTOCOL_VERSION + 1).to_string()]);
+    let mut actor = Actor::spawn(
+        &run,
+        1,
+        21,
+        &["--protocol", &(PROTOCOL_VERSION + 1).to_string()],
+    );
     let status = actor.wait_exit(EXIT_TIMEOUT);
     let log = actor.log();
     assert_eq!(status.code(), Some(1), "{log}");
-    assert!(log.contains(&format!("soil-actor: error: service {service}")), "{log}");
+    assert!(
+        log.contains(&format!("soil-actor: error: service {service}")),
+        "{log}"
+    );
     assert!(
         log.contains(&format!("protocol {PROTOCOL_VERSION}"))
             && log.contains(&format!("protocol {}", PROTOCOL_VERSION + 1)),

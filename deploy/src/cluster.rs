@@ -45,7 +45,9 @@ pub struct Options<'a> {
 /// `--actors`: a number, or `auto` (the machine's cores).
 pub fn parse_actors(s: &str) -> Result<usize, String> {
     if s == "auto" {
-        return Ok(std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+        return Ok(std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1));
     }
     match s.parse::<usize>() {
         Ok(0) => Err("at least one actor".into()),
@@ -57,7 +59,10 @@ pub fn parse_actors(s: &str) -> Result<usize, String> {
 /// The directory the `soil-*` binaries are taken from: the running executable's.
 pub(crate) fn bin_dir() -> Result<PathBuf> {
     let exe = std::env::current_exe().context("locating the soil executable")?;
-    Ok(exe.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(".")))
+    Ok(exe
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| PathBuf::from(".")))
 }
 
 pub(crate) fn binary(dir: &Path, name: &str) -> Result<PathBuf> {
@@ -110,14 +115,20 @@ pub(crate) fn demos_for_processes(cfg: &RunConfig, soil_copy: &Path) -> Result<O
         return Ok(None);
     }
     let Some(path) = &cfg.demos else {
-        bail!("method {} needs demonstrations (--demos FILE)", cfg.method.name());
+        bail!(
+            "method {} needs demonstrations (--demos FILE)",
+            cfg.method.name()
+        );
     };
     let set = serial::load_demos(cfg)?.expect("method uses demos");
-    let is_pickle = std::fs::read(path).map(|b| b.first() == Some(&0x80)).unwrap_or(false);
+    let is_pickle = std::fs::read(path)
+        .map(|b| b.first() == Some(&0x80))
+        .unwrap_or(false);
     if !is_pickle {
         return Ok(None);
     }
-    set.write(soil_copy).with_context(|| format!("writing {}", soil_copy.display()))?;
+    set.write(soil_copy)
+        .with_context(|| format!("writing {}", soil_copy.display()))?;
     Ok(Some(soil_copy.to_path_buf()))
 }
 
@@ -125,14 +136,21 @@ pub(crate) fn demos_for_processes(cfg: &RunConfig, soil_copy: &Path) -> Result<O
 pub fn run(cfg: RunConfig, opt: Options) -> Result<()> {
     let bins = bin_dir()?;
     let learner = binary(&bins, "soil-learner")?;
-    let inverse = if cfg.method.inverse_model() { Some(binary(&bins, "soil-inverse")?) } else { None };
+    let inverse = if cfg.method.inverse_model() {
+        Some(binary(&bins, "soil-inverse")?)
+    } else {
+        None
+    };
     let actor = binary(&bins, "soil-actor")?;
     let dir = RunDir::create(opt.out)?;
     let toml = cfg.to_toml();
     let resume = dir.has_checkpoint();
     if resume {
         if !opt.resume {
-            bail!("{} already holds a run; pass --resume to continue it, or choose another --out", opt.out.display());
+            bail!(
+                "{} already holds a run; pass --resume to continue it, or choose another --out",
+                opt.out.display()
+            );
         }
         let saved = std::fs::read_to_string(dir.path(CONFIG)).unwrap_or_default();
         if saved != toml {
@@ -143,14 +161,28 @@ pub fn run(cfg: RunConfig, opt: Options) -> Result<()> {
     }
     let demos_arg = demos_for_processes(&cfg, &dir.path(DEMOS))?;
 
-    let run_id = format!("{}-{}-s{}-{}", cfg.task, cfg.method.name(), cfg.seed, wire::now_ns() % 1_000_000_000_000);
+    let run_id = format!(
+        "{}-{}-s{}-{}",
+        cfg.task,
+        cfg.method.name(),
+        cfg.seed,
+        wire::now_ns() % 1_000_000_000_000
+    );
     let config = dir.path(CONFIG);
     let task = cfg.task;
     let dims = format!("{},{}", task.obs_dim(), task.act_dim());
     let mut specs = vec![];
     {
-        let mut a: Vec<String> = vec!["--run".into(), run_id.clone(), "--task-dims".into(), dims.clone()];
-        a.extend(["--success-threshold".into(), task.success_threshold().to_string()]);
+        let mut a: Vec<String> = vec![
+            "--run".into(),
+            run_id.clone(),
+            "--task-dims".into(),
+            dims.clone(),
+        ];
+        a.extend([
+            "--success-threshold".into(),
+            task.success_threshold().to_string(),
+        ]);
         a.extend(["--config".into(), config.display().to_string()]);
         if let Some(d) = &demos_arg {
             a.extend(["--demos".into(), d.display().to_string()]);
@@ -158,33 +190,74 @@ pub fn run(cfg: RunConfig, opt: Options) -> Result<()> {
         if resume {
             a.push("--resume".into());
         }
-        specs.push(Spec { name: "learner".into(), role: Role::Learner, program: learner, args: a });
+        specs.push(Spec {
+            name: "learner".into(),
+            role: Role::Learner,
+            program: learner,
+            args: a,
+        });
     }
     if let Some(inv) = inverse {
-        let mut a: Vec<String> = vec!["--run".into(), run_id.clone(), "--task-dims".into(), dims.clone()];
+        let mut a: Vec<String> = vec![
+            "--run".into(),
+            run_id.clone(),
+            "--task-dims".into(),
+            dims.clone(),
+        ];
         a.extend(["--config".into(), config.display().to_string()]);
         if let Some(d) = &demos_arg {
             a.extend(["--demos".into(), d.display().to_string()]);
         }
-        specs.push(Spec { name: "inverse".into(), role: Role::Inverse, program: inv, args: a });
+        specs.push(Spec {
+            name: "inverse".into(),
+            role: Role::Inverse,
+            program: inv,
+            args: a,
+        });
     }
     for i in 0..opt.actors {
         let a = vec![
-            "--run".into(), run_id.clone(), "--task".into(), task.name().to_string(),
-            "--actor-id".into(), i.to_string(), "--envs".into(), opt.envs.to_string(),
+            "--run".into(),
+            run_id.clone(),
+            "--task".into(),
+            task.name().to_string(),
+            "--actor-id".into(),
+            i.to_string(),
+            "--envs".into(),
+            opt.envs.to_string(),
         ];
-        specs.push(Spec { name: format!("actor-{i}"), role: Role::Actor, program: actor.clone(), args: a });
+        specs.push(Spec {
+            name: format!("actor-{i}"),
+            role: Role::Actor,
+            program: actor.clone(),
+            args: a,
+        });
     }
     eprintln!("run id {run_id} (run directory {})", opt.out.display());
     eprintln!(
         "join from another shell with: {} --run {run_id} --task {} --actor-id <N ≥ {}> --envs 1",
-        actor.display(), task.name(), opt.actors
+        actor.display(),
+        task.name(),
+        opt.actors
     );
-    let iterations = if cfg.method == Method::Bc { 1 } else { cfg.iterations };
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().context("starting the tokio runtime")?;
+    let iterations = if cfg.method == Method::Bc {
+        1
+    } else {
+        cfg.iterations
+    };
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the tokio runtime")?;
     let out = opt.out.to_path_buf();
     let quiet = opt.quiet;
-    rt.block_on(supervise(specs, dir.path("metrics.jsonl"), iterations, quiet, out))
+    rt.block_on(supervise(
+        specs,
+        dir.path("metrics.jsonl"),
+        iterations,
+        quiet,
+        out,
+    ))
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
@@ -220,7 +293,12 @@ struct Running {
     restarts: VecDeque<Instant>,
 }
 
-fn spawn(i: usize, spec: &Spec, out: &Out, tx: &mpsc::UnboundedSender<(usize, std::io::Result<ExitStatus>)>) -> Result<u32> {
+fn spawn(
+    i: usize,
+    spec: &Spec,
+    out: &Out,
+    tx: &mpsc::UnboundedSender<(usize, std::io::Result<ExitStatus>)>,
+) -> Result<u32> {
     let mut child = tokio::process::Command::new(&spec.program)
         .args(&spec.args)
         .stdin(Stdio::null())
@@ -229,9 +307,15 @@ fn spawn(i: usize, spec: &Spec, out: &Out, tx: &mpsc::UnboundedSender<(usize, st
         .kill_on_drop(true)
         .spawn()
         .with_context(|| format!("starting {} ({})", spec.name, spec.program.display()))?;
-    let pid = child.id().ok_or_else(|| anyhow!("{} exited at once", spec.name))?;
+    let pid = child
+        .id()
+        .ok_or_else(|| anyhow!("{} exited at once", spec.name))?;
     let prefix: Arc<str> = format!("[{}]", spec.name).into();
-    fn pump<R: AsyncRead + Unpin + Send + 'static>(r: R, prefix: Arc<str>, out: Out) -> tokio::task::JoinHandle<()> {
+    fn pump<R: AsyncRead + Unpin + Send + 'static>(
+        r: R,
+        prefix: Arc<str>,
+        out: Out,
+    ) -> tokio::task::JoinHandle<()> {
         tokio::spawn(async move {
             let mut lines = BufReader::new(r).lines();
             while let Ok(Some(l)) = lines.next_line().await {
@@ -239,8 +323,14 @@ fn spawn(i: usize, spec: &Spec, out: &Out, tx: &mpsc::UnboundedSender<(usize, st
             }
         })
     }
-    let h1 = child.stdout.take().map(|s| pump(s, prefix.clone(), out.clone()));
-    let h2 = child.stderr.take().map(|s| pump(s, prefix.clone(), out.clone()));
+    let h1 = child
+        .stdout
+        .take()
+        .map(|s| pump(s, prefix.clone(), out.clone()));
+    let h2 = child
+        .stderr
+        .take()
+        .map(|s| pump(s, prefix.clone(), out.clone()));
     let tx = tx.clone();
     tokio::spawn(async move {
         let s = child.wait().await;
@@ -276,18 +366,32 @@ struct Tail {
 
 impl Tail {
     fn new_rows(&mut self) -> Vec<serde_json::Value> {
-        let Ok(text) = std::fs::read_to_string(&self.path) else { return vec![] };
-        let complete: Vec<&str> = text.split_inclusive('\n').filter(|l| l.ends_with('\n')).collect();
+        let Ok(text) = std::fs::read_to_string(&self.path) else {
+            return vec![];
+        };
+        let complete: Vec<&str> = text
+            .split_inclusive('\n')
+            .filter(|l| l.ends_with('\n'))
+            .collect();
         if complete.len() < self.shown {
             self.shown = complete.len(); // a resume truncated rows past the checkpoint
         }
-        let rows = complete[self.shown..].iter().filter_map(|l| serde_json::from_str(l.trim()).ok()).collect();
+        let rows = complete[self.shown..]
+            .iter()
+            .filter_map(|l| serde_json::from_str(l.trim()).ok())
+            .collect();
         self.shown = complete.len();
         rows
     }
 }
 
-async fn supervise(specs: Vec<Spec>, metrics: PathBuf, iterations: usize, quiet: bool, out_dir: PathBuf) -> Result<()> {
+async fn supervise(
+    specs: Vec<Spec>,
+    metrics: PathBuf,
+    iterations: usize,
+    quiet: bool,
+    out_dir: PathBuf,
+) -> Result<()> {
     let bar = if !quiet && std::io::stderr().is_terminal() {
         let pb = crate::progress::bar(iterations, "iterations");
         Some(pb)
@@ -300,7 +404,10 @@ async fn supervise(specs: Vec<Spec>, metrics: PathBuf, iterations: usize, quiet:
         tracing::warn!("stale iceoryx2 nodes that could not be removed: {stale:?}");
     }
     // On resume, the rows already there are not shown again.
-    let mut tail = Tail { path: metrics, shown: 0 };
+    let mut tail = Tail {
+        path: metrics,
+        shown: 0,
+    };
     let done = tail.new_rows().len();
     if let Some(pb) = &bar {
         pb.set_position(done as u64);
@@ -313,7 +420,10 @@ async fn supervise(specs: Vec<Spec>, metrics: PathBuf, iterations: usize, quiet:
         match spawn(i, s, &out, &tx) {
             Ok(pid) => {
                 all_pids.push(pid);
-                running.push(Running { pid: Some(pid), restarts: VecDeque::new() });
+                running.push(Running {
+                    pid: Some(pid),
+                    restarts: VecDeque::new(),
+                });
             }
             Err(e) => {
                 failure = Some(format!("{e:#}"));
@@ -330,7 +440,11 @@ async fn supervise(specs: Vec<Spec>, metrics: PathBuf, iterations: usize, quiet:
         for r in tail.new_rows() {
             let f = |k: &str| r.get(k).and_then(|v| v.as_f64()).unwrap_or(f64::NAN);
             let k = r.get("iteration").and_then(|v| v.as_u64()).unwrap_or(0);
-            let line = format!("[soil] iteration {k}: eval success {:.1} %, eval score {:.2}", f("eval_success"), f("eval_score"));
+            let line = format!(
+                "[soil] iteration {k}: eval success {:.1} %, eval score {:.2}",
+                f("eval_success"),
+                f("eval_score")
+            );
             match &bar {
                 Some(pb) => {
                     pb.set_position(k + 1);
@@ -389,7 +503,9 @@ async fn supervise(specs: Vec<Spec>, metrics: PathBuf, iterations: usize, quiet:
     let mut stop_failure: Option<String> = None;
     let live = |running: &[Running]| running.iter().filter(|r| r.pid.is_some()).count();
     if finished && live(&running) > 0 {
-        stop_failure = wait_for(&specs, &mut running, &mut rx, FINISH_GRACE).await.or(stop_failure);
+        stop_failure = wait_for(&specs, &mut running, &mut rx, FINISH_GRACE)
+            .await
+            .or(stop_failure);
     }
     if live(&running) > 0 {
         for r in &running {
@@ -397,12 +513,17 @@ async fn supervise(specs: Vec<Spec>, metrics: PathBuf, iterations: usize, quiet:
                 send_signal(pid, libc::SIGTERM);
             }
         }
-        stop_failure = wait_for(&specs, &mut running, &mut rx, TERM_GRACE).await.or(stop_failure);
+        stop_failure = wait_for(&specs, &mut running, &mut rx, TERM_GRACE)
+            .await
+            .or(stop_failure);
     }
     if live(&running) > 0 {
         for (i, r) in running.iter().enumerate() {
             if let Some(pid) = r.pid {
-                out.line(&format!("[soil] {} did not stop; killing it", specs[i].name));
+                out.line(&format!(
+                    "[soil] {} did not stop; killing it",
+                    specs[i].name
+                ));
                 send_signal(pid, libc::SIGKILL);
             }
         }
@@ -416,7 +537,10 @@ async fn supervise(specs: Vec<Spec>, metrics: PathBuf, iterations: usize, quiet:
     if !left.is_empty() {
         tracing::warn!("iceoryx2 nodes left behind: {left:?}");
     }
-    let resume_hint = format!("continue with `soil cluster --resume --out {}` and the same options", out_dir.display());
+    let resume_hint = format!(
+        "continue with `soil cluster --resume --out {}` and the same options",
+        out_dir.display()
+    );
     if let Some(f) = failure {
         bail!("{f}; stopped the run ({resume_hint})");
     }
@@ -435,7 +559,12 @@ type Exits = mpsc::UnboundedReceiver<(usize, std::io::Result<ExitStatus>)>;
 
 /// Waits up to `d` for the running children to exit; a failure other than dying of our
 /// SIGTERM/SIGKILL is returned.
-async fn wait_for(specs: &[Spec], running: &mut [Running], rx: &mut Exits, d: Duration) -> Option<String> {
+async fn wait_for(
+    specs: &[Spec],
+    running: &mut [Running],
+    rx: &mut Exits,
+    d: Duration,
+) -> Option<String> {
     let deadline = tokio::time::Instant::now() + d;
     let mut failed = None;
     while running.iter().any(|r| r.pid.is_some()) {
@@ -443,7 +572,11 @@ async fn wait_for(specs: &[Spec], running: &mut [Running], rx: &mut Exits, d: Du
             Ok(Some((i, s))) => {
                 running[i].pid = None;
                 if !matches!(&s, Ok(s) if s.success()) && !stop_failure_ok(&s) {
-                    failed = Some(format!("soil-{} exited with {} while stopping", specs[i].name, describe(&s)));
+                    failed = Some(format!(
+                        "soil-{} exited with {} while stopping",
+                        specs[i].name,
+                        describe(&s)
+                    ));
                 }
             }
             _ => break,

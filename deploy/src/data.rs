@@ -9,7 +9,8 @@ use std::path::{Path, PathBuf};
 
 pub const ENV_VAR: &str = "SOIL_DATA";
 
-const HOW_TO_GET: &str = "get it with `git clone https://github.com/aravindr93/hand_dapg` and pass \
+const HOW_TO_GET: &str =
+    "get it with `git clone https://github.com/aravindr93/hand_dapg` and pass \
     `--data hand_dapg/dapg` (or set SOIL_DATA to that folder)";
 
 /// Candidate folders when neither `--data` nor `$SOIL_DATA` is given, nearest first.
@@ -44,7 +45,10 @@ fn check(p: &Path, from: &str) -> Result<PathBuf> {
     if p.join("policies").is_dir() || p.join("demonstrations").is_dir() {
         Ok(p.to_path_buf())
     } else {
-        bail!("{} (from {from}) has no policies/ or demonstrations/ folder; {HOW_TO_GET}", p.display())
+        bail!(
+            "{} (from {from}) has no policies/ or demonstrations/ folder; {HOW_TO_GET}",
+            p.display()
+        )
     }
 }
 
@@ -57,17 +61,23 @@ pub fn expert_policy_path(data: &Path, task: TaskId) -> Result<PathBuf> {
             return Ok(p);
         }
     }
-    bail!("no expert policy for {task} in {} (expected {}.json or .pickle); {HOW_TO_GET}", data.join("policies").display(), task.v0_name())
+    bail!(
+        "no expert policy for {task} in {} (expected {}.json or .pickle); {HOW_TO_GET}",
+        data.join("policies").display(),
+        task.v0_name()
+    )
 }
 
 /// hand_dapg's demonstration pickle of `task`.
 pub fn demos_pickle_path(data: &Path, task: TaskId) -> PathBuf {
-    data.join("demonstrations").join(format!("{}_demos.pickle", task.v0_name()))
+    data.join("demonstrations")
+        .join(format!("{}_demos.pickle", task.v0_name()))
 }
 
 /// Reads a policy from soil's JSON format or from an mjrl pickle (told apart by content).
 pub fn load_policy(path: &Path) -> Result<GaussianPolicy> {
-    let bytes = std::fs::read(path).with_context(|| format!("reading policy {}", path.display()))?;
+    let bytes =
+        std::fs::read(path).with_context(|| format!("reading policy {}", path.display()))?;
     let policy = if bytes.first() == Some(&0x80) {
         let w = soil_pickle::hand_dapg::read_policy(&bytes)
             .with_context(|| format!("{}: not a readable mjrl policy pickle", path.display()))?;
@@ -83,8 +93,10 @@ pub fn load_policy(path: &Path) -> Result<GaussianPolicy> {
         )
         .with_context(|| format!("{}: invalid policy", path.display()))?
     } else {
-        let text = std::str::from_utf8(&bytes).with_context(|| format!("{}: neither JSON nor a pickle", path.display()))?;
-        GaussianPolicy::from_json_str(text).with_context(|| format!("{}: invalid policy", path.display()))?
+        let text = std::str::from_utf8(&bytes)
+            .with_context(|| format!("{}: neither JSON nor a pickle", path.display()))?;
+        GaussianPolicy::from_json_str(text)
+            .with_context(|| format!("{}: invalid policy", path.display()))?
     };
     Ok(policy)
 }

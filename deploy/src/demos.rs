@@ -14,21 +14,41 @@ use std::path::Path;
 /// dimensions against the task.
 pub fn import_pickle(path: &Path, task: TaskId) -> Result<DemoSet> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    let episodes = soil_pickle::hand_dapg::read_demos(&bytes)
-        .with_context(|| format!("{}: not a readable hand_dapg demonstration pickle", path.display()))?;
+    let episodes = soil_pickle::hand_dapg::read_demos(&bytes).with_context(|| {
+        format!(
+            "{}: not a readable hand_dapg demonstration pickle",
+            path.display()
+        )
+    })?;
     let mut out = Vec::with_capacity(episodes.len());
     for (i, ep) in episodes.into_iter().enumerate() {
         if ep.observations.cols != task.obs_dim() {
-            bail!("{}: episode {i} has {}-dim observations, but {task} has {}", path.display(), ep.observations.cols, task.obs_dim());
+            bail!(
+                "{}: episode {i} has {}-dim observations, but {task} has {}",
+                path.display(),
+                ep.observations.cols,
+                task.obs_dim()
+            );
         }
         let actions = match ep.actions {
             Some(a) if a.cols != task.act_dim() => {
-                bail!("{}: episode {i} has {}-dim actions, but {task} has {}", path.display(), a.cols, task.act_dim())
+                bail!(
+                    "{}: episode {i} has {}-dim actions, but {task} has {}",
+                    path.display(),
+                    a.cols,
+                    task.act_dim()
+                )
             }
             a => a.map(|a| a.data),
         };
-        let init_state = (!ep.init_state.is_empty()).then(|| EnvState(ep.init_state.into_iter().collect()));
-        out.push(DemoEpisode { observations: ep.observations.data, actions, rewards: ep.rewards, init_state });
+        let init_state =
+            (!ep.init_state.is_empty()).then(|| EnvState(ep.init_state.into_iter().collect()));
+        out.push(DemoEpisode {
+            observations: ep.observations.data,
+            actions,
+            rewards: ep.rewards,
+            init_state,
+        });
     }
     let has_actions = out.iter().all(|e| e.actions.is_some());
     if !has_actions {
@@ -40,11 +60,17 @@ pub fn import_pickle(path: &Path, task: TaskId) -> Result<DemoSet> {
             obs_dim: task.obs_dim(),
             act_dim: task.act_dim(),
             has_actions,
-            source: format!("hand_dapg {}", path.file_name().map(|n| n.to_string_lossy()).unwrap_or_default()),
+            source: format!(
+                "hand_dapg {}",
+                path.file_name()
+                    .map(|n| n.to_string_lossy())
+                    .unwrap_or_default()
+            ),
         },
         episodes: out,
     };
-    set.validate().map_err(|(i, why)| anyhow::anyhow!("{}: episode {i}: {why}", path.display()))?;
+    set.validate()
+        .map_err(|(i, why)| anyhow::anyhow!("{}: episode {i}: {why}", path.display()))?;
     Ok(set)
 }
 
@@ -57,7 +83,11 @@ pub fn load(path: &Path, task: TaskId) -> Result<DemoSet> {
         DemoSet::from_bytes(&head, &path.display().to_string())?
     };
     if set.header.task != task.name() {
-        bail!("{}: demonstrations are for {}, not {task}", path.display(), set.header.task);
+        bail!(
+            "{}: demonstrations are for {}, not {task}",
+            path.display(),
+            set.header.task
+        );
     }
     Ok(set)
 }
@@ -92,7 +122,11 @@ pub fn record(a: RecordArgs) -> Result<(DemoSet, RecordReport)> {
     let all_items = eval_items(a.seed, a.episodes * 20, Mode::Eval);
     while kept.len() < a.episodes {
         if tried >= all_items.len() {
-            bail!("only {} of {} tries succeeded; the policy is not good enough to record from", kept.len(), tried);
+            bail!(
+                "only {} of {} tries succeeded; the policy is not good enough to record from",
+                kept.len(),
+                tried
+            );
         }
         let want = (a.episodes - kept.len()).max(a.threads);
         let chunk = &all_items[tried..(tried + want).min(all_items.len())];
@@ -106,8 +140,13 @@ pub fn record(a: RecordArgs) -> Result<(DemoSet, RecordReport)> {
             let init = initial_state(&mut probe, item.seed);
             let n = t.len();
             kept.push(DemoEpisode {
-                observations: t.observations[..n * t.obs_dim].iter().map(|&x| x as f64).collect(),
-                actions: a.with_actions.then(|| t.actions.iter().map(|&x| x as f64).collect()),
+                observations: t.observations[..n * t.obs_dim]
+                    .iter()
+                    .map(|&x| x as f64)
+                    .collect(),
+                actions: a
+                    .with_actions
+                    .then(|| t.actions.iter().map(|&x| x as f64).collect()),
                 rewards: t.rewards.iter().map(|&r| r as f64).collect(),
                 init_state: Some(init),
             });
@@ -125,7 +164,11 @@ pub fn record(a: RecordArgs) -> Result<(DemoSet, RecordReport)> {
                 "recorded: {} mean action, seed {}, {}",
                 a.policy_name,
                 a.seed,
-                if a.only_successful { "successful episodes only" } else { "all episodes" }
+                if a.only_successful {
+                    "successful episodes only"
+                } else {
+                    "all episodes"
+                }
             ),
         },
         episodes: kept,
@@ -174,7 +217,12 @@ pub fn info(set: &DemoSet, task: TaskId, replay_assets: Option<&Path>) -> Result
     let goal_steps: Vec<usize> = set
         .episodes
         .iter()
-        .map(|e| e.observations.chunks(n).filter(|o| task.goal_from_observation(o)).count())
+        .map(|e| {
+            e.observations
+                .chunks(n)
+                .filter(|o| task.goal_from_observation(o))
+                .count()
+        })
         .collect();
     let threshold = task.success_threshold();
     let replay = match replay_assets {
@@ -208,7 +256,10 @@ pub fn replay(set: &DemoSet, task: TaskId, assets: &Path) -> Result<Replay> {
     let m = set.header.act_dim;
     let (mut goal_steps, mut returns) = (Vec::new(), Vec::new());
     for (i, ep) in set.episodes.iter().enumerate() {
-        let init = ep.init_state.as_ref().with_context(|| format!("episode {i} has no initial state"))?;
+        let init = ep
+            .init_state
+            .as_ref()
+            .with_context(|| format!("episode {i} has no initial state"))?;
         env.reset_to(init).with_context(|| format!("episode {i}"))?;
         let (mut goals, mut ret) = (0, 0.0);
         for a in ep.actions.as_ref().expect("has_actions").chunks(m) {
@@ -220,18 +271,44 @@ pub fn replay(set: &DemoSet, task: TaskId, assets: &Path) -> Result<Replay> {
         returns.push(ret);
     }
     let threshold = task.success_threshold();
-    Ok(Replay { successes: goal_steps.iter().filter(|&&g| g > threshold).count(), goal_steps, returns })
+    Ok(Replay {
+        successes: goal_steps.iter().filter(|&&g| g > threshold).count(),
+        goal_steps,
+        returns,
+    })
 }
 
 impl std::fmt::Display for DemoInfo {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(f, "{} demonstrations · {}", self.task, self.source)?;
-        writeln!(f, "  episodes      {} ({} steps; lengths {}..{})", self.episodes, self.steps, self.len_min, self.len_max)?;
-        writeln!(f, "  dims          obs {} · act {} · {}", self.obs_dim, self.act_dim, if self.has_actions { "with actions" } else { "state-only" })?;
-        writeln!(f, "  successes     {}/{} by the recorded observations", self.successes, self.episodes)?;
+        writeln!(
+            f,
+            "  episodes      {} ({} steps; lengths {}..{})",
+            self.episodes, self.steps, self.len_min, self.len_max
+        )?;
+        writeln!(
+            f,
+            "  dims          obs {} · act {} · {}",
+            self.obs_dim,
+            self.act_dim,
+            if self.has_actions {
+                "with actions"
+            } else {
+                "state-only"
+            }
+        )?;
+        writeln!(
+            f,
+            "  successes     {}/{} by the recorded observations",
+            self.successes, self.episodes
+        )?;
         write!(f, "  total reward  {:.3}", self.total_reward)?;
         if let Some(r) = &self.replay {
-            write!(f, "\n  replayed      {}/{} successes from the initial states", r.successes, self.episodes)?;
+            write!(
+                f,
+                "\n  replayed      {}/{} successes from the initial states",
+                r.successes, self.episodes
+            )?;
         }
         Ok(())
     }

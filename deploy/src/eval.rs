@@ -83,12 +83,28 @@ pub fn run(a: EvalArgs) -> Result<(EvalReport, Vec<Trajectory>)> {
 impl std::fmt::Display for EvalReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let s = &self.stats;
-        writeln!(f, "{} · {} · {} episodes ({}), seed {}", self.task, self.policy, s.episodes, self.mode, self.seed)?;
+        writeln!(
+            f,
+            "{} · {} · {} episodes ({}), seed {}",
+            self.task, self.policy, s.episodes, self.mode, self.seed
+        )?;
         writeln!(f, "  success       {:.1} %", s.success_percent)?;
-        writeln!(f, "  return        {:.1} ± {:.1}  (min {:.1}, max {:.1})", s.return_mean, s.return_std, s.return_min, s.return_max)?;
+        writeln!(
+            f,
+            "  return        {:.1} ± {:.1}  (min {:.1}, max {:.1})",
+            s.return_mean, s.return_std, s.return_min, s.return_max
+        )?;
         if self.diverged > 0 {
-            writeln!(f, "  diverged      {} episodes (MuJoCo warnings; excluded)", self.diverged)?;
+            writeln!(
+                f,
+                "  diverged      {} episodes (MuJoCo warnings; excluded)",
+                self.diverged
+            )?;
         }
-        write!(f, "  env steps/s   {:.0}  ({} steps on {} threads)", self.env_steps_per_s, s.steps, self.threads)
+        write!(
+            f,
+            "  env steps/s   {:.0}  ({} steps on {} threads)",
+            self.env_steps_per_s, s.steps, self.threads
+        )
     }
 }

@@ -9,7 +9,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "soil", version, about = "State-only imitation learning on the ADROIT hand")]
+#[command(
+    name = "soil",
+    version,
+    about = "State-only imitation learning on the ADROIT hand"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -30,10 +34,16 @@ struct Common {
 
 impl Common {
     fn assets(&self) -> PathBuf {
-        self.assets.clone().unwrap_or_else(soil_actor::assets::default_dir)
+        self.assets
+            .clone()
+            .unwrap_or_else(soil_actor::assets::default_dir)
     }
     fn threads(&self) -> usize {
-        self.threads.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1))
+        self.threads.unwrap_or_else(|| {
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1)
+        })
     }
     /// An explicit policy path, or the task's published expert from the data folder.
     fn policy_path(&self, policy: &Option<PathBuf>, task: TaskId) -> Result<PathBuf> {
@@ -194,8 +204,14 @@ impl RunArgs {
         put("iterations", self.iterations.map(|v| v.to_string()));
         put("trajectories", self.trajectories.map(|v| v.to_string()));
         put("eval_episodes", self.eval_episodes.map(|v| v.to_string()));
-        put("demos", self.demos.as_ref().map(|p| format!("{:?}", p.display().to_string())));
-        let cfg = train::RunConfig::resolve(self.config.as_deref(), self.task, self.method, &overrides)?;
+        put(
+            "demos",
+            self.demos
+                .as_ref()
+                .map(|p| format!("{:?}", p.display().to_string())),
+        );
+        let cfg =
+            train::RunConfig::resolve(self.config.as_deref(), self.task, self.method, &overrides)?;
         let out = self.out.clone().unwrap_or_else(|| {
             PathBuf::from("runs").join(format!("{}-{}-s{}", cfg.task, cfg.method.name(), cfg.seed))
         });
@@ -206,7 +222,13 @@ impl RunArgs {
         let (cfg, out) = self.resolve()?;
         soil_deploy::cluster::run(
             cfg,
-            soil_deploy::cluster::Options { out: &out, resume: self.resume, actors: self.actors, envs: self.envs, quiet: self.quiet },
+            soil_deploy::cluster::Options {
+                out: &out,
+                resume: self.resume,
+                actors: self.actors,
+                envs: self.envs,
+                quiet: self.quiet,
+            },
         )
     }
 }
@@ -346,11 +368,16 @@ struct BenchClusterArgs {
 impl BenchClusterArgs {
     fn run(&self) -> Result<()> {
         if cfg!(debug_assertions) {
-            tracing::warn!("debug build: numbers are not representative; use `cargo run --release`");
+            tracing::warn!(
+                "debug build: numbers are not representative; use `cargo run --release`"
+            );
         }
         let demos = match (&self.demos, self.method.uses_demos()) {
             (Some(d), _) => Some(d.clone()),
-            (None, true) => Some(data::demos_pickle_path(&data::data_dir(self.common.data.as_deref())?, self.task)),
+            (None, true) => Some(data::demos_pickle_path(
+                &data::data_dir(self.common.data.as_deref())?,
+                self.task,
+            )),
             (None, false) => None,
         };
         let mut o = vec![
@@ -363,8 +390,14 @@ impl BenchClusterArgs {
         }
         o.extend(self.overrides.iter().cloned());
         let cfg = train::RunConfig::resolve(None, Some(self.task), Some(self.method), &o)?;
-        let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
-        let out = self.out.clone().unwrap_or_else(|| PathBuf::from(format!("runs/bench/cluster-{}-{secs}", self.task)));
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        let out = self
+            .out
+            .clone()
+            .unwrap_or_else(|| PathBuf::from(format!("runs/bench/cluster-{}-{secs}", self.task)));
         let assets = self.common.assets();
         let report = bench::cluster::run(bench::cluster::Options {
             cfg,
@@ -397,7 +430,9 @@ fn figures(file: &std::path::Path) -> Result<()> {
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
         .with_writer(std::io::stderr)
         .with_target(false)
         .init();
@@ -412,14 +447,26 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Eval { task, policy, episodes, seed, stochastic, json, common } => {
+        Command::Eval {
+            task,
+            policy,
+            episodes,
+            seed,
+            stochastic,
+            json,
+            common,
+        } => {
             let path = common.policy_path(&policy, task)?;
             let p = data::load_policy_for(&path, task)?;
             let assets = common.assets();
             let (report, _) = eval::run(eval::EvalArgs {
                 task,
                 policy: &p,
-                policy_name: path.file_name().unwrap_or_default().to_string_lossy().into_owned(),
+                policy_name: path
+                    .file_name()
+                    .unwrap_or_default()
+                    .to_string_lossy()
+                    .into_owned(),
                 episodes,
                 seed,
                 mode: if stochastic { Mode::Train } else { Mode::Eval },
@@ -427,16 +474,33 @@ fn run(cli: Cli) -> Result<()> {
                 assets: &assets,
                 show_progress: !json,
             })?;
-            if json { println!("{}", serde_json::to_string(&report)?) } else { println!("{report}") }
+            if json {
+                println!("{}", serde_json::to_string(&report)?)
+            } else {
+                println!("{report}")
+            }
         }
-        Command::Demos(DemosCommand::Record { task, policy, episodes, seed, keep_failures, state_only, out, common }) => {
+        Command::Demos(DemosCommand::Record {
+            task,
+            policy,
+            episodes,
+            seed,
+            keep_failures,
+            state_only,
+            out,
+            common,
+        }) => {
             let path = common.policy_path(&policy, task)?;
             let p = data::load_policy_for(&path, task)?;
             let assets = common.assets();
             let (set, rep) = demos::record(demos::RecordArgs {
                 task,
                 policy: &p,
-                policy_name: path.file_name().unwrap_or_default().to_string_lossy().into_owned(),
+                policy_name: path
+                    .file_name()
+                    .unwrap_or_default()
+                    .to_string_lossy()
+                    .into_owned(),
                 episodes,
                 seed,
                 only_successful: !keep_failures,
@@ -445,25 +509,56 @@ fn run(cli: Cli) -> Result<()> {
                 assets: &assets,
             })?;
             set.write(&out)?;
-            println!("wrote {} episodes ({} steps, {} tried) to {}", set.episodes.len(), set.total_steps(), rep.tried, out.display());
+            println!(
+                "wrote {} episodes ({} steps, {} tried) to {}",
+                set.episodes.len(),
+                set.total_steps(),
+                rep.tried,
+                out.display()
+            );
         }
-        Command::Demos(DemosCommand::Import { task, input, out, common }) => {
+        Command::Demos(DemosCommand::Import {
+            task,
+            input,
+            out,
+            common,
+        }) => {
             let input = match input {
                 Some(p) => p,
                 None => data::demos_pickle_path(&data::data_dir(common.data.as_deref())?, task),
             };
             let set = demos::import_pickle(&input, task)?;
             set.write(&out)?;
-            println!("imported {} episodes ({} steps) from {} to {}", set.episodes.len(), set.total_steps(), input.display(), out.display());
+            println!(
+                "imported {} episodes ({} steps) from {} to {}",
+                set.episodes.len(),
+                set.total_steps(),
+                input.display(),
+                out.display()
+            );
         }
-        Command::Demos(DemosCommand::Info { file, task, replay, json, common }) => {
+        Command::Demos(DemosCommand::Info {
+            file,
+            task,
+            replay,
+            json,
+            common,
+        }) => {
             let set = demos::load(&file, task)?;
             let assets = common.assets();
             let info = demos::info(&set, task, replay.then_some(assets.as_path()))
                 .with_context(|| format!("{}", file.display()))?;
-            if json { println!("{}", serde_json::to_string(&info)?) } else { println!("{info}") }
+            if json {
+                println!("{}", serde_json::to_string(&info)?)
+            } else {
+                println!("{info}")
+            }
         }
-        Command::Train(TrainArgs { serial, stop_after, run: a }) => {
+        Command::Train(TrainArgs {
+            serial,
+            stop_after,
+            run: a,
+        }) => {
             if !serial {
                 if stop_after.is_some() {
                     anyhow::bail!("--stop-after needs --serial (a distributed run stops on Ctrl-C and continues with --resume)");
@@ -476,12 +571,26 @@ fn run(cli: Cli) -> Result<()> {
             train::serial::run(
                 cfg,
                 &dir,
-                train::serial::Options { assets: &a.common.assets(), threads: a.common.threads(), resume: a.resume, quiet: a.quiet, stop_after },
+                train::serial::Options {
+                    assets: &a.common.assets(),
+                    threads: a.common.threads(),
+                    resume: a.resume,
+                    quiet: a.quiet,
+                    stop_after,
+                },
             )?;
         }
         Command::Cluster(a) => a.cluster()?,
-        Command::Summarize { runs, threshold, json, by_setting } => {
-            let rows = runs.iter().map(|r| soil_deploy::summarize::summarize(r, threshold)).collect::<Result<Vec<_>>>()?;
+        Command::Summarize {
+            runs,
+            threshold,
+            json,
+            by_setting,
+        } => {
+            let rows = runs
+                .iter()
+                .map(|r| soil_deploy::summarize::summarize(r, threshold))
+                .collect::<Result<Vec<_>>>()?;
             if json {
                 println!("{}", serde_json::to_string(&rows)?)
             } else if by_setting {
@@ -492,17 +601,55 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Report { file, check } => {
             let changed = soil_deploy::report::update(&file, check)?;
-            println!("{}: {}", file.display(), if changed { "tables regenerated" } else { "tables up to date" });
+            println!(
+                "{}: {}",
+                file.display(),
+                if changed {
+                    "tables regenerated"
+                } else {
+                    "tables up to date"
+                }
+            );
         }
-        Command::Plot { runs, metric, second, x, group_by, label, log_y, title, out } => {
-            let spec = soil_deploy::plot::PlotSpec { metric, second, x, log_y, group_by, label_keys: label, title, out, ..Default::default() };
+        Command::Plot {
+            runs,
+            metric,
+            second,
+            x,
+            group_by,
+            label,
+            log_y,
+            title,
+            out,
+        } => {
+            let spec = soil_deploy::plot::PlotSpec {
+                metric,
+                second,
+                x,
+                log_y,
+                group_by,
+                label_keys: label,
+                title,
+                out,
+                ..Default::default()
+            };
             for f in soil_deploy::plot::plot_runs(&runs, &spec)? {
                 println!("{}", f.display());
             }
         }
-        Command::Experiment(ExperimentCommand::Run { file, dry_run, only, common }) => {
-            let opts =
-                soil_deploy::experiment::RunOptions { dry_run, only, assets: common.assets(), handle_signals: true, ..Default::default() };
+        Command::Experiment(ExperimentCommand::Run {
+            file,
+            dry_run,
+            only,
+            common,
+        }) => {
+            let opts = soil_deploy::experiment::RunOptions {
+                dry_run,
+                only,
+                assets: common.assets(),
+                handle_signals: true,
+                ..Default::default()
+            };
             let report = soil_deploy::experiment::run_grid(&file, &opts)?;
             print!("{}", report.summary());
             if !dry_run {
@@ -519,17 +666,31 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Bench(BenchCommand::Cluster(a)) => a.run()?,
-        Command::Bench(BenchCommand::Sim { tasks, steps, rounds, json, common }) => {
+        Command::Bench(BenchCommand::Sim {
+            tasks,
+            steps,
+            rounds,
+            json,
+            common,
+        }) => {
             if cfg!(debug_assertions) {
-                tracing::warn!("debug build: numbers are not representative; use `cargo run --release`");
+                tracing::warn!(
+                    "debug build: numbers are not representative; use `cargo run --release`"
+                );
             }
             let rows = bench::sim(&tasks, steps, rounds, &common.assets())?;
             if json {
                 println!("{}", serde_json::to_string(&rows)?);
             } else {
-                println!("{:<9} {:>14} {:>14} {:>7}", "task", "raw steps/s", "env steps/s", "ratio");
+                println!(
+                    "{:<9} {:>14} {:>14} {:>7}",
+                    "task", "raw steps/s", "env steps/s", "ratio"
+                );
                 for r in rows {
-                    println!("{:<9} {:>14.0} {:>14.0} {:>7.3}", r.task, r.raw_steps_per_s, r.env_steps_per_s, r.ratio);
+                    println!(
+                        "{:<9} {:>14.0} {:>14.0} {:>7.3}",
+                        r.task, r.raw_steps_per_s, r.env_steps_per_s, r.ratio
+                    );
                 }
             }
         }

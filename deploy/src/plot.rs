@@ -100,7 +100,10 @@ impl Run {
         self.config.get("seed").map(String::as_str)
     }
     fn name(&self) -> String {
-        self.dir.file_name().map_or_else(|| self.dir.display().to_string(), |n| n.to_string_lossy().into_owned())
+        self.dir.file_name().map_or_else(
+            || self.dir.display().to_string(),
+            |n| n.to_string_lossy().into_owned(),
+        )
     }
 }
 
@@ -115,29 +118,52 @@ pub struct Metrics {
 
 impl Metrics {
     pub fn read_csv(file: &Path) -> Result<Metrics> {
-        let text = std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
-        let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
-        let Some((_, head)) = lines.next() else { bail!("{}: empty metrics file", file.display()) };
+        let text =
+            std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+        let mut lines = text
+            .lines()
+            .enumerate()
+            .filter(|(_, l)| !l.trim().is_empty());
+        let Some((_, head)) = lines.next() else {
+            bail!("{}: empty metrics file", file.display())
+        };
         let header: Vec<String> = head.split(',').map(|h| h.trim().to_string()).collect();
         let mut rows = Vec::new();
         for (i, line) in lines {
             let cells: Vec<String> = line.split(',').map(|c| c.trim().to_string()).collect();
             if cells.len() != header.len() {
-                bail!("{}: line {} has {} fields, the header has {}", file.display(), i + 1, cells.len(), header.len());
+                bail!(
+                    "{}: line {} has {} fields, the header has {}",
+                    file.display(),
+                    i + 1,
+                    cells.len(),
+                    header.len()
+                );
             }
             rows.push(cells);
         }
-        Metrics::checked(Metrics { file: file.to_path_buf(), header, rows })
+        Metrics::checked(Metrics {
+            file: file.to_path_buf(),
+            header,
+            rows,
+        })
     }
 
     /// The same table from metrics.jsonl, for run directories without the CSV.
     pub fn read_jsonl(file: &Path) -> Result<Metrics> {
-        let text = std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+        let text =
+            std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
         let mut header: Vec<String> = Vec::new();
         let mut rows = Vec::new();
-        for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+        for (i, line) in text
+            .lines()
+            .enumerate()
+            .filter(|(_, l)| !l.trim().is_empty())
+        {
             let row: serde_json::Map<String, Value> =
-                serde_json::from_str(line).with_context(|| format!("{}: line {} is not a JSON object", file.display(), i + 1))?;
+                serde_json::from_str(line).with_context(|| {
+                    format!("{}: line {} is not a JSON object", file.display(), i + 1)
+                })?;
             if header.is_empty() {
                 header = row.keys().cloned().collect();
             }
@@ -152,14 +178,21 @@ impl Metrics {
                     .collect(),
             );
         }
-        Metrics::checked(Metrics { file: file.to_path_buf(), header, rows })
+        Metrics::checked(Metrics {
+            file: file.to_path_buf(),
+            header,
+            rows,
+        })
     }
 
     fn checked(m: Metrics) -> Result<Metrics> {
         // Every metrics file the trainers write starts with `iteration`; without it this is
         // not one (or it is torn), and rows could not be matched across seeds.
         if !m.header.iter().any(|h| h == "iteration") {
-            bail!("{}: not a metrics file (no `iteration` column in the header)", m.file.display());
+            bail!(
+                "{}: not a metrics file (no `iteration` column in the header)",
+                m.file.display()
+            );
         }
         if m.rows.is_empty() {
             bail!("{}: no rows", m.file.display());
@@ -169,7 +202,9 @@ impl Metrics {
 
     /// The column as numbers (empty cells, i.e. nulls, are NaN); None when absent.
     pub fn column(&self, name: &str) -> Result<Option<Vec<f64>>> {
-        let Some(j) = self.header.iter().position(|h| h == name) else { return Ok(None) };
+        let Some(j) = self.header.iter().position(|h| h == name) else {
+            return Ok(None);
+        };
         self.rows
             .iter()
             .enumerate()
@@ -180,7 +215,11 @@ impl Metrics {
                     "true" => Ok(1.0),
                     "false" => Ok(0.0),
                     _ => c.parse::<f64>().with_context(|| {
-                        format!("{}: row {} column `{name}`: `{c}` is not a number", self.file.display(), i + 1)
+                        format!(
+                            "{}: row {} column `{name}`: `{c}` is not a number",
+                            self.file.display(),
+                            i + 1
+                        )
                     }),
                 }
             })
@@ -196,8 +235,10 @@ pub fn load_run(dir: &Path) -> Result<Run> {
         bail!("{}: not a directory", dir.display());
     }
     let cfg_path = dir.join("config.toml");
-    let text = std::fs::read_to_string(&cfg_path).with_context(|| format!("reading {} (not a run directory?)", cfg_path.display()))?;
-    let table: toml::Table = toml::from_str(&text).with_context(|| format!("{}: not valid TOML", cfg_path.display()))?;
+    let text = std::fs::read_to_string(&cfg_path)
+        .with_context(|| format!("reading {} (not a run directory?)", cfg_path.display()))?;
+    let table: toml::Table =
+        toml::from_str(&text).with_context(|| format!("{}: not valid TOML", cfg_path.display()))?;
     let mut config = BTreeMap::new();
     flatten("", &table, &mut config);
     let csv = dir.join(METRICS_CSV);
@@ -207,14 +248,25 @@ pub fn load_run(dir: &Path) -> Result<Run> {
     } else if jsonl.exists() {
         Metrics::read_jsonl(&jsonl)?
     } else {
-        bail!("{}: missing (and no {METRICS_JSONL} beside it)", csv.display());
+        bail!(
+            "{}: missing (and no {METRICS_JSONL} beside it)",
+            csv.display()
+        );
     };
-    Ok(Run { dir: dir.to_path_buf(), config, metrics })
+    Ok(Run {
+        dir: dir.to_path_buf(),
+        config,
+        metrics,
+    })
 }
 
 fn flatten(prefix: &str, t: &toml::Table, out: &mut BTreeMap<String, String>) {
     for (k, v) in t {
-        let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
         match v {
             toml::Value::Table(sub) => flatten(&key, sub, out),
             toml::Value::String(s) => {
@@ -249,9 +301,20 @@ pub fn group_label(run: &Run, spec: &PlotSpec, several_tasks: bool) -> String {
     for k in &spec.label_keys {
         let omitted = || {
             let key = k.strip_prefix("learner.")?;
-            soil_learner::OMITTED_AT_DEFAULT.iter().find(|(name, _)| *name == key).map(|(_, v)| *v)
+            soil_learner::OMITTED_AT_DEFAULT
+                .iter()
+                .find(|(name, _)| *name == key)
+                .map(|(_, v)| *v)
         };
-        parts.push(format!("{}={}", key_name(k), run.config.get(k).map(String::as_str).or_else(omitted).unwrap_or("—")));
+        parts.push(format!(
+            "{}={}",
+            key_name(k),
+            run.config
+                .get(k)
+                .map(String::as_str)
+                .or_else(omitted)
+                .unwrap_or("—")
+        ));
     }
     parts.join(" ")
 }
@@ -269,10 +332,20 @@ pub struct Curve {
 
 impl Curve {
     fn upper(&self, i: usize) -> f64 {
-        self.mean[i] + if self.std[i].is_finite() { self.std[i] } else { 0.0 }
+        self.mean[i]
+            + if self.std[i].is_finite() {
+                self.std[i]
+            } else {
+                0.0
+            }
     }
     fn lower(&self, i: usize) -> f64 {
-        self.mean[i] - if self.std[i].is_finite() { self.std[i] } else { 0.0 }
+        self.mean[i]
+            - if self.std[i].is_finite() {
+                self.std[i]
+            } else {
+                0.0
+            }
     }
 }
 
@@ -297,7 +370,10 @@ pub fn curves(runs: &[Run], spec: &PlotSpec, metric: &str) -> Result<Vec<Curve>>
         let mut used = 0;
         for r in &members {
             let Some(y) = r.metrics.column(metric)? else {
-                tracing::warn!("{}: no column `{metric}`; run left out of that curve", r.metrics.file.display());
+                tracing::warn!(
+                    "{}: no column `{metric}`; run left out of that curve",
+                    r.metrics.file.display()
+                );
                 continue;
             };
             used += 1;
@@ -306,7 +382,10 @@ pub fn curves(runs: &[Run], spec: &PlotSpec, metric: &str) -> Result<Vec<Curve>>
                 XAxis::Iterations => it.clone(),
                 XAxis::EnvSteps => {
                     let steps = r.metrics.column("env_steps")?.ok_or_else(|| {
-                        anyhow!("{}: no column `env_steps` for --x env-steps", r.metrics.file.display())
+                        anyhow!(
+                            "{}: no column `env_steps` for --x env-steps",
+                            r.metrics.file.display()
+                        )
                     })?;
                     steps
                         .iter()
@@ -326,7 +405,14 @@ pub fn curves(runs: &[Run], spec: &PlotSpec, metric: &str) -> Result<Vec<Curve>>
         if used == 0 {
             continue;
         }
-        let mut c = Curve { label, runs: used, x: vec![], mean: vec![], std: vec![], count: vec![] };
+        let mut c = Curve {
+            label,
+            runs: used,
+            x: vec![],
+            mean: vec![],
+            std: vec![],
+            count: vec![],
+        };
         for pts in at.values() {
             let n = pts.len() as f64;
             let mean = pts.iter().map(|p| p.1).sum::<f64>() / n;
@@ -343,7 +429,10 @@ pub fn curves(runs: &[Run], spec: &PlotSpec, metric: &str) -> Result<Vec<Curve>>
         out.push(c);
     }
     if out.is_empty() {
-        let files: Vec<String> = runs.iter().map(|r| r.metrics.file.display().to_string()).collect();
+        let files: Vec<String> = runs
+            .iter()
+            .map(|r| r.metrics.file.display().to_string())
+            .collect();
         bail!("no run has a column `{metric}` (read {})", files.join(", "));
     }
     Ok(out)
@@ -359,7 +448,15 @@ fn warn_if_conflated(label: &str, members: &[&Run]) {
     let keys: BTreeSet<&String> = members.iter().flat_map(|r| r.config.keys()).collect();
     let differing: Vec<&str> = keys
         .into_iter()
-        .filter(|k| k.as_str() != "seed" && members.iter().map(|r| r.config.get(*k)).collect::<BTreeSet<_>>().len() > 1)
+        .filter(|k| {
+            k.as_str() != "seed"
+                && members
+                    .iter()
+                    .map(|r| r.config.get(*k))
+                    .collect::<BTreeSet<_>>()
+                    .len()
+                    > 1
+        })
         .map(String::as_str)
         .collect();
     tracing::warn!(
@@ -374,15 +471,25 @@ pub fn plot_runs(run_dirs: &[PathBuf], spec: &PlotSpec) -> Result<Vec<PathBuf>> 
     if run_dirs.is_empty() {
         bail!("no run directories to plot");
     }
-    let runs = run_dirs.iter().map(|d| load_run(d)).collect::<Result<Vec<_>>>()?;
+    let runs = run_dirs
+        .iter()
+        .map(|d| load_run(d))
+        .collect::<Result<Vec<_>>>()?;
     let mut panels = vec![(spec.metric.clone(), curves(&runs, spec, &spec.metric)?)];
     if let Some(m) = &spec.second {
         panels.push((m.clone(), curves(&runs, spec, m)?));
     }
     let tasks: BTreeSet<&str> = runs.iter().map(Run::task).collect();
     let title = spec.title.clone().unwrap_or_else(|| {
-        let what = panels.iter().map(|p| p.0.as_str()).collect::<Vec<_>>().join(" and ");
-        format!("{what} ({})", tasks.into_iter().collect::<Vec<_>>().join(", "))
+        let what = panels
+            .iter()
+            .map(|p| p.0.as_str())
+            .collect::<Vec<_>>()
+            .join(" and ");
+        format!(
+            "{what} ({})",
+            tasks.into_iter().collect::<Vec<_>>().join(", ")
+        )
     });
     // Colours by label across panels, so one group is one colour in both.
     let mut labels: Vec<String> = Vec::new();
@@ -391,23 +498,44 @@ pub fn plot_runs(run_dirs: &[PathBuf], spec: &PlotSpec) -> Result<Vec<PathBuf>> 
             labels.push(c.label.clone());
         }
     }
-    let fig = Figure { title, panels, labels, x: spec.x, log_y: spec.log_y };
+    let fig = Figure {
+        title,
+        panels,
+        labels,
+        x: spec.x,
+        log_y: spec.log_y,
+    };
 
     ensure_font()?;
     if let Some(parent) = spec.out.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
     }
-    let size = (spec.panel_size.0 * fig.panels.len() as u32, spec.panel_size.1);
+    let size = (
+        spec.panel_size.0 * fig.panels.len() as u32,
+        spec.panel_size.1,
+    );
     let png = with_ext(&spec.out, "png");
     let svg = with_ext(&spec.out, "svg");
-    render(BitMapBackend::new(&png, size).into_drawing_area(), &fig).with_context(|| format!("drawing {}", png.display()))?;
-    render(SVGBackend::new(&svg, size).into_drawing_area(), &fig).with_context(|| format!("drawing {}", svg.display()))?;
+    render(BitMapBackend::new(&png, size).into_drawing_area(), &fig)
+        .with_context(|| format!("drawing {}", png.display()))?;
+    render(SVGBackend::new(&svg, size).into_drawing_area(), &fig)
+        .with_context(|| format!("drawing {}", svg.display()))?;
     Ok(vec![png, svg])
 }
 
 /// Two panels side by side, e.g. `inv_err_demo` next to `eval_score`.
-pub fn plot_pair(run_dirs: &[PathBuf], spec: &PlotSpec, left: &str, right: &str) -> Result<Vec<PathBuf>> {
-    let spec = PlotSpec { metric: left.into(), second: Some(right.into()), ..spec.clone() };
+pub fn plot_pair(
+    run_dirs: &[PathBuf],
+    spec: &PlotSpec,
+    left: &str,
+    right: &str,
+) -> Result<Vec<PathBuf>> {
+    let spec = PlotSpec {
+        metric: left.into(),
+        second: Some(right.into()),
+        ..spec.clone()
+    };
     plot_runs(run_dirs, &spec)
 }
 
@@ -452,7 +580,14 @@ where
         .labels
         .iter()
         .map(|l| {
-            let runs = fig.panels.iter().flat_map(|p| &p.1).filter(|c| c.label == *l).map(|c| c.runs).max().unwrap_or(0);
+            let runs = fig
+                .panels
+                .iter()
+                .flat_map(|p| &p.1)
+                .filter(|c| c.label == *l)
+                .map(|c| c.runs)
+                .max()
+                .unwrap_or(0);
             format!("{l} ({runs} seed{})", if runs == 1 { "" } else { "s" })
         })
         .collect();
@@ -467,7 +602,10 @@ where
     for (i, e) in entries.iter().enumerate() {
         let (x, y) = (10, 50 + 24 * i as i32);
         let colour = COLOURS[i % COLOURS.len()];
-        legend.draw(&PathElement::new(vec![(x, y), (x + 24, y)], colour.stroke_width(3)))?;
+        legend.draw(&PathElement::new(
+            vec![(x, y), (x + 24, y)],
+            colour.stroke_width(3),
+        ))?;
         legend.draw(&Text::new(e.as_str(), (x + 32, y - 8), legend_font.clone()))?;
     }
     let areas = plots.split_evenly((1, fig.panels.len()));
@@ -491,7 +629,26 @@ fn tick(v: &f64) -> String {
     }
 }
 
-fn panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, fig: &Figure, metric: &str, curves: &[Curve]) -> Result<()>
+/// A log axis gets a grid line at every 1..9 × 10^k but labels only at 1, 2, 3 and 5 × 10^k,
+/// which stay legible over several decades.
+fn log_tick(v: &f64) -> String {
+    let mantissa = v / 10f64.powf(v.log10().floor());
+    if [1.0, 2.0, 3.0, 5.0]
+        .iter()
+        .any(|m| (mantissa - m).abs() < 1e-6)
+    {
+        tick(v)
+    } else {
+        String::new()
+    }
+}
+
+fn panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    fig: &Figure,
+    metric: &str,
+    curves: &[Curve],
+) -> Result<()>
 where
     DB::ErrorType: 'static,
 {
@@ -507,7 +664,10 @@ where
     }
     let x1 = if x1 > 0.0 { x1 } else { 1.0 };
     let mut builder = ChartBuilder::on(area);
-    builder.margin(15).x_label_area_size(45).y_label_area_size(75);
+    builder
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(75);
     // A log axis only for a metric that stays positive (errors, not returns), so one flag
     // serves a pair like inv_err_demo | eval_score.
     let log_y = fig.log_y && min_mean > 0.0 && min_mean.is_finite();
@@ -515,8 +675,11 @@ where
         tracing::warn!("`{metric}` has values ≤ 0: linear axis instead of log");
     }
     if log_y {
-        // The floor is half the smallest mean; band edges below it are clamped to it.
-        let floor = min_mean / 2.0;
+        // The floor is the power of ten below the smallest mean (with room), so plotters' ticks,
+        // which start at a power of ten, label the whole axis; band edges are clamped to it.
+        // (A hair below it: plotters starts at 10^ceil(log10(floor)), and ln(0.1)/ln(10) rounds
+        // above −1.)
+        let floor = 10f64.powf((min_mean / 1.5).log10().floor()) * 0.999;
         let top = if y1 > floor { y1 * 1.5 } else { floor * 10.0 };
         let chart = builder.build_cartesian_2d(0.0..x1, (floor..top).log_scale())?;
         draw_curves(chart, fig, metric, curves, floor, true)
@@ -549,20 +712,34 @@ where
             XAxis::Iterations => "iteration",
             XAxis::EnvSteps => "environment steps (millions)",
         })
-        .y_desc(if log_y { format!("{metric} (log scale)") } else { metric.to_string() })
+        .y_desc(if log_y {
+            format!("{metric} (log scale)")
+        } else {
+            metric.to_string()
+        })
+        // Enough key points that plotters fills every decade of a log axis (it drops the
+        // in-between ones when asked for few).
+        .y_labels(if log_y { 40 } else { 10 })
         .x_label_formatter(&tick)
-        .y_label_formatter(&tick)
+        .y_label_formatter(if log_y { &log_tick } else { &tick })
         .label_style((FONT, 15))
         .axis_desc_style((FONT, 17))
         .light_line_style(WHITE.mix(0.0))
         .draw()?;
     for c in curves {
-        let colour = COLOURS[fig.labels.iter().position(|l| *l == c.label).unwrap_or(0) % COLOURS.len()];
+        let colour =
+            COLOURS[fig.labels.iter().position(|l| *l == c.label).unwrap_or(0) % COLOURS.len()];
         if c.count.iter().any(|&n| n > 1) {
             // Band as one polygon: upper edge forward, lower edge back (zero width where a
             // single run is left, so it stays one shape).
-            let mut pts: Vec<(f64, f64)> = (0..c.x.len()).map(|i| (c.x[i], c.upper(i).max(floor))).collect();
-            pts.extend((0..c.x.len()).rev().map(|i| (c.x[i], c.lower(i).max(floor))));
+            let mut pts: Vec<(f64, f64)> = (0..c.x.len())
+                .map(|i| (c.x[i], c.upper(i).max(floor)))
+                .collect();
+            pts.extend(
+                (0..c.x.len())
+                    .rev()
+                    .map(|i| (c.x[i], c.lower(i).max(floor))),
+            );
             chart.draw_series(std::iter::once(Polygon::new(pts, colour.mix(0.2).filled())))?;
         }
         let line = c.x.iter().copied().zip(c.mean.iter().copied());

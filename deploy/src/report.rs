@@ -24,8 +24,15 @@ pub fn regenerate(text: &str, base: &Path) -> Result<String> {
     let mut lines = text.split_inclusive('\n').enumerate();
     while let Some((no, line)) = lines.next() {
         out.push_str(line);
-        let Some(args) = line.trim_end().strip_prefix(OPEN).and_then(|r| r.strip_suffix("-->")) else { continue };
-        let table = table(args, base).with_context(|| format!("line {}: `soil summarize {}`", no + 1, args.trim()))?;
+        let Some(args) = line
+            .trim_end()
+            .strip_prefix(OPEN)
+            .and_then(|r| r.strip_suffix("-->"))
+        else {
+            continue;
+        };
+        let table = table(args, base)
+            .with_context(|| format!("line {}: `soil summarize {}`", no + 1, args.trim()))?;
         // Skip the old body up to the closing marker, which is kept.
         let mut closed = false;
         for (_, old) in lines.by_ref() {
@@ -37,7 +44,10 @@ pub fn regenerate(text: &str, base: &Path) -> Result<String> {
             }
         }
         if !closed {
-            bail!("line {}: no `{CLOSE}` after the table's opening marker", no + 1);
+            bail!(
+                "line {}: no `{CLOSE}` after the table's opening marker",
+                no + 1
+            );
         }
     }
     Ok(out)
@@ -62,7 +72,8 @@ pub fn update(path: &Path, check: bool) -> Result<bool> {
 }
 
 fn table(args: &str, base: &Path) -> Result<String> {
-    let (mut threshold, mut by_setting, mut runs) = (DEFAULT_THRESHOLD, false, Vec::<PathBuf>::new());
+    let (mut threshold, mut by_setting, mut runs) =
+        (DEFAULT_THRESHOLD, false, Vec::<PathBuf>::new());
     let mut it = args.split_whitespace();
     while let Some(a) = it.next() {
         match a {
@@ -85,8 +96,15 @@ fn table(args: &str, base: &Path) -> Result<String> {
             }
         }
     }
-    let rows = runs.iter().map(|r| summarize(r, threshold)).collect::<Result<Vec<_>>>()?;
-    Ok(if by_setting { markdown_by_setting(&rows) } else { markdown(&rows, threshold) })
+    let rows = runs
+        .iter()
+        .map(|r| summarize(r, threshold))
+        .collect::<Result<Vec<_>>>()?;
+    Ok(if by_setting {
+        markdown_by_setting(&rows)
+    } else {
+        markdown(&rows, threshold)
+    })
 }
 
 #[cfg(test)]
@@ -100,8 +118,15 @@ mod tests {
     #[test]
     fn the_committed_results_report_matches_its_run_directories() {
         let text = std::fs::read_to_string(root().join("docs/results.md")).unwrap();
-        assert!(text.contains(OPEN), "docs/results.md has no generated table");
-        assert_eq!(regenerate(&text, &root()).unwrap(), text, "docs/results.md is stale: run `soil report docs/results.md`");
+        assert!(
+            text.contains(OPEN),
+            "docs/results.md has no generated table"
+        );
+        assert_eq!(
+            regenerate(&text, &root()).unwrap(),
+            text,
+            "docs/results.md is stale: run `soil report docs/results.md`"
+        );
     }
 
     #[test]
@@ -109,18 +134,34 @@ mod tests {
         let text = "# r\nbefore\n<!-- soil summarize docs/results/door-dapg/ --threshold 90 -->\n| old |\n| rows |\n<!-- /soil -->\nafter\n";
         let new = regenerate(text, &root()).unwrap();
         assert!(new.starts_with("# r\nbefore\n<!-- soil summarize docs/results/door-dapg/ --threshold 90 -->\n| run |"), "{new}");
-        assert!(new.ends_with("<!-- /soil -->\nafter\n") && !new.contains("| old |"), "{new}");
-        assert!(new.contains("first iter ≥ 90 %") && new.contains("| door-dapg | door | dapg | 123 |"), "{new}");
-        assert_eq!(regenerate(&new, &root()).unwrap(), new, "regenerating twice changes nothing");
+        assert!(
+            new.ends_with("<!-- /soil -->\nafter\n") && !new.contains("| old |"),
+            "{new}"
+        );
+        assert!(
+            new.contains("first iter ≥ 90 %") && new.contains("| door-dapg | door | dapg | 123 |"),
+            "{new}"
+        );
+        assert_eq!(
+            regenerate(&new, &root()).unwrap(),
+            new,
+            "regenerating twice changes nothing"
+        );
     }
 
     #[test]
     fn bad_blocks_are_refused_with_the_line() {
         let err = |t: &str| format!("{:#}", regenerate(t, &root()).unwrap_err());
         let m = err("x\n<!-- soil summarize docs/results/door-dapg/ -->\n| t |\n");
-        assert!(m.contains("line 2") && m.contains("no `<!-- /soil -->`"), "{m}");
+        assert!(
+            m.contains("line 2") && m.contains("no `<!-- /soil -->`"),
+            "{m}"
+        );
         let m = err("<!-- soil summarize docs/results/no-such-run-*/ -->\n<!-- /soil -->\n");
-        assert!(m.contains("line 1") && m.contains("matches no run directory"), "{m}");
+        assert!(
+            m.contains("line 1") && m.contains("matches no run directory"),
+            "{m}"
+        );
         let m = err("<!-- soil summarize docs/results/door-dapg/ --thresh 3 -->\n<!-- /soil -->\n");
         assert!(m.contains("unknown option --thresh"), "{m}");
     }

@@ -32,26 +32,46 @@ pub const DEFAULT_THRESHOLD: f64 = 80.0;
 
 pub fn summarize(dir: &Path, threshold: f64) -> Result<RunSummary> {
     let run = RunDir::create(dir)?;
-    let cfg_text = std::fs::read_to_string(run.path(CONFIG)).with_context(|| format!("{}: not a run directory", dir.display()))?;
-    let cfg: RunConfig = toml::from_str(&cfg_text).with_context(|| format!("{}: bad {CONFIG}", dir.display()))?;
+    let cfg_text = std::fs::read_to_string(run.path(CONFIG))
+        .with_context(|| format!("{}: not a run directory", dir.display()))?;
+    let cfg: RunConfig =
+        toml::from_str(&cfg_text).with_context(|| format!("{}: bad {CONFIG}", dir.display()))?;
     let rows = run.rows()?;
-    let mut unseeded: toml::Table = toml::from_str(&cfg_text).with_context(|| format!("{}: bad {CONFIG}", dir.display()))?;
+    let mut unseeded: toml::Table =
+        toml::from_str(&cfg_text).with_context(|| format!("{}: bad {CONFIG}", dir.display()))?;
     unseeded.remove("seed");
-    let get = |r: &serde_json::Map<String, Value>, k: &str| r.get(k).and_then(Value::as_f64).unwrap_or(f64::NAN);
+    let get = |r: &serde_json::Map<String, Value>, k: &str| {
+        r.get(k).and_then(Value::as_f64).unwrap_or(f64::NAN)
+    };
     let last = rows.last();
     Ok(RunSummary {
-        run: dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+        run: dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default(),
         task: cfg.task.to_string(),
         method: cfg.method.name().into(),
         seed: cfg.seed,
         iterations: rows.len(),
         planned: cfg.iterations,
         final_success: last.map_or(f64::NAN, |r| get(r, "eval_success")),
-        best_success: rows.iter().map(|r| get(r, "eval_success")).fold(f64::NAN, f64::max),
+        best_success: rows
+            .iter()
+            .map(|r| get(r, "eval_success"))
+            .fold(f64::NAN, f64::max),
         final_score: last.map_or(f64::NAN, |r| get(r, "eval_score")),
-        first_at_threshold: rows.iter().position(|r| get(r, "eval_success") >= threshold),
-        env_steps: rows.iter().map(|r| r.get("env_steps").and_then(Value::as_u64).unwrap_or(0)).sum(),
-        wall_seconds: rows.iter().map(|r| get(r, "time_iteration")).filter(|x| x.is_finite()).sum(),
+        first_at_threshold: rows
+            .iter()
+            .position(|r| get(r, "eval_success") >= threshold),
+        env_steps: rows
+            .iter()
+            .map(|r| r.get("env_steps").and_then(Value::as_u64).unwrap_or(0))
+            .sum(),
+        wall_seconds: rows
+            .iter()
+            .map(|r| get(r, "time_iteration"))
+            .filter(|x| x.is_finite())
+            .sum(),
         setting: unseeded.to_string(),
     })
 }
@@ -73,13 +93,19 @@ pub fn markdown_by_setting(rows: &[RunSummary]) -> String {
         let stat = |f: fn(&RunSummary) -> f64, digits: usize| {
             let xs: Vec<f64> = g.iter().map(|r| f(r)).collect();
             let (mean, std) = mean_std(&xs);
-            if xs.len() > 1 { format!("{mean:.digits$} ± {std:.digits$}") } else { format!("{mean:.digits$}") }
+            if xs.len() > 1 {
+                format!("{mean:.digits$} ± {std:.digits$}")
+            } else {
+                format!("{mean:.digits$}")
+            }
         };
         let seeds: Vec<String> = g.iter().map(|r| r.seed.to_string()).collect();
         let iters = g.iter().map(|r| r.iterations).min().unwrap_or(0);
         // The first run's name, its seed suffix dropped: grid runs are `<task>-<method>[-<variant>]-s<seed>`.
         let name = &g[0].run;
-        let label = name.strip_suffix(&format!("-s{}", g[0].seed)).unwrap_or(name);
+        let label = name
+            .strip_suffix(&format!("-s{}", g[0].seed))
+            .unwrap_or(name);
         s += &format!(
             "| {label} | {} | {} | {} | {iters}/{} | {} | {} | {} |\n",
             g[0].task,
@@ -98,7 +124,11 @@ pub fn markdown_by_setting(rows: &[RunSummary]) -> String {
 fn mean_std(xs: &[f64]) -> (f64, f64) {
     let n = xs.len() as f64;
     let mean = xs.iter().sum::<f64>() / n;
-    let var = if xs.len() > 1 { xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
+    let var = if xs.len() > 1 {
+        xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)
+    } else {
+        0.0
+    };
     (mean, var.sqrt())
 }
 
@@ -126,12 +156,22 @@ mod tests {
 
     #[test]
     fn seeds_of_one_setting_share_a_row_with_mean_and_std() {
-        let rows = [run("pen-soil-s1", 1, "a", 60.0, 68.0), run("pen-npg-s1", 1, "b", 0.0, 4.0), run("pen-soil-s2", 2, "a", 40.0, 56.0)];
+        let rows = [
+            run("pen-soil-s1", 1, "a", 60.0, 68.0),
+            run("pen-npg-s1", 1, "b", 0.0, 4.0),
+            run("pen-soil-s2", 2, "a", 40.0, 56.0),
+        ];
         let t = markdown_by_setting(&rows);
         let lines: Vec<&str> = t.lines().collect();
         assert_eq!(lines.len(), 4, "{t}");
-        assert_eq!(lines[2], "| pen-soil | pen | soil | 1, 2 | 100/100 | 50 ± 14 | 62 ± 8 | 1.0 ± 0.0 |");
-        assert_eq!(lines[3], "| pen-npg | pen | soil | 1 | 100/100 | 0 | 4 | 1.0 |");
+        assert_eq!(
+            lines[2],
+            "| pen-soil | pen | soil | 1, 2 | 100/100 | 50 ± 14 | 62 ± 8 | 1.0 ± 0.0 |"
+        );
+        assert_eq!(
+            lines[3],
+            "| pen-npg | pen | soil | 1 | 100/100 | 0 | 4 | 1.0 |"
+        );
     }
 }
 
@@ -142,7 +182,15 @@ pub fn markdown(rows: &[RunSummary], threshold: f64) -> String {
     for r in rows {
         s += &format!(
             "| {} | {} | {} | {} | {}/{} | {:.0} | {:.0} | {:.1} | {} | {:.2} M | {:.0} min |\n",
-            r.run, r.task, r.method, r.seed, r.iterations, r.planned, r.final_success, r.best_success, r.final_score,
+            r.run,
+            r.task,
+            r.method,
+            r.seed,
+            r.iterations,
+            r.planned,
+            r.final_success,
+            r.best_success,
+            r.final_score,
             r.first_at_threshold.map_or("—".into(), |i| i.to_string()),
             r.env_steps as f64 / 1e6,
             r.wall_seconds / 60.0

@@ -5,9 +5,16 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn soil(args: &[&str]) -> (i32, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_soil")).args(args).output().expect("run soil");
-    let text = String::from_utf8_lossy(&out.stderr).into_owned() + &String::from_utf8_lossy(&out.stdout);
-    assert!(!text.contains("panicked"), "soil panicked on {args:?}:\n{text}");
+    let out = Command::new(env!("CARGO_BIN_EXE_soil"))
+        .args(args)
+        .output()
+        .expect("run soil");
+    let text =
+        String::from_utf8_lossy(&out.stderr).into_owned() + &String::from_utf8_lossy(&out.stdout);
+    assert!(
+        !text.contains("panicked"),
+        "soil panicked on {args:?}:\n{text}"
+    );
     (out.status.code().unwrap_or(-1), text)
 }
 
@@ -33,14 +40,25 @@ fn s(p: &Path) -> &str {
 
 #[test]
 fn unknown_task_name() {
-    assert_fails(&["eval", "--task", "spoon"], &["unknown task 'spoon'", "relocate, pen, door, hammer"]);
+    assert_fails(
+        &["eval", "--task", "spoon"],
+        &["unknown task 'spoon'", "relocate, pen, door, hammer"],
+    );
 }
 
 #[test]
 fn missing_assets() {
     let Some(_) = data() else { return };
     assert_fails(
-        &["eval", "--task", "door", "--episodes", "1", "--assets", "/nonexistent/adroit"],
+        &[
+            "eval",
+            "--task",
+            "door",
+            "--episodes",
+            "1",
+            "--assets",
+            "/nonexistent/adroit",
+        ],
         &["adroit_door.xml", "assets/fetch.sh"],
     );
 }
@@ -58,7 +76,18 @@ fn corrupt_xml() {
     std::fs::remove_file(&door).unwrap();
     let xml = std::fs::read_to_string(real.join("adroit_door.xml")).unwrap();
     std::fs::write(&door, &xml[..xml.len() / 2]).unwrap();
-    assert_fails(&["eval", "--task", "door", "--episodes", "1", "--assets", s(tmp.path())], &["MuJoCo could not load", "adroit_door.xml"]);
+    assert_fails(
+        &[
+            "eval",
+            "--task",
+            "door",
+            "--episodes",
+            "1",
+            "--assets",
+            s(tmp.path()),
+        ],
+        &["MuJoCo could not load", "adroit_door.xml"],
+    );
 }
 
 #[test]
@@ -68,25 +97,66 @@ fn truncated_and_garbage_pickles() {
     let bytes = std::fs::read(data.join("demonstrations/door-v0_demos.pickle")).unwrap();
     let cut = tmp.path().join("cut.pickle");
     std::fs::write(&cut, &bytes[..bytes.len() / 3]).unwrap();
-    assert_fails(&["demos", "info", s(&cut), "--task", "door"], &["cut.pickle", "truncated"]);
+    assert_fails(
+        &["demos", "info", s(&cut), "--task", "door"],
+        &["cut.pickle", "truncated"],
+    );
     let garbage = tmp.path().join("garbage.pickle");
     let mut g = vec![0x80u8, 3];
     g.extend((0..5000u32).map(|i| (i.wrapping_mul(2654435761) >> 13) as u8));
     std::fs::write(&garbage, &g).unwrap();
-    assert_fails(&["demos", "info", s(&garbage), "--task", "door"], &["garbage.pickle"]);
+    assert_fails(
+        &["demos", "info", s(&garbage), "--task", "door"],
+        &["garbage.pickle"],
+    );
     let pol = tmp.path().join("pol.pickle");
     let pbytes = std::fs::read(data.join("policies/door-v0.pickle")).unwrap();
     std::fs::write(&pol, &pbytes[..pbytes.len() - 100]).unwrap();
-    assert_fails(&["eval", "--task", "door", "--episodes", "1", "--policy", s(&pol)], &["pol.pickle"]);
+    assert_fails(
+        &[
+            "eval",
+            "--task",
+            "door",
+            "--episodes",
+            "1",
+            "--policy",
+            s(&pol),
+        ],
+        &["pol.pickle"],
+    );
     // A soil demo file cut short.
     let demos = tmp.path().join("door.demos");
-    let (code, text) = soil(&["demos", "import", "--task", "door", "--out", s(&demos), "--data", s(&data)]);
+    let (code, text) = soil(&[
+        "demos",
+        "import",
+        "--task",
+        "door",
+        "--out",
+        s(&demos),
+        "--data",
+        s(&data),
+    ]);
     assert_eq!(code, 0, "{text}");
     let full = std::fs::read(&demos).unwrap();
     std::fs::write(&demos, &full[..full.len() - 7]).unwrap();
-    assert_fails(&["demos", "info", s(&demos), "--task", "door"], &["door.demos", "corrupt"]);
+    assert_fails(
+        &["demos", "info", s(&demos), "--task", "door"],
+        &["door.demos", "corrupt"],
+    );
     // The wrong task for the file.
-    assert_fails(&["demos", "import", "--task", "pen", "--input", s(&data.join("demonstrations/door-v0_demos.pickle")), "--out", s(&tmp.path().join("x"))], &["39-dim observations", "pen has 45"]);
+    assert_fails(
+        &[
+            "demos",
+            "import",
+            "--task",
+            "pen",
+            "--input",
+            s(&data.join("demonstrations/door-v0_demos.pickle")),
+            "--out",
+            s(&tmp.path().join("x")),
+        ],
+        &["39-dim observations", "pen has 45"],
+    );
 }
 
 #[test]
@@ -98,10 +168,24 @@ fn policy_json_with_wrong_sizes_or_nan() {
     j["layers"][1]["bias"].as_array_mut().unwrap().pop();
     let short = tmp.path().join("short.json");
     std::fs::write(&short, j.to_string()).unwrap();
-    assert_fails(&["eval", "--task", "door", "--episodes", "1", "--policy", s(&short)], &["short.json", "31", "32"]);
+    assert_fails(
+        &[
+            "eval",
+            "--task",
+            "door",
+            "--episodes",
+            "1",
+            "--policy",
+            s(&short),
+        ],
+        &["short.json", "31", "32"],
+    );
 
     // Python's json writes NaN/Infinity as bare tokens; both must be refused by field name.
-    for (name, token, field) in [("nan.json", "NaN", "log_std[3]"), ("inf.json", "-Infinity", "layers[0].weight[3][5]")] {
+    for (name, token, field) in [
+        ("nan.json", "NaN", "log_std[3]"),
+        ("inf.json", "-Infinity", "layers[0].weight[3][5]"),
+    ] {
         let mut j: serde_json::Value = serde_json::from_str(&text).unwrap();
         if field.starts_with("log_std") {
             j["log_std"][3] = serde_json::json!("MARK");
@@ -110,12 +194,31 @@ fn policy_json_with_wrong_sizes_or_nan() {
         }
         let p = tmp.path().join(name);
         std::fs::write(&p, j.to_string().replace("\"MARK\"", token)).unwrap();
-        assert_fails(&["eval", "--task", "door", "--episodes", "1", "--policy", s(&p)], &[name, field, "not finite"]);
+        assert_fails(
+            &[
+                "eval",
+                "--task",
+                "door",
+                "--episodes",
+                "1",
+                "--policy",
+                s(&p),
+            ],
+            &[name, field, "not finite"],
+        );
     }
 
     // A valid policy of another task.
     assert_fails(
-        &["eval", "--task", "door", "--episodes", "1", "--policy", s(&data.join("policies/pen-v0.json"))],
+        &[
+            "eval",
+            "--task",
+            "door",
+            "--episodes",
+            "1",
+            "--policy",
+            s(&data.join("policies/pen-v0.json")),
+        ],
         &["pen-v0.json", "45-dim observations", "door has 39-dim"],
     );
 }

@@ -22,7 +22,11 @@ const TIMEOUT: Duration = Duration::from_secs(120);
 
 fn soil_binary() -> Option<PathBuf> {
     let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().and_then(Path::parent).expect("target/<profile>/deps/<test>").to_path_buf();
+    let dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>/deps/<test>")
+        .to_path_buf();
     let bins = ["soil", "soil-learner", "soil-actor"].map(|b| dir.join(b));
     if let Some(missing) = bins.iter().find(|b| !b.is_file()) {
         eprintln!(
@@ -44,7 +48,11 @@ fn nodes_of(pids: &[u32]) -> Vec<String> {
             _ => return CallbackProgression::Continue,
         };
         if let Some(d) = details.filter(|d| pids.contains(&(d.process_id().value() as u32))) {
-            found.push(format!("{} {}", if alive { "alive" } else { "dead" }, d.name()));
+            found.push(format!(
+                "{} {}",
+                if alive { "alive" } else { "dead" },
+                d.name()
+            ));
         }
         CallbackProgression::Continue
     });
@@ -52,8 +60,14 @@ fn nodes_of(pids: &[u32]) -> Vec<String> {
 }
 
 fn pgrep(pattern: &str) -> Vec<u32> {
-    let out = Command::new("pgrep").args(["-f", pattern]).output().expect("pgrep");
-    String::from_utf8_lossy(&out.stdout).lines().filter_map(|l| l.trim().parse().ok()).collect()
+    let out = Command::new("pgrep")
+        .args(["-f", pattern])
+        .output()
+        .expect("pgrep");
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.trim().parse().ok())
+        .collect()
 }
 
 fn rows(dir: &Path) -> usize {
@@ -79,7 +93,11 @@ fn services_of(run: &str) -> std::collections::BTreeMap<String, String> {
             let kind = match s.static_details.messaging_pattern() {
                 MessagingPattern::PublishSubscribe(ps) => {
                     let t = ps.message_type_details();
-                    format!("{} + [{}]", t.user_header.type_name(), t.payload.type_name())
+                    format!(
+                        "{} + [{}]",
+                        t.user_header.type_name(),
+                        t.payload.type_name()
+                    )
                 }
                 MessagingPattern::Event(_) => "event".to_string(),
                 _ => "other".to_string(),
@@ -94,8 +112,10 @@ fn services_of(run: &str) -> std::collections::BTreeMap<String, String> {
 
 /// Names of the live iceoryx2 nodes of `pids`, sorted.
 fn live_node_names(pids: &[u32]) -> Vec<String> {
-    let mut v: Vec<String> =
-        nodes_of(pids).into_iter().filter_map(|n| n.strip_prefix("alive ").map(str::to_string)).collect();
+    let mut v: Vec<String> = nodes_of(pids)
+        .into_iter()
+        .filter_map(|n| n.strip_prefix("alive ").map(str::to_string))
+        .collect();
     v.sort();
     v
 }
@@ -103,10 +123,18 @@ fn live_node_names(pids: &[u32]) -> Vec<String> {
 fn inspect(run: &str, log: &str) {
     let services = services_of(run);
     let names: Vec<&str> = services.keys().map(String::as_str).collect();
-    let mut want: Vec<String> = ["control", "labels", "metrics", "policy", "requests", "trajectories", "work"]
-        .iter()
-        .flat_map(|s| [s.to_string(), format!("{s}/ev")])
-        .collect();
+    let mut want: Vec<String> = [
+        "control",
+        "labels",
+        "metrics",
+        "policy",
+        "requests",
+        "trajectories",
+        "work",
+    ]
+    .iter()
+    .flat_map(|s| [s.to_string(), format!("{s}/ev")])
+    .collect();
     want.sort();
     assert_eq!(names, want, "services of run {run}");
     assert_eq!(services["trajectories"], "soil::TrajHeader.v1 + [f32]");
@@ -115,9 +143,20 @@ fn inspect(run: &str, log: &str) {
     assert_eq!(services["trajectories/ev"], "event");
     let pids: Vec<u32> = log
         .lines()
-        .filter_map(|l| l.strip_prefix("[soil] started ")?.split("(pid ").nth(1)?.trim_end_matches(')').parse().ok())
+        .filter_map(|l| {
+            l.strip_prefix("[soil] started ")?
+                .split("(pid ")
+                .nth(1)?
+                .trim_end_matches(')')
+                .parse()
+                .ok()
+        })
         .collect();
-    assert_eq!(live_node_names(&pids), ["soil-actor-0", "soil-actor-1", "soil-learner"], "nodes of {run}");
+    assert_eq!(
+        live_node_names(&pids),
+        ["soil-actor-0", "soil-actor-1", "soil-learner"],
+        "nodes of {run}"
+    );
 }
 
 /// Runs `soil cluster` to completion (doing `mid` after the first metrics row); returns its
@@ -126,8 +165,25 @@ fn cluster(soil: &Path, dir: &Path, iterations: usize, mid: MidRun) -> String {
     let kill_actor = mid == MidRun::KillActor;
     let log = dir.with_extension("log");
     let mut child = Command::new(soil)
-        .args(["cluster", "--task", "door", "--method", "npg", "--iterations", &iterations.to_string()])
-        .args(["--trajectories", "4", "--eval-episodes", "2", "--actors", "2", "--quiet", "--out"])
+        .args([
+            "cluster",
+            "--task",
+            "door",
+            "--method",
+            "npg",
+            "--iterations",
+            &iterations.to_string(),
+        ])
+        .args([
+            "--trajectories",
+            "4",
+            "--eval-episodes",
+            "2",
+            "--actors",
+            "2",
+            "--quiet",
+            "--out",
+        ])
         .arg(dir)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
@@ -144,17 +200,31 @@ fn cluster(soil: &Path, dir: &Path, iterations: usize, mid: MidRun) -> String {
             break s;
         }
         if kill_actor && killed.is_none() && rows(dir) > 0 {
-            let run = read_log().lines().find_map(|l| l.strip_prefix("run id ").map(|r| r.split(' ').next().unwrap().to_string()));
+            let run = read_log().lines().find_map(|l| {
+                l.strip_prefix("run id ")
+                    .map(|r| r.split(' ').next().unwrap().to_string())
+            });
             let run = run.expect("soil printed the run id");
             let pids = pgrep(&format!("soil-actor --run {run} --task door --actor-id 0 "));
             assert_eq!(pids.len(), 1, "actor 0 of {run}: {pids:?}");
             eprintln!("killing actor 0 (pid {})", pids[0]);
-            assert!(Command::new("kill").args(["-KILL", &pids[0].to_string()]).status().unwrap().success());
+            assert!(Command::new("kill")
+                .args(["-KILL", &pids[0].to_string()])
+                .status()
+                .unwrap()
+                .success());
             killed = Some(pids[0]);
         }
         if mid == MidRun::Inspect && !inspected && rows(dir) > 0 {
             let text = read_log();
-            let run = text.lines().find_map(|l| l.strip_prefix("run id ")).unwrap().split(' ').next().unwrap().to_string();
+            let run = text
+                .lines()
+                .find_map(|l| l.strip_prefix("run id "))
+                .unwrap()
+                .split(' ')
+                .next()
+                .unwrap()
+                .to_string();
             inspect(&run, &text);
             inspected = true;
             // A second actor started by hand with the run's id joins the running run.
@@ -162,7 +232,16 @@ fn cluster(soil: &Path, dir: &Path, iterations: usize, mid: MidRun) -> String {
             let hand_log = dir.with_extension("hand-actor.log");
             hand = Some((
                 Command::new(actor)
-                    .args(["--run", &run, "--task", "door", "--actor-id", "7", "--envs", "1"])
+                    .args([
+                        "--run",
+                        &run,
+                        "--task",
+                        "door",
+                        "--actor-id",
+                        "7",
+                        "--envs",
+                        "1",
+                    ])
                     .stdin(Stdio::null())
                     .stdout(Stdio::null())
                     .stderr(std::fs::File::create(&hand_log).unwrap())
@@ -173,12 +252,18 @@ fn cluster(soil: &Path, dir: &Path, iterations: usize, mid: MidRun) -> String {
         }
         if t0.elapsed() > TIMEOUT {
             let _ = child.kill();
-            panic!("soil cluster still running after {TIMEOUT:?}:\n{}", read_log());
+            panic!(
+                "soil cluster still running after {TIMEOUT:?}:\n{}",
+                read_log()
+            );
         }
         std::thread::sleep(Duration::from_millis(20));
     };
     let text = read_log();
-    assert!(status.success(), "soil cluster exited with {status}:\n{text}");
+    assert!(
+        status.success(),
+        "soil cluster exited with {status}:\n{text}"
+    );
     if let Some((mut child, log)) = hand {
         // It hears the learner's Stop like the others and says what it did.
         let t0 = Instant::now();
@@ -188,7 +273,10 @@ fn cluster(soil: &Path, dir: &Path, iterations: usize, mid: MidRun) -> String {
             }
             if t0.elapsed() > TIMEOUT {
                 let _ = child.kill();
-                panic!("the hand-started actor did not stop:\n{}", std::fs::read_to_string(&log).unwrap_or_default());
+                panic!(
+                    "the hand-started actor did not stop:\n{}",
+                    std::fs::read_to_string(&log).unwrap_or_default()
+                );
             }
             std::thread::sleep(Duration::from_millis(20));
         };
@@ -204,21 +292,52 @@ fn cluster(soil: &Path, dir: &Path, iterations: usize, mid: MidRun) -> String {
         eprintln!("hand-started actor ran {done} trajectories");
     }
     assert_eq!(rows(dir), iterations, "metrics rows:\n{text}");
-    let run = text.lines().find_map(|l| l.strip_prefix("run id ")).unwrap().split(' ').next().unwrap();
+    let run = text
+        .lines()
+        .find_map(|l| l.strip_prefix("run id "))
+        .unwrap()
+        .split(' ')
+        .next()
+        .unwrap();
     let left = pgrep(&format!("--run {run}"));
-    assert!(left.is_empty(), "processes of {run} still running: {left:?}");
+    assert!(
+        left.is_empty(),
+        "processes of {run} still running: {left:?}"
+    );
     let pids: Vec<u32> = text
         .lines()
-        .filter_map(|l| l.strip_prefix("[soil] started ")?.split("(pid ").nth(1)?.trim_end_matches(')').parse().ok())
+        .filter_map(|l| {
+            l.strip_prefix("[soil] started ")?
+                .split("(pid ")
+                .nth(1)?
+                .trim_end_matches(')')
+                .parse()
+                .ok()
+        })
         .collect();
     assert!(pids.len() >= 3, "children started:\n{text}");
     let nodes = nodes_of(&pids);
     assert!(nodes.is_empty(), "iceoryx2 nodes of {run} left: {nodes:?}");
-    assert_eq!(killed.is_some(), kill_actor, "actor 0 was not killed mid-run:\n{text}");
-    assert_eq!(inspected, mid == MidRun::Inspect, "the run ended before it could be inspected:\n{text}");
-    assert!(services_of(run).is_empty(), "services of {run} left: {:?}", services_of(run));
+    assert_eq!(
+        killed.is_some(),
+        kill_actor,
+        "actor 0 was not killed mid-run:\n{text}"
+    );
+    assert_eq!(
+        inspected,
+        mid == MidRun::Inspect,
+        "the run ended before it could be inspected:\n{text}"
+    );
+    assert!(
+        services_of(run).is_empty(),
+        "services of {run} left: {:?}",
+        services_of(run)
+    );
     if killed.is_some() {
-        assert!(text.contains("[soil] actor-0 exited with signal: 9"), "the kill was not seen:\n{text}");
+        assert!(
+            text.contains("[soil] actor-0 exited with signal: 9"),
+            "the kill was not seen:\n{text}"
+        );
         assert!(pids.len() >= 4, "actor 0 was not restarted:\n{text}");
     }
     text
@@ -229,8 +348,14 @@ fn cluster_runs_to_completion_and_leaves_nothing() {
     let Some(soil) = soil_binary() else { return };
     let tmp = tempfile::tempdir().unwrap();
     let text = cluster(&soil, &tmp.path().join("run"), 2, MidRun::Nothing);
-    assert!(text.contains("[learner]") && text.contains("[actor-1]"), "prefixed child output:\n{text}");
-    assert!(text.contains("[soil] iteration 1: eval success"), "progress lines:\n{text}");
+    assert!(
+        text.contains("[learner]") && text.contains("[actor-1]"),
+        "prefixed child output:\n{text}"
+    );
+    assert!(
+        text.contains("[soil] iteration 1: eval success"),
+        "progress lines:\n{text}"
+    );
 }
 
 #[test]

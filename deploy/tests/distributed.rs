@@ -19,10 +19,10 @@ use soil_actor::TaskId;
 use soil_deploy::train::rundir::RunDir;
 use soil_deploy::train::{serial, Method, RunConfig};
 use soil_deploy::{data, demos};
+use soil_protocol::wire;
 use soil_protocol::wire::iceoryx2::node::{Node, NodeState, NodeView};
 use soil_protocol::wire::iceoryx2::prelude::CallbackProgression;
 use soil_protocol::wire::iceoryx2::service::ipc;
-use soil_protocol::wire;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -80,7 +80,11 @@ fn untimed(mut row: Map<String, Value>) -> Map<String, Value> {
 /// The release binaries of the other packages, or None (with a message) when not built.
 fn binaries() -> Option<[PathBuf; 3]> {
     let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().and_then(Path::parent).expect("target/<profile>/deps/<test>").to_path_buf();
+    let dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>/deps/<test>")
+        .to_path_buf();
     let bins = ["soil-learner", "soil-inverse", "soil-actor"].map(|b| dir.join(b));
     if let Some(missing) = bins.iter().find(|b| !b.is_file()) {
         eprintln!(
@@ -101,7 +105,10 @@ struct Procs {
 
 impl Procs {
     fn spawn(&mut self, name: &str, cmd: &mut Command) {
-        let child = cmd.stdin(Stdio::null()).spawn().unwrap_or_else(|e| panic!("spawning {name}: {e}"));
+        let child = cmd
+            .stdin(Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawning {name}: {e}"));
         self.children.push((name.to_string(), child));
     }
 
@@ -117,7 +124,11 @@ impl Procs {
                     assert!(s.success(), "{other} exited with {s}");
                 }
             }
-            assert!(t0.elapsed() < timeout, "{} still running after {timeout:?}", self.children[i].0);
+            assert!(
+                t0.elapsed() < timeout,
+                "{} still running after {timeout:?}",
+                self.children[i].0
+            );
             std::thread::sleep(Duration::from_millis(100));
         }
     }
@@ -137,7 +148,11 @@ impl Drop for Procs {
 
 impl Procs {
     fn pids(&self) -> Vec<u32> {
-        self.children.iter().map(|(_, c)| c.id()).chain(self.killed.iter().copied()).collect()
+        self.children
+            .iter()
+            .map(|(_, c)| c.id())
+            .chain(self.killed.iter().copied())
+            .collect()
     }
 }
 
@@ -151,7 +166,11 @@ fn remove_dead_nodes(pids: &[u32]) -> Vec<String> {
             _ => return CallbackProgression::Continue,
         };
         if let Some(d) = details.filter(|d| pids.contains(&(d.process_id().value() as u32))) {
-            found.push(format!("{} {}", if alive { "alive" } else { "dead" }, d.name()));
+            found.push(format!(
+                "{} {}",
+                if alive { "alive" } else { "dead" },
+                d.name()
+            ));
             if let NodeState::Dead(v) = state {
                 let _ = v.try_remove_stale_resources();
             }
@@ -183,38 +202,73 @@ fn rows_written(dir: &Path) -> usize {
     std::fs::read_to_string(dir.join("metrics.jsonl")).map_or(0, |t| t.lines().count())
 }
 
-fn distributed(cfg: &RunConfig, dir: &Path, actors: usize, bins: &[PathBuf; 3], fault: Fault) -> Vec<Map<String, Value>> {
+fn distributed(
+    cfg: &RunConfig,
+    dir: &Path,
+    actors: usize,
+    bins: &[PathBuf; 3],
+    fault: Fault,
+) -> Vec<Map<String, Value>> {
     std::fs::create_dir_all(dir).unwrap();
     let config = dir.join("config.toml");
     std::fs::write(&config, cfg.to_toml()).unwrap();
-    let run = format!("disttest-{actors}-{}-{}", std::process::id(), wire::now_ns() % 1_000_000_000);
+    let run = format!(
+        "disttest-{actors}-{}-{}",
+        std::process::id(),
+        wire::now_ns() % 1_000_000_000
+    );
     let dims = format!("{},{}", TASK.obs_dim(), TASK.act_dim());
-    let mut procs = Procs { children: vec![], killed: vec![] };
+    let mut procs = Procs {
+        children: vec![],
+        killed: vec![],
+    };
     // Children: [soil-inverse (SOIL only)], soil-learner, the actors.
     let with_inverse = cfg.method.inverse_model();
     let li = with_inverse as usize;
     if with_inverse {
         procs.spawn(
             "soil-inverse",
-            Command::new(&bins[1]).args(["--run", &run, "--task-dims", &dims]).arg("--config").arg(&config),
+            Command::new(&bins[1])
+                .args(["--run", &run, "--task-dims", &dims])
+                .arg("--config")
+                .arg(&config),
         );
     }
     let mut c = Command::new(&bins[0]);
     c.args(["--run", &run, "--task-dims", &dims])
-        .args(["--success-threshold", &TASK.success_threshold().to_string(), "--stall-timeout", "2"])
+        .args([
+            "--success-threshold",
+            &TASK.success_threshold().to_string(),
+            "--stall-timeout",
+            "2",
+        ])
         .arg("--config")
         .arg(&config);
     procs.spawn("soil-learner", &mut c);
     for a in 0..actors {
         procs.spawn(
             &format!("soil-actor {a}"),
-            Command::new(&bins[2]).args(["--run", &run, "--task", TASK.name(), "--envs", "1", "--actor-id", &a.to_string()]),
+            Command::new(&bins[2]).args([
+                "--run",
+                &run,
+                "--task",
+                TASK.name(),
+                "--envs",
+                "1",
+                "--actor-id",
+                &a.to_string(),
+            ]),
         );
     }
     let learner_cmd = |resume: bool| {
         let mut c = Command::new(&bins[0]);
         c.args(["--run", &run, "--task-dims", &dims])
-            .args(["--success-threshold", &TASK.success_threshold().to_string(), "--stall-timeout", "2"])
+            .args([
+                "--success-threshold",
+                &TASK.success_threshold().to_string(),
+                "--stall-timeout",
+                "2",
+            ])
             .arg("--config")
             .arg(&config);
         if resume {
@@ -233,27 +287,51 @@ fn distributed(cfg: &RunConfig, dir: &Path, actors: usize, bins: &[PathBuf; 3], 
     if fault == Fault::StallActor {
         let t0 = Instant::now();
         while rows_written(dir) == 0 {
-            assert!(t0.elapsed() < RUN_TIMEOUT, "no metrics row within {RUN_TIMEOUT:?}");
+            assert!(
+                t0.elapsed() < RUN_TIMEOUT,
+                "no metrics row within {RUN_TIMEOUT:?}"
+            );
             std::thread::sleep(Duration::from_millis(5));
         }
         let pid = procs.children[li + 1].1.id();
         eprintln!("stopping actor 0 (pid {pid}) with SIGSTOP");
-        assert!(Command::new("kill").args(["-STOP", &pid.to_string()]).status().unwrap().success());
+        assert!(Command::new("kill")
+            .args(["-STOP", &pid.to_string()])
+            .status()
+            .unwrap()
+            .success());
         stopped = Some(pid);
     }
     if fault == Fault::PauseAll {
         let t0 = Instant::now();
         while rows_written(dir) == 0 {
-            assert!(t0.elapsed() < RUN_TIMEOUT, "no metrics row within {RUN_TIMEOUT:?}");
+            assert!(
+                t0.elapsed() < RUN_TIMEOUT,
+                "no metrics row within {RUN_TIMEOUT:?}"
+            );
             std::thread::sleep(Duration::from_millis(5));
         }
-        let pids: Vec<String> = procs.children.iter().map(|(_, c)| c.id().to_string()).collect();
+        let pids: Vec<String> = procs
+            .children
+            .iter()
+            .map(|(_, c)| c.id().to_string())
+            .collect();
         // Several pauses, so that some catch the processes inside a wait.
         eprintln!("pausing every process ({pids:?}) with SIGSTOP, 5 × 400 ms");
         for _ in 0..5 {
-            assert!(Command::new("kill").arg("-STOP").args(&pids).status().unwrap().success());
+            assert!(Command::new("kill")
+                .arg("-STOP")
+                .args(&pids)
+                .status()
+                .unwrap()
+                .success());
             std::thread::sleep(Duration::from_millis(400));
-            assert!(Command::new("kill").arg("-CONT").args(&pids).status().unwrap().success());
+            assert!(Command::new("kill")
+                .arg("-CONT")
+                .args(&pids)
+                .status()
+                .unwrap()
+                .success());
             std::thread::sleep(Duration::from_millis(100));
         }
     }
@@ -266,7 +344,10 @@ fn distributed(cfg: &RunConfig, dir: &Path, actors: usize, bins: &[PathBuf; 3], 
             _ => rows_written(d) > 0,
         };
         while !ready(dir) {
-            assert!(t0.elapsed() < RUN_TIMEOUT, "no metrics row within {RUN_TIMEOUT:?}");
+            assert!(
+                t0.elapsed() < RUN_TIMEOUT,
+                "no metrics row within {RUN_TIMEOUT:?}"
+            );
             std::thread::sleep(Duration::from_millis(20));
         }
         let (name, child) = &mut procs.children[i];
@@ -279,7 +360,9 @@ fn distributed(cfg: &RunConfig, dir: &Path, actors: usize, bins: &[PathBuf; 3], 
             Fault::RestartLearner => learner_cmd(true),
             Fault::RestartInverse => {
                 let mut c = Command::new(&bins[1]);
-                c.args(["--run", &run, "--task-dims", &dims]).arg("--config").arg(&config);
+                c.args(["--run", &run, "--task-dims", &dims])
+                    .arg("--config")
+                    .arg(&config);
                 c
             }
             _ => Command::new("true"),
@@ -293,7 +376,11 @@ fn distributed(cfg: &RunConfig, dir: &Path, actors: usize, bins: &[PathBuf; 3], 
     let s = procs.wait(li, RUN_TIMEOUT);
     assert!(s.success(), "soil-learner exited with {s}");
     if let Some(pid) = stopped {
-        assert!(Command::new("kill").args(["-CONT", &pid.to_string()]).status().unwrap().success());
+        assert!(Command::new("kill")
+            .args(["-CONT", &pid.to_string()])
+            .status()
+            .unwrap()
+            .success());
     }
     for i in 0..procs.children.len() {
         let s = procs.wait(i, EXIT_TIMEOUT);
@@ -302,7 +389,10 @@ fn distributed(cfg: &RunConfig, dir: &Path, actors: usize, bins: &[PathBuf; 3], 
     // Clean exits leave nothing; a killed process may leave a dead node until someone cleans
     // up (notes §8), which this pass does; then nothing of any of them is left.
     let first = remove_dead_nodes(&procs.pids());
-    assert!(!first.iter().any(|n| n.starts_with("alive")), "nodes still alive: {first:?}");
+    assert!(
+        !first.iter().any(|n| n.starts_with("alive")),
+        "nodes still alive: {first:?}"
+    );
     let left = remove_dead_nodes(&procs.pids());
     assert!(left.is_empty(), "nodes left behind: {left:?}");
     for (name, c) in &mut procs.children {
@@ -315,7 +405,9 @@ fn distributed(cfg: &RunConfig, dir: &Path, actors: usize, bins: &[PathBuf; 3], 
 fn learner_inverse_and_actors_give_the_serial_numbers_through_crashes() {
     let Some(bins) = binaries() else { return };
     let tmp = tempfile::tempdir().unwrap();
-    let Some(demos) = demo_file(tmp.path()) else { return };
+    let Some(demos) = demo_file(tmp.path()) else {
+        return;
+    };
     let soil = [
         (1, Fault::None),
         (3, Fault::None),
@@ -327,39 +419,85 @@ fn learner_inverse_and_actors_give_the_serial_numbers_through_crashes() {
     ];
     // NPG: no inverse trainer; the learner hands out work at once.
     let npg = [(2, Fault::None), (2, Fault::RestartLearner)];
-    check_against_serial(&config_for(Method::Soil, &demos), &tmp.path().join("soil"), &bins, &soil);
-    check_against_serial(&config_for(Method::Npg, &demos), &tmp.path().join("npg"), &bins, &npg);
+    check_against_serial(
+        &config_for(Method::Soil, &demos),
+        &tmp.path().join("soil"),
+        &bins,
+        &soil,
+    );
+    check_against_serial(
+        &config_for(Method::Npg, &demos),
+        &tmp.path().join("npg"),
+        &bins,
+        &npg,
+    );
     // A §11 baseline: the learner process shapes the rewards (the discriminator's state is in
     // its checkpoint) exactly as the serial trainer does.
-    check_against_serial(&config_for(Method::Density, &demos), &tmp.path().join("density"), &bins, &npg);
+    check_against_serial(
+        &config_for(Method::Density, &demos),
+        &tmp.path().join("density"),
+        &bins,
+        &npg,
+    );
 }
 
-fn check_against_serial(cfg: &RunConfig, root: &Path, bins: &[PathBuf; 3], cases: &[(usize, Fault)]) {
+fn check_against_serial(
+    cfg: &RunConfig,
+    root: &Path,
+    bins: &[PathBuf; 3],
+    cases: &[(usize, Fault)],
+) {
     let cfg = cfg.clone();
     let bins = bins.clone();
     let serial_dir = root.join("serial");
     let rd = RunDir::create(&serial_dir).unwrap();
     let assets = soil_actor::assets::default_dir();
-    serial::run(cfg.clone(), &rd, serial::Options { assets: &assets, threads: 2, resume: false, quiet: true, stop_after: None })
-        .unwrap();
+    serial::run(
+        cfg.clone(),
+        &rd,
+        serial::Options {
+            assets: &assets,
+            threads: 2,
+            resume: false,
+            quiet: true,
+            stop_after: None,
+        },
+    )
+    .unwrap();
     let want_rows: Vec<_> = rd.rows().unwrap().into_iter().map(untimed).collect();
     let want_policy = std::fs::read(serial_dir.join("policy.json")).unwrap();
     assert_eq!(want_rows.len(), 3);
 
     for &(actors, fault) in cases {
         let dir = root.join(format!("dist-{actors}-{fault:?}"));
-        let rows: Vec<_> = distributed(&cfg, &dir, actors, &bins, fault).into_iter().map(untimed).collect();
+        let rows: Vec<_> = distributed(&cfg, &dir, actors, &bins, fault)
+            .into_iter()
+            .map(untimed)
+            .collect();
         let actors = format!("{actors} ({fault:?})");
-        assert_eq!(rows, want_rows, "{actors} actor(s): metrics differ from the serial run");
+        assert_eq!(
+            rows, want_rows,
+            "{actors} actor(s): metrics differ from the serial run"
+        );
         // The same columns in the same order, beside the distributed run's extra timings.
         let csv = |d: &Path| {
             let t = std::fs::read_to_string(d.join("metrics.csv")).unwrap();
             let head = t.lines().next().unwrap().to_string();
-            head.split(',').filter(|k| !is_timing(k)).map(str::to_string).collect::<Vec<_>>()
+            head.split(',')
+                .filter(|k| !is_timing(k))
+                .map(str::to_string)
+                .collect::<Vec<_>>()
         };
-        assert_eq!(csv(&dir), csv(&serial_dir), "{actors} actor(s): metrics columns");
+        assert_eq!(
+            csv(&dir),
+            csv(&serial_dir),
+            "{actors} actor(s): metrics columns"
+        );
         let policy = std::fs::read(dir.join("policy.json")).unwrap();
-        assert!(policy == want_policy, "{actors} actor(s): policy.json differs from the serial run");
+        assert!(
+            policy == want_policy,
+            "{actors} actor(s): policy.json differs from the serial run"
+        );
     }
 }
 
@@ -369,35 +507,68 @@ fn check_against_serial(cfg: &RunConfig, root: &Path, bins: &[PathBuf; 3], cases
 fn learner_and_inverse_exit_cleanly_on_sigterm() {
     let Some(bins) = binaries() else { return };
     let tmp = tempfile::tempdir().unwrap();
-    let Some(demos) = demo_file(tmp.path()) else { return };
+    let Some(demos) = demo_file(tmp.path()) else {
+        return;
+    };
     let dir = tmp.path().join("sigterm");
     std::fs::create_dir_all(&dir).unwrap();
     let cfg_file = dir.join("config.toml");
     std::fs::write(&cfg_file, config(&demos).to_toml()).unwrap();
-    let run = format!("disttest-term-{}-{}", std::process::id(), wire::now_ns() % 1_000_000_000);
+    let run = format!(
+        "disttest-term-{}-{}",
+        std::process::id(),
+        wire::now_ns() % 1_000_000_000
+    );
     let dims = format!("{},{}", TASK.obs_dim(), TASK.act_dim());
-    let mut procs = Procs { children: vec![], killed: vec![] };
+    let mut procs = Procs {
+        children: vec![],
+        killed: vec![],
+    };
     procs.spawn(
         "soil-inverse",
-        Command::new(&bins[1]).args(["--run", &run, "--task-dims", &dims]).arg("--config").arg(&cfg_file),
+        Command::new(&bins[1])
+            .args(["--run", &run, "--task-dims", &dims])
+            .arg("--config")
+            .arg(&cfg_file),
     );
     let mut c = Command::new(&bins[0]);
-    c.args(["--run", &run, "--task-dims", &dims, "--success-threshold", "25"]).arg("--config").arg(&cfg_file);
+    c.args([
+        "--run",
+        &run,
+        "--task-dims",
+        &dims,
+        "--success-threshold",
+        "25",
+    ])
+    .arg("--config")
+    .arg(&cfg_file);
     procs.spawn("soil-learner", &mut c);
     // Both nodes alive means both installed their signal handlers.
     let t0 = Instant::now();
-    while remove_dead_nodes(&procs.pids()).iter().filter(|n| n.starts_with("alive")).count() < 2 {
+    while remove_dead_nodes(&procs.pids())
+        .iter()
+        .filter(|n| n.starts_with("alive"))
+        .count()
+        < 2
+    {
         assert!(t0.elapsed() < EXIT_TIMEOUT, "the processes did not come up");
         std::thread::sleep(Duration::from_millis(50));
     }
     std::thread::sleep(Duration::from_millis(300));
     for pid in procs.pids() {
-        let ok = Command::new("kill").args(["-TERM", &pid.to_string()]).status().unwrap();
+        let ok = Command::new("kill")
+            .args(["-TERM", &pid.to_string()])
+            .status()
+            .unwrap();
         assert!(ok.success());
     }
     for i in 0..2 {
         let s = procs.wait(i, EXIT_TIMEOUT);
-        assert!(s.success(), "{} exited with {s} on SIGTERM", procs.children[i].0);
+        assert!(
+            s.success(),
+            "{} exited with {s} on SIGTERM",
+            procs.children[i].0
+        );
     }
     let left = remove_dead_nodes(&procs.pids());
     assert!(left.is_empty(), "nodes left behind: {left:?}");

@@ -16,7 +16,13 @@ use std::time::SystemTime;
 fn demo_file(dir: &Path) -> PathBuf {
     use rand::SeedableRng;
     let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
-    let policy = soil_nn::GaussianPolicy::new(TaskId::Door.obs_dim(), TaskId::Door.act_dim(), &[8], -1.0, &mut rng);
+    let policy = soil_nn::GaussianPolicy::new(
+        TaskId::Door.obs_dim(),
+        TaskId::Door.act_dim(),
+        &[8],
+        -1.0,
+        &mut rng,
+    );
     let assets = soil_actor::assets::default_dir();
     let (set, _) = soil_deploy::demos::record(soil_deploy::demos::RecordArgs {
         task: TaskId::Door,
@@ -36,7 +42,14 @@ fn demo_file(dir: &Path) -> PathBuf {
 }
 
 /// A grid file in `dir` (runs under `dir/out/<name>`); `extra` is appended before [demos].
-fn grid(dir: &Path, name: &str, methods: &str, seeds: &str, extra: &str, demos: Option<&Path>) -> PathBuf {
+fn grid(
+    dir: &Path,
+    name: &str,
+    methods: &str,
+    seeds: &str,
+    extra: &str,
+    demos: Option<&Path>,
+) -> PathBuf {
     let mut text = format!(
         r#"name = "{name}"
 out = {out:?}
@@ -78,8 +91,18 @@ fn untimed(mut row: Map<String, Value>) -> Map<String, Value> {
 /// Bytes and modification times of every run's result files.
 fn snapshot(root: &Path) -> BTreeMap<PathBuf, (Vec<u8>, SystemTime)> {
     let mut out = BTreeMap::new();
-    for run in std::fs::read_dir(root).unwrap().filter_map(|e| e.ok()).filter(|e| e.path().is_dir()) {
-        for f in ["metrics.jsonl", "metrics.csv", "checkpoint.bin", "policy.json", "config.toml"] {
+    for run in std::fs::read_dir(root)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().is_dir())
+    {
+        for f in [
+            "metrics.jsonl",
+            "metrics.csv",
+            "checkpoint.bin",
+            "policy.json",
+            "config.toml",
+        ] {
             let p = run.path().join(f);
             if let Ok(bytes) = std::fs::read(&p) {
                 let mtime = std::fs::metadata(&p).unwrap().modified().unwrap();
@@ -91,13 +114,21 @@ fn snapshot(root: &Path) -> BTreeMap<PathBuf, (Vec<u8>, SystemTime)> {
 }
 
 fn serial(stop_after: Option<usize>) -> RunOptions {
-    RunOptions { stop_after, ..RunOptions::default() }
+    RunOptions {
+        stop_after,
+        ..RunOptions::default()
+    }
 }
 
 fn assert_complete(dir: &Path, iterations: usize) {
     let r = rows(dir);
     let idx: Vec<u64> = r.iter().map(|r| r["iteration"].as_u64().unwrap()).collect();
-    assert_eq!(idx, (0..iterations as u64).collect::<Vec<_>>(), "{}: iteration indices", dir.display());
+    assert_eq!(
+        idx,
+        (0..iterations as u64).collect::<Vec<_>>(),
+        "{}: iteration indices",
+        dir.display()
+    );
     let ck = experiment::probe::checkpoint_iterations(&dir.join("checkpoint.bin")).unwrap();
     assert_eq!(ck, Some(iterations), "{}", dir.display());
 }
@@ -108,51 +139,116 @@ fn a_grid_runs_every_run_side_by_side_and_a_rerun_changes_nothing() {
     let demos = demo_file(tmp.path());
     let figs = "parallel = 2\n[[figures]]\nname = \"score\"\nmetric = \"eval_score\"\nx = \"env-steps\"\n\
                 [[figures]]\nname = \"inverse\"\nmetric = \"inv_loss_train\"\nsecond = \"eval_score\"\nmethods = [\"soil\"]\n";
-    let file = grid(tmp.path(), "full", r#"["npg", "soil"]"#, "[1, 2]", figs, Some(&demos));
+    let file = grid(
+        tmp.path(),
+        "full",
+        r#"["npg", "soil"]"#,
+        "[1, 2]",
+        figs,
+        Some(&demos),
+    );
     let report = experiment::run_grid(&file, &serial(None)).unwrap();
     // The grid's figures, from its run directories (2 seeds per curve).
     let (written, skipped) = experiment::figures(&file).unwrap();
     assert!(skipped.is_empty(), "{skipped:?}");
-    let names: Vec<String> = written.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
-    assert_eq!(names, ["score-door.png", "score-door.svg", "inverse-door.png", "inverse-door.svg"]);
+    let names: Vec<String> = written
+        .iter()
+        .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "score-door.png",
+            "score-door.svg",
+            "inverse-door.png",
+            "inverse-door.svg"
+        ]
+    );
     for f in &written {
-        assert!(std::fs::metadata(f).unwrap().len() > 5_000, "{}", f.display());
+        assert!(
+            std::fs::metadata(f).unwrap().len() > 5_000,
+            "{}",
+            f.display()
+        );
     }
     let svg = std::fs::read_to_string(&written[1]).unwrap();
-    assert!(svg.contains("npg (2 seeds)") && svg.contains("soil (2 seeds)"), "legend of {}", written[1].display());
+    assert!(
+        svg.contains("npg (2 seeds)") && svg.contains("soil (2 seeds)"),
+        "legend of {}",
+        written[1].display()
+    );
     let root = tmp.path().join("out/full");
     let ids = ["door-npg-s1", "door-soil-s1", "door-npg-s2", "door-soil-s2"];
-    assert_eq!(report.plan.iter().map(|(id, _)| id.as_str()).collect::<Vec<_>>(), ids, "seed-major order");
+    assert_eq!(
+        report
+            .plan
+            .iter()
+            .map(|(id, _)| id.as_str())
+            .collect::<Vec<_>>(),
+        ids,
+        "seed-major order"
+    );
     assert_eq!(report.finished.len(), 4, "{report:?}");
     for id in ids {
         assert_complete(&root.join(id), 3);
         let saved = std::fs::read_to_string(root.join(id).join("config.toml")).unwrap();
-        assert!(saved.contains("iterations = 3") && saved.contains("n_inv = 20"), "{saved}");
+        assert!(
+            saved.contains("iterations = 3") && saved.contains("n_inv = 20"),
+            "{saved}"
+        );
     }
     let st = experiment::status(&file).unwrap();
     assert_eq!((st.done, st.running, st.partial, st.left), (4, 0, 0, 0));
     assert_eq!(st.iterations_left, 0);
-    assert!(st.runs.iter().all(|r| r.seconds_per_iteration.is_some_and(|s| s > 0.0)));
-    let state: Value = serde_json::from_slice(&std::fs::read(root.join("grid.json")).unwrap()).unwrap();
+    assert!(st
+        .runs
+        .iter()
+        .all(|r| r.seconds_per_iteration.is_some_and(|s| s > 0.0)));
+    let state: Value =
+        serde_json::from_slice(&std::fs::read(root.join("grid.json")).unwrap()).unwrap();
     for id in ids {
         assert_eq!(state["runs"][id]["status"], "done", "{state}");
-        assert!(state["runs"][id]["ended_unix"].as_f64().is_some(), "{state}");
+        assert!(
+            state["runs"][id]["ended_unix"].as_f64().is_some(),
+            "{state}"
+        );
     }
-    assert!(!root.join("runner.pid").exists() && !root.join("door-npg-s1/run.pid").exists(), "locks released");
+    assert!(
+        !root.join("runner.pid").exists() && !root.join("door-npg-s1/run.pid").exists(),
+        "locks released"
+    );
 
     // The same command again: nothing is started and no file is touched.
     let before = snapshot(&root);
     let again = experiment::run_grid(&file, &serial(None)).unwrap();
     assert!(again.started.is_empty(), "{again:?}");
-    assert_eq!(again.plan.iter().filter(|(_, s)| *s == RunState::Done).count(), 4);
-    assert_eq!(snapshot(&root), before, "a re-run of a finished grid touched its runs");
+    assert_eq!(
+        again
+            .plan
+            .iter()
+            .filter(|(_, s)| *s == RunState::Done)
+            .count(),
+        4
+    );
+    assert_eq!(
+        snapshot(&root),
+        before,
+        "a re-run of a finished grid touched its runs"
+    );
 }
 
 #[test]
 fn a_killed_grid_resumes_without_redoing_finished_runs_or_duplicating_rows() {
     let tmp = tempfile::tempdir().unwrap();
     let demos = demo_file(tmp.path());
-    let file = grid(tmp.path(), "killed", r#"["npg", "soil"]"#, "[1, 2]", "", Some(&demos));
+    let file = grid(
+        tmp.path(),
+        "killed",
+        r#"["npg", "soil"]"#,
+        "[1, 2]",
+        "",
+        Some(&demos),
+    );
     let root = tmp.path().join("out/killed");
 
     // "Killed" after 4 iterations: door-npg-s1 finished, door-soil-s1 stopped at 1 of 3.
@@ -161,12 +257,23 @@ fn a_killed_grid_resumes_without_redoing_finished_runs_or_duplicating_rows() {
     assert_eq!(first.stopped, ["door-soil-s1"]);
     assert_eq!(rows(&root.join("door-soil-s1")).len(), 1);
     let st = experiment::status(&file).unwrap();
-    assert_eq!((st.done, st.running, st.partial, st.left), (1, 0, 1, 2), "{}", experiment::status_table(&st));
+    assert_eq!(
+        (st.done, st.running, st.partial, st.left),
+        (1, 0, 1, 2),
+        "{}",
+        experiment::status_table(&st)
+    );
     assert_eq!(st.iterations_left, 2 + 3 + 3);
     assert!(st.eta_seconds.is_some_and(|t| t > 0.0), "{st:?}");
     let table = experiment::status_table(&st);
-    assert!(table.contains("1 done, 0 running, 1 partial, 2 left; 8 iterations left, about"), "{table}");
-    assert!(table.contains("door-soil-s1") && table.contains("1/3"), "{table}");
+    assert!(
+        table.contains("1 done, 0 running, 1 partial, 2 left; 8 iterations left, about"),
+        "{table}"
+    );
+    assert!(
+        table.contains("door-soil-s1") && table.contains("1/3"),
+        "{table}"
+    );
     let json = serde_json::to_value(&st).unwrap();
     assert_eq!(json["runs"][1]["state"], "partial", "{json}");
     assert_eq!(json["runs"][2]["state"], "left", "{json}");
@@ -175,26 +282,51 @@ fn a_killed_grid_resumes_without_redoing_finished_runs_or_duplicating_rows() {
     // it must be dropped, not duplicated. And a crash may lose grid.json entirely.
     let partial = root.join("door-soil-s1");
     let mut text = std::fs::read_to_string(partial.join("metrics.jsonl")).unwrap();
-    let last = text.lines().last().unwrap().replace("\"iteration\":0", "\"iteration\":1");
+    let last = text
+        .lines()
+        .last()
+        .unwrap()
+        .replace("\"iteration\":0", "\"iteration\":1");
     text += &format!("{last}\n");
     std::fs::write(partial.join("metrics.jsonl"), text).unwrap();
     std::fs::remove_file(root.join("grid.json")).unwrap();
-    let finished_before: BTreeMap<_, _> =
-        snapshot(&root).into_iter().filter(|(p, _)| p.starts_with(root.join("door-npg-s1"))).collect();
+    let finished_before: BTreeMap<_, _> = snapshot(&root)
+        .into_iter()
+        .filter(|(p, _)| p.starts_with(root.join("door-npg-s1")))
+        .collect();
 
     let second = experiment::run_grid(&file, &serial(None)).unwrap();
-    assert_eq!(second.started, ["door-soil-s1", "door-npg-s2", "door-soil-s2"], "finished runs are not redone");
-    let finished_after: BTreeMap<_, _> =
-        snapshot(&root).into_iter().filter(|(p, _)| p.starts_with(root.join("door-npg-s1"))).collect();
-    assert_eq!(finished_after, finished_before, "the finished run was touched");
+    assert_eq!(
+        second.started,
+        ["door-soil-s1", "door-npg-s2", "door-soil-s2"],
+        "finished runs are not redone"
+    );
+    let finished_after: BTreeMap<_, _> = snapshot(&root)
+        .into_iter()
+        .filter(|(p, _)| p.starts_with(root.join("door-npg-s1")))
+        .collect();
+    assert_eq!(
+        finished_after, finished_before,
+        "the finished run was touched"
+    );
     for id in ["door-npg-s1", "door-soil-s1", "door-npg-s2", "door-soil-s2"] {
         assert_complete(&root.join(id), 3);
     }
 
     // The resumed run has exactly the metrics of an uninterrupted one.
-    let reference = grid(tmp.path(), "reference", r#"["soil"]"#, "[1]", "", Some(&demos));
+    let reference = grid(
+        tmp.path(),
+        "reference",
+        r#"["soil"]"#,
+        "[1]",
+        "",
+        Some(&demos),
+    );
     experiment::run_grid(&reference, &serial(None)).unwrap();
-    let a: Vec<_> = rows(&tmp.path().join("out/reference/door-soil-s1")).into_iter().map(untimed).collect();
+    let a: Vec<_> = rows(&tmp.path().join("out/reference/door-soil-s1"))
+        .into_iter()
+        .map(untimed)
+        .collect();
     let b: Vec<_> = rows(&partial).into_iter().map(untimed).collect();
     assert_eq!(a, b, "resumed metrics differ from an uninterrupted run's");
     assert_eq!(
@@ -202,25 +334,57 @@ fn a_killed_grid_resumes_without_redoing_finished_runs_or_duplicating_rows() {
         std::fs::read(partial.join("policy.json")).unwrap()
     );
     let st = experiment::status(&file).unwrap();
-    assert_eq!((st.done, st.partial, st.left, st.iterations_left), (4, 0, 0, 0));
+    assert_eq!(
+        (st.done, st.partial, st.left, st.iterations_left),
+        (4, 0, 0, 0)
+    );
 }
 
 #[test]
 fn only_runs_the_selected_runs_and_refuses_a_pattern_that_selects_none() {
     let tmp = tempfile::tempdir().unwrap();
     let file = grid(tmp.path(), "some", r#"["npg"]"#, "[1, 2, 3]", "", None);
-    let only = |p: &[&str]| RunOptions { only: p.iter().map(|s| s.to_string()).collect(), ..serial(None) };
+    let only = |p: &[&str]| RunOptions {
+        only: p.iter().map(|s| s.to_string()).collect(),
+        ..serial(None)
+    };
     let report = experiment::run_grid(&file, &only(&["*-s2", "door-npg-s3"])).unwrap();
-    assert_eq!(report.finished, ["door-npg-s2", "door-npg-s3"], "{report:?}");
+    assert_eq!(
+        report.finished,
+        ["door-npg-s2", "door-npg-s3"],
+        "{report:?}"
+    );
     let root = tmp.path().join("out/some");
-    assert!(!root.join("door-npg-s1").exists(), "an unselected run was started");
+    assert!(
+        !root.join("door-npg-s1").exists(),
+        "an unselected run was started"
+    );
     let st = experiment::status(&file).unwrap();
     assert_eq!((st.done, st.left), (2, 1));
     // The dry run says which runs the pattern leaves out.
-    let dry = experiment::run_grid(&file, &RunOptions { dry_run: true, ..only(&["*-s2"]) }).unwrap();
-    assert!(dry.started.is_empty() && dry.summary().contains("skip (not selected)"), "{}", dry.summary());
-    let err = format!("{:#}", experiment::run_grid(&file, &only(&["pen-*"])).unwrap_err());
-    assert!(err.contains("some.toml") && err.contains("\"pen-*\" selects no run") && err.contains("door-npg-s1"), "{err}");
+    let dry = experiment::run_grid(
+        &file,
+        &RunOptions {
+            dry_run: true,
+            ..only(&["*-s2"])
+        },
+    )
+    .unwrap();
+    assert!(
+        dry.started.is_empty() && dry.summary().contains("skip (not selected)"),
+        "{}",
+        dry.summary()
+    );
+    let err = format!(
+        "{:#}",
+        experiment::run_grid(&file, &only(&["pen-*"])).unwrap_err()
+    );
+    assert!(
+        err.contains("some.toml")
+            && err.contains("\"pen-*\" selects no run")
+            && err.contains("door-npg-s1"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -234,13 +398,23 @@ fn status_shows_a_run_held_by_a_live_process_as_running() {
     let st = experiment::status(&file).unwrap();
     assert_eq!((st.running, st.left), (0, 2));
     std::fs::remove_file(run.join("run.pid")).unwrap();
-    PidFile::new(run.join("run.pid")).acquire(std::process::id()).unwrap();
+    PidFile::new(run.join("run.pid"))
+        .acquire(std::process::id())
+        .unwrap();
     let st = experiment::status(&file).unwrap();
-    assert_eq!((st.running, st.left), (1, 1), "{}", experiment::status_table(&st));
+    assert_eq!(
+        (st.running, st.left),
+        (1, 1),
+        "{}",
+        experiment::status_table(&st)
+    );
     assert_eq!(st.runs[0].pid, Some(std::process::id()));
     assert!(st.eta_seconds.is_none(), "no timing yet");
     // Another process's lock is respected.
-    assert_eq!(PidFile::new(run.join("run.pid")).acquire(1), Err(std::process::id()));
+    assert_eq!(
+        PidFile::new(run.join("run.pid")).acquire(1),
+        Err(std::process::id())
+    );
 }
 
 #[test]
@@ -253,17 +427,49 @@ fn a_changed_grid_adds_new_runs_and_refuses_runs_whose_config_changed() {
 
     // A new seed: only it would run.
     let file = grid(tmp.path(), "changed", r#"["npg"]"#, "[1, 2]", "", None);
-    let dry = experiment::run_grid(&file, &RunOptions { dry_run: true, ..RunOptions::default() }).unwrap();
+    let dry = experiment::run_grid(
+        &file,
+        &RunOptions {
+            dry_run: true,
+            ..RunOptions::default()
+        },
+    )
+    .unwrap();
     assert_eq!(dry.started, ["door-npg-s2"]);
-    assert!(dry.summary().contains("door-npg-s1") && dry.summary().contains("would run"), "{}", dry.summary());
-    assert!(!root.join("door-npg-s2").exists(), "a dry run writes nothing");
+    assert!(
+        dry.summary().contains("door-npg-s1") && dry.summary().contains("would run"),
+        "{}",
+        dry.summary()
+    );
+    assert!(
+        !root.join("door-npg-s2").exists(),
+        "a dry run writes nothing"
+    );
 
     // A changed config for the existing run: refused, naming the run and the difference.
-    let file = grid(tmp.path(), "changed", r#"["npg"]"#, "[1, 2]", "learner.npg.delta = 0.2", None);
-    let msg = format!("{:#}", experiment::run_grid(&file, &serial(None)).unwrap_err());
-    assert!(msg.contains("changed.toml") && msg.contains("door-npg-s1") && msg.contains("config.toml differs"), "{msg}");
+    let file = grid(
+        tmp.path(),
+        "changed",
+        r#"["npg"]"#,
+        "[1, 2]",
+        "learner.npg.delta = 0.2",
+        None,
+    );
+    let msg = format!(
+        "{:#}",
+        experiment::run_grid(&file, &serial(None)).unwrap_err()
+    );
+    assert!(
+        msg.contains("changed.toml")
+            && msg.contains("door-npg-s1")
+            && msg.contains("config.toml differs"),
+        "{msg}"
+    );
     assert!(msg.contains("delta"), "{msg}");
-    assert!(!root.join("door-npg-s2").exists(), "nothing starts when a run conflicts");
+    assert!(
+        !root.join("door-npg-s2").exists(),
+        "nothing starts when a run conflicts"
+    );
     assert_eq!(snapshot(&root), before);
     let st = experiment::status(&file).unwrap();
     assert_eq!((st.conflict, st.left), (1, 1));
@@ -274,21 +480,39 @@ fn bad_grid_files_are_refused_naming_the_file_and_the_problem() {
     let tmp = tempfile::tempdir().unwrap();
     let err = |extra: &str, methods: &str| {
         let file = grid(tmp.path(), "bad", methods, "[1]", extra, None);
-        let msg = format!("{:#}", experiment::run_grid(&file, &serial(None)).unwrap_err());
-        assert!(msg.contains(&file.display().to_string()), "no file name in: {msg}");
-        assert!(!tmp.path().join("out/bad").exists(), "a refused grid wrote something");
+        let msg = format!(
+            "{:#}",
+            experiment::run_grid(&file, &serial(None)).unwrap_err()
+        );
+        assert!(
+            msg.contains(&file.display().to_string()),
+            "no file name in: {msg}"
+        );
+        assert!(
+            !tmp.path().join("out/bad").exists(),
+            "a refused grid wrote something"
+        );
         msg
     };
     let m = err("iteratons = 4", r#"["npg"]"#);
     assert!(m.contains("unknown key `iteratons`"), "{m}");
     let m = err("", r#"["npg", "sooil"]"#);
-    assert!(m.contains("unknown method \"sooil\"") && m.contains("ppo-soil"), "{m}");
+    assert!(
+        m.contains("unknown method \"sooil\"") && m.contains("ppo-soil"),
+        "{m}"
+    );
     let m = err("", r#"["soil"]"#);
-    assert!(m.contains("needs demonstrations for door") && m.contains("[demos]"), "{m}");
+    assert!(
+        m.contains("needs demonstrations for door") && m.contains("[demos]"),
+        "{m}"
+    );
     let m = err("seed = 4", r#"["npg"]"#);
     assert!(m.contains("seeds = [...]"), "{m}");
     let m = err("[learner]\nnot_a_key = 1", r#"["npg"]"#);
-    assert!(m.contains("run door-npg-s1") && m.contains("not_a_key"), "{m}");
+    assert!(
+        m.contains("run door-npg-s1") && m.contains("not_a_key"),
+        "{m}"
+    );
     let m = err("[[variants]]\nname = \"a b\"", r#"["npg"]"#);
     assert!(m.contains("variant name"), "{m}");
     let m = err("[demos]\ndoor = \"/nonexistent.demos\"", r#"["soil"]"#);
@@ -311,7 +535,11 @@ fn variants_are_an_axis_with_their_own_overrides() {
     assert_eq!(ids, ["door-npg-d1-s5", "door-npg-d2-s5"]);
     assert_eq!(g.runs[1].cfg.seed, 5);
     assert_eq!(g.runs[0].cfg.iterations, 3);
-    assert!(g.runs[1].cfg.to_toml().contains("delta = 0.2"), "{}", g.runs[1].cfg.to_toml());
+    assert!(
+        g.runs[1].cfg.to_toml().contains("delta = 0.2"),
+        "{}",
+        g.runs[1].cfg.to_toml()
+    );
     assert!(g.runs[0].dir.ends_with("out/variants/door-npg-d1-s5"));
 }
 
@@ -323,26 +551,62 @@ fn a_finished_twin_in_another_grid_is_copied_instead_of_run_again() {
     let twin = tmp.path().join("out/first/door-npg-s1");
     // A second grid holding the same run (same resolved config) and one of its own.
     let second = grid(tmp.path(), "second", r#"["npg"]"#, "[1, 2]", "", None);
-    let dry = experiment::run_grid(&second, &RunOptions { dry_run: true, ..serial(None) }).unwrap();
+    let dry = experiment::run_grid(
+        &second,
+        &RunOptions {
+            dry_run: true,
+            ..serial(None)
+        },
+    )
+    .unwrap();
     assert_eq!(dry.reused, [("door-npg-s1".to_string(), twin.clone())]);
     assert_eq!(dry.started, ["door-npg-s2"]);
     assert!(dry.summary().contains("would copy"), "{}", dry.summary());
-    assert!(!tmp.path().join("out/second").exists(), "a dry run wrote something");
+    assert!(
+        !tmp.path().join("out/second").exists(),
+        "a dry run wrote something"
+    );
 
     let report = experiment::run_grid(&second, &serial(None)).unwrap();
     assert_eq!(report.started, ["door-npg-s2"], "{report:?}");
     let copy = tmp.path().join("out/second/door-npg-s1");
     assert_complete(&copy, 3);
-    for f in ["config.toml", "metrics.jsonl", "metrics.csv", "checkpoint.bin"] {
+    for f in [
+        "config.toml",
+        "metrics.jsonl",
+        "metrics.csv",
+        "checkpoint.bin",
+    ] {
         // Byte for byte, timings included: nothing ran again.
-        assert_eq!(std::fs::read(copy.join(f)).unwrap(), std::fs::read(twin.join(f)).unwrap(), "{f}");
+        assert_eq!(
+            std::fs::read(copy.join(f)).unwrap(),
+            std::fs::read(twin.join(f)).unwrap(),
+            "{f}"
+        );
     }
     let st = experiment::status(&second).unwrap();
     assert_eq!((st.done, st.left), (2, 0));
     // A twin with another config (here: another seed count changes nothing, another delta does).
-    let third = grid(tmp.path(), "third", r#"["npg"]"#, "[1]", "[learner.npg]\ndelta = 0.07", None);
-    let dry = experiment::run_grid(&third, &RunOptions { dry_run: true, ..serial(None) }).unwrap();
-    assert!(dry.reused.is_empty() && dry.started == ["door-npg-s1"], "{dry:?}");
+    let third = grid(
+        tmp.path(),
+        "third",
+        r#"["npg"]"#,
+        "[1]",
+        "[learner.npg]\ndelta = 0.07",
+        None,
+    );
+    let dry = experiment::run_grid(
+        &third,
+        &RunOptions {
+            dry_run: true,
+            ..serial(None)
+        },
+    )
+    .unwrap();
+    assert!(
+        dry.reused.is_empty() && dry.started == ["door-npg-s1"],
+        "{dry:?}"
+    );
 }
 
 #[test]
@@ -351,17 +615,34 @@ fn overrides_apply_to_the_tasks_and_methods_they_name_only() {
     let demos = demo_file(tmp.path());
     let entry = "[[overrides]]\nmethods = [\"soil\"]\ntasks = [\"door\"]\nset = [\"learner.init_log_std=-0.5\"]\n\
                  [[overrides]]\nset = [\"learner.npg.delta=0.1\"]\n";
-    let file = grid(tmp.path(), "scoped", r#"["npg", "soil"]"#, "[1]", entry, Some(&demos));
+    let file = grid(
+        tmp.path(),
+        "scoped",
+        r#"["npg", "soil"]"#,
+        "[1]",
+        entry,
+        Some(&demos),
+    );
     let g = experiment::load(&file).unwrap();
     let cfg = |id: &str| g.runs.iter().find(|r| r.id == id).unwrap().cfg.clone();
     let (npg, soil) = (cfg("door-npg-s1"), cfg("door-soil-s1"));
-    assert_eq!((npg.learner.init_log_std, soil.learner.init_log_std), (0.0, -0.5));
-    assert_eq!((npg.learner.npg.delta, soil.learner.npg.delta), (0.1, 0.1), "an entry without filters applies to all");
+    assert_eq!(
+        (npg.learner.init_log_std, soil.learner.init_log_std),
+        (0.0, -0.5)
+    );
+    assert_eq!(
+        (npg.learner.npg.delta, soil.learner.npg.delta),
+        (0.1, 0.1),
+        "an entry without filters applies to all"
+    );
 
     let err = |entry: &str| {
         let file = grid(tmp.path(), "scoped-bad", r#"["npg"]"#, "[1]", entry, None);
         let msg = format!("{:#}", experiment::load(&file).unwrap_err());
-        assert!(msg.contains(&file.display().to_string()), "no file name in: {msg}");
+        assert!(
+            msg.contains(&file.display().to_string()),
+            "no file name in: {msg}"
+        );
         msg
     };
     let m = err("[[overrides]]\nmethods = [\"soil\"]\nset = [\"learner.lam_0=0.1\"]");
@@ -378,8 +659,15 @@ fn overrides_apply_to_the_tasks_and_methods_they_name_only() {
 fn cluster_backend_runs_and_resumes_a_grid() {
     let exe = std::env::current_exe().unwrap();
     let bin = exe.parent().and_then(Path::parent).unwrap().to_path_buf();
-    if let Some(missing) = ["soil", "soil-learner", "soil-actor"].iter().map(|b| bin.join(b)).find(|b| !b.is_file()) {
-        eprintln!("skipping: {} is not built; run `cargo build --release` first", missing.display());
+    if let Some(missing) = ["soil", "soil-learner", "soil-actor"]
+        .iter()
+        .map(|b| bin.join(b))
+        .find(|b| !b.is_file())
+    {
+        eprintln!(
+            "skipping: {} is not built; run `cargo build --release` first",
+            missing.display()
+        );
         return;
     }
     let tmp = tempfile::tempdir().unwrap();
@@ -389,13 +677,24 @@ fn cluster_backend_runs_and_resumes_a_grid() {
         .replace("iterations = 3", "iterations = 2");
     let file = tmp.path().join("cluster.toml");
     std::fs::write(&file, text).unwrap();
-    let opts = RunOptions { soil_exe: Some(bin.join("soil")), ..RunOptions::default() };
+    let opts = RunOptions {
+        soil_exe: Some(bin.join("soil")),
+        ..RunOptions::default()
+    };
     let report = experiment::run_grid(&file, &opts).unwrap();
     let run = tmp.path().join("out/cluster/door-npg-s1");
-    assert_eq!(report.finished, ["door-npg-s1"], "log:\n{}", std::fs::read_to_string(run.join("cluster.log")).unwrap_or_default());
+    assert_eq!(
+        report.finished,
+        ["door-npg-s1"],
+        "log:\n{}",
+        std::fs::read_to_string(run.join("cluster.log")).unwrap_or_default()
+    );
     assert_complete(&run, 2);
     let before = snapshot(&tmp.path().join("out/cluster"));
-    assert!(experiment::run_grid(&file, &opts).unwrap().started.is_empty());
+    assert!(experiment::run_grid(&file, &opts)
+        .unwrap()
+        .started
+        .is_empty());
     assert_eq!(snapshot(&tmp.path().join("out/cluster")), before);
     assert_eq!(experiment::status(&file).unwrap().done, 1);
 }
@@ -407,15 +706,23 @@ fn cluster_backend_runs_and_resumes_a_grid() {
 fn an_interrupted_cluster_grid_stops_cleanly_and_resumes() {
     let exe = std::env::current_exe().unwrap();
     let bin = exe.parent().and_then(Path::parent).unwrap().to_path_buf();
-    if let Some(missing) = ["soil", "soil-learner", "soil-actor"].iter().map(|b| bin.join(b)).find(|b| !b.is_file()) {
-        eprintln!("skipping: {} is not built; run `cargo build --release` first", missing.display());
+    if let Some(missing) = ["soil", "soil-learner", "soil-actor"]
+        .iter()
+        .map(|b| bin.join(b))
+        .find(|b| !b.is_file())
+    {
+        eprintln!(
+            "skipping: {} is not built; run `cargo build --release` first",
+            missing.display()
+        );
         return;
     }
     let tmp = tempfile::tempdir().unwrap();
-    let text = std::fs::read_to_string(grid(tmp.path(), "sigint", r#"["npg"]"#, "[1, 2]", "", None))
-        .unwrap()
-        .replace("backend = \"serial\"", "backend = \"cluster\"")
-        .replace("iterations = 3", "iterations = 6");
+    let text =
+        std::fs::read_to_string(grid(tmp.path(), "sigint", r#"["npg"]"#, "[1, 2]", "", None))
+            .unwrap()
+            .replace("backend = \"serial\"", "backend = \"cluster\"")
+            .replace("iterations = 3", "iterations = 6");
     let file = tmp.path().join("sigint.toml");
     std::fs::write(&file, text).unwrap();
     let run = tmp.path().join("out/sigint/door-npg-s1");
@@ -431,16 +738,31 @@ fn an_interrupted_cluster_grid_stops_cleanly_and_resumes() {
             unsafe { libc::kill(std::process::id() as i32, libc::SIGINT) };
         })
     };
-    let opts = RunOptions { soil_exe: Some(bin.join("soil")), handle_signals: true, ..RunOptions::default() };
+    let opts = RunOptions {
+        soil_exe: Some(bin.join("soil")),
+        handle_signals: true,
+        ..RunOptions::default()
+    };
     let msg = format!("{:#}", experiment::run_grid(&file, &opts).unwrap_err());
     watcher.join().unwrap();
     assert!(msg.contains("interrupted"), "{msg}");
     let log = std::fs::read_to_string(run.join("cluster.log")).unwrap_or_default();
     let st = experiment::status(&file).unwrap();
-    assert_eq!((st.done, st.running, st.partial, st.left), (0, 0, 1, 1), "{}\n{log}", experiment::status_table(&st));
-    assert!(!tmp.path().join("out/sigint/door-npg-s2").exists(), "a run started after the interrupt");
+    assert_eq!(
+        (st.done, st.running, st.partial, st.left),
+        (0, 0, 1, 1),
+        "{}\n{log}",
+        experiment::status_table(&st)
+    );
+    assert!(
+        !tmp.path().join("out/sigint/door-npg-s2").exists(),
+        "a run started after the interrupt"
+    );
 
-    let opts = RunOptions { soil_exe: Some(bin.join("soil")), ..RunOptions::default() };
+    let opts = RunOptions {
+        soil_exe: Some(bin.join("soil")),
+        ..RunOptions::default()
+    };
     let report = experiment::run_grid(&file, &opts).unwrap();
     assert_eq!(report.finished, ["door-npg-s1", "door-npg-s2"]);
     assert_complete(&run, 6);

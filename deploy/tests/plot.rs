@@ -21,8 +21,16 @@ fn config(method: &str, seed: u64, lam_1: f64) -> String {
 fn write_run(root: &Path, name: &str, method: &str, seed: u64, n: usize, rate: f64) -> PathBuf {
     let dir = root.join(name);
     std::fs::create_dir_all(&dir).unwrap();
-    std::fs::write(dir.join("config.toml"), config(method, seed, if method == "soil" { 0.99 } else { 0.0 })).unwrap();
-    let header = if method == "soil" { SOIL_HEADER } else { NPG_HEADER };
+    std::fs::write(
+        dir.join("config.toml"),
+        config(method, seed, if method == "soil" { 0.99 } else { 0.0 }),
+    )
+    .unwrap();
+    let header = if method == "soil" {
+        SOIL_HEADER
+    } else {
+        NPG_HEADER
+    };
     let cols: Vec<&str> = header.split(',').collect();
     let mut csv = format!("{header}\n");
     for i in 0..n {
@@ -57,19 +65,48 @@ fn fixture(root: &Path) -> Vec<PathBuf> {
 
 fn png_size(path: &Path) -> (u32, u32) {
     let b = std::fs::read(path).unwrap();
-    assert_eq!(&b[..8], b"\x89PNG\r\n\x1a\n", "{} is not a PNG", path.display());
+    assert_eq!(
+        &b[..8],
+        b"\x89PNG\r\n\x1a\n",
+        "{} is not a PNG",
+        path.display()
+    );
     assert_eq!(&b[12..16], b"IHDR");
     let be = |o: usize| u32::from_be_bytes(b[o..o + 4].try_into().unwrap());
     (be(16), be(20))
 }
 
+/// The text content of every `<text>` element of an SVG, trimmed.
+fn svg_texts(svg: &str) -> Vec<String> {
+    svg.split("<text")
+        .skip(1)
+        .filter_map(|t| {
+            Some(
+                t.split_once('>')?
+                    .1
+                    .split_once("</text>")?
+                    .0
+                    .trim()
+                    .to_string(),
+            )
+        })
+        .collect()
+}
+
 fn check_outputs(files: &[PathBuf], stem: &Path, size: (u32, u32), labels: &[&str]) {
-    assert_eq!(files, &[stem.with_extension("png"), stem.with_extension("svg")]);
+    assert_eq!(
+        files,
+        &[stem.with_extension("png"), stem.with_extension("svg")]
+    );
     assert_eq!(png_size(&files[0]), size);
     let png_len = std::fs::metadata(&files[0]).unwrap().len();
     assert!(png_len > 10_000, "PNG only {png_len} bytes");
     let svg = std::fs::read_to_string(&files[1]).unwrap();
-    assert!(svg.len() > 5_000 && svg.starts_with("<svg"), "SVG: {} bytes", svg.len());
+    assert!(
+        svg.len() > 5_000 && svg.starts_with("<svg"),
+        "SVG: {} bytes",
+        svg.len()
+    );
     for l in labels {
         assert!(svg.contains(l), "SVG lacks legend label {l:?}");
     }
@@ -80,23 +117,60 @@ fn two_methods_two_seeds() {
     let tmp = tempfile::tempdir().unwrap();
     let runs = fixture(tmp.path());
     let stem = tmp.path().join("out/success");
-    let spec = PlotSpec { out: stem.clone(), ..PlotSpec::default() };
+    let spec = PlotSpec {
+        out: stem.clone(),
+        ..PlotSpec::default()
+    };
     let files = plot_runs(&runs, &spec).unwrap();
-    check_outputs(&files, &stem, (900, 600), &["npg (2 seeds)", "soil (2 seeds)", "iteration", "eval_success"]);
+    check_outputs(
+        &files,
+        &stem,
+        (900, 600),
+        &[
+            "npg (2 seeds)",
+            "soil (2 seeds)",
+            "iteration",
+            "eval_success",
+        ],
+    );
 
     // env steps on x, a config key in the label
     let stem = tmp.path().join("steps");
-    let spec = PlotSpec { out: stem.clone(), x: XAxis::EnvSteps, label_keys: vec!["learner.lam_1".into()], ..PlotSpec::default() };
+    let spec = PlotSpec {
+        out: stem.clone(),
+        x: XAxis::EnvSteps,
+        label_keys: vec!["learner.lam_1".into()],
+        ..PlotSpec::default()
+    };
     let files = plot_runs(&runs, &spec).unwrap();
-    check_outputs(&files, &stem, (900, 600), &["soil λ1=0.99 (2 seeds)", "npg λ1=0 (2 seeds)", "environment steps"]);
+    check_outputs(
+        &files,
+        &stem,
+        (900, 600),
+        &[
+            "soil λ1=0.99 (2 seeds)",
+            "npg λ1=0 (2 seeds)",
+            "environment steps",
+        ],
+    );
 
     // A learner key that config.toml leaves out at its default reads as that default; an
     // unknown key as "—".
-    let keys = vec!["learner.bc_warm_start".into(), "learner.input_transform".into(), "learner.no_such_key".into()];
-    let spec = PlotSpec { label_keys: keys, ..PlotSpec::default() };
+    let keys = vec![
+        "learner.bc_warm_start".into(),
+        "learner.input_transform".into(),
+        "learner.no_such_key".into(),
+    ];
+    let spec = PlotSpec {
+        label_keys: keys,
+        ..PlotSpec::default()
+    };
     let run = load_run(&runs[0]).unwrap();
     let label = soil_deploy::plot::group_label(&run, &spec, false);
-    assert!(label.ends_with("bc_warm_start=false input_transform=identity no_such_key=—"), "{label}");
+    assert!(
+        label.ends_with("bc_warm_start=false input_transform=identity no_such_key=—"),
+        "{label}"
+    );
 }
 
 #[test]
@@ -106,24 +180,69 @@ fn pair_leaves_out_runs_without_the_column() {
     let stem = tmp.path().join("pair");
     // npg runs have no inv_err_demo: the right panel has soil only; --log-y keeps the
     // negative eval_score linear
-    let spec = PlotSpec { out: stem.clone(), log_y: true, ..PlotSpec::default() };
+    let spec = PlotSpec {
+        out: stem.clone(),
+        log_y: true,
+        ..PlotSpec::default()
+    };
     let files = plot_pair(&runs, &spec, "eval_score", "inv_err_demo").unwrap();
-    check_outputs(&files, &stem, (1800, 600), &["inv_err_demo (log scale)", "eval_score", "soil (2 seeds)", "npg (2 seeds)"]);
-    assert!(!std::fs::read_to_string(&files[1]).unwrap().contains("eval_score (log scale)"));
+    check_outputs(
+        &files,
+        &stem,
+        (1800, 600),
+        &[
+            "inv_err_demo (log scale)",
+            "eval_score",
+            "soil (2 seeds)",
+            "npg (2 seeds)",
+        ],
+    );
+    assert!(!std::fs::read_to_string(&files[1])
+        .unwrap()
+        .contains("eval_score (log scale)"));
 
-    let spec = PlotSpec { out: stem.clone(), metric: "inv_err_demo".into(), log_y: true, ..PlotSpec::default() };
+    let spec = PlotSpec {
+        out: stem.clone(),
+        metric: "inv_err_demo".into(),
+        log_y: true,
+        ..PlotSpec::default()
+    };
     let files = plot_runs(&runs, &spec).unwrap();
-    check_outputs(&files, &stem, (900, 600), &["inv_err_demo (log scale)", "soil (2 seeds)"]);
+    check_outputs(
+        &files,
+        &stem,
+        (900, 600),
+        &["inv_err_demo (log scale)", "soil (2 seeds)"],
+    );
     let svg = std::fs::read_to_string(&files[1]).unwrap();
     assert!(!svg.contains("npg ("), "npg has no inv_err_demo");
+    // The soil means run 0.6..15 over two decades: every decade is labelled at 1, 2, 3, 5 × 10^k,
+    // the other grid lines are not.
+    let texts = svg_texts(&svg);
+    for label in ["0.2", "0.5", "1", "2", "5", "10"] {
+        assert!(
+            texts.iter().any(|t| t == label),
+            "log axis lacks {label:?}: {texts:?}"
+        );
+    }
+    assert!(
+        !texts.iter().any(|t| t == "0.4" || t == "7"),
+        "unlabelled lines got labels: {texts:?}"
+    );
 }
 
 #[test]
 fn aggregates_over_the_runs_present() {
     let tmp = tempfile::tempdir().unwrap();
-    let runs: Vec<_> = fixture(tmp.path()).iter().map(|d| load_run(d).unwrap()).collect();
+    let runs: Vec<_> = fixture(tmp.path())
+        .iter()
+        .map(|d| load_run(d).unwrap())
+        .collect();
     let c = soil_deploy::plot::curves(&runs, &PlotSpec::default(), "eval_success").unwrap();
-    assert_eq!(c.iter().map(|c| c.label.as_str()).collect::<Vec<_>>(), ["npg", "soil"]);
+    assert_eq!(
+        c.iter().map(|c| c.label.as_str()).collect::<Vec<_>>(),
+        ["npg", "soil"]
+    );
     let npg = &c[0];
     assert_eq!(npg.x.len(), 30);
     assert_eq!(npg.count[24], 2);
@@ -138,22 +257,44 @@ fn aggregates_over_the_runs_present() {
 fn bad_metrics_name_the_file() {
     let tmp = tempfile::tempdir().unwrap();
     let mut runs = fixture(tmp.path());
-    let spec = PlotSpec { out: tmp.path().join("x"), ..PlotSpec::default() };
+    let spec = PlotSpec {
+        out: tmp.path().join("x"),
+        ..PlotSpec::default()
+    };
 
     let csv = runs[1].join("metrics.csv");
     std::fs::write(&csv, format!("{NPG_HEADER}\n0,1,2\n")).unwrap();
     let e = format!("{:#}", plot_runs(&runs, &spec).unwrap_err());
-    assert!(e.contains(&csv.display().to_string()) && e.contains("fields"), "{e}");
+    assert!(
+        e.contains(&csv.display().to_string()) && e.contains("fields"),
+        "{e}"
+    );
 
     std::fs::write(&csv, "<html>not metrics</html>\n").unwrap();
     let e = format!("{:#}", plot_runs(&runs, &spec).unwrap_err());
-    assert!(e.contains(&csv.display().to_string()) && e.contains("iteration"), "{e}");
+    assert!(
+        e.contains(&csv.display().to_string()) && e.contains("iteration"),
+        "{e}"
+    );
 
     std::fs::remove_file(&csv).unwrap();
     let e = format!("{:#}", plot_runs(&runs, &spec).unwrap_err());
-    assert!(e.contains(&csv.display().to_string()) && e.contains("missing"), "{e}");
+    assert!(
+        e.contains(&csv.display().to_string()) && e.contains("missing"),
+        "{e}"
+    );
 
-    let e = format!("{:#}", plot_runs(&runs[2..], &PlotSpec { metric: "no_such".into(), ..spec.clone() }).unwrap_err());
+    let e = format!(
+        "{:#}",
+        plot_runs(
+            &runs[2..],
+            &PlotSpec {
+                metric: "no_such".into(),
+                ..spec.clone()
+            }
+        )
+        .unwrap_err()
+    );
     assert!(e.contains("no_such"), "{e}");
 
     runs.push(tmp.path().join("nope"));
@@ -168,16 +309,26 @@ fn bad_metrics_name_the_file() {
 fn renders_docs_results() {
     let results = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/results");
     let mut runs: Vec<PathBuf> = match std::fs::read_dir(&results) {
-        Ok(rd) => rd.filter_map(|e| e.ok()).map(|e| e.path()).filter(|p| p.join("config.toml").is_file()).collect(),
+        Ok(rd) => rd
+            .filter_map(|e| e.ok())
+            .map(|e| e.path())
+            .filter(|p| p.join("config.toml").is_file())
+            .collect(),
         Err(_) => return, // not in this checkout
     };
-    runs.retain(|p| p.file_name().unwrap().to_string_lossy().starts_with("door-"));
+    runs.retain(|p| {
+        p.file_name()
+            .unwrap()
+            .to_string_lossy()
+            .starts_with("door-")
+    });
     runs.sort();
     if runs.is_empty() {
         return;
     }
     let tmp = tempfile::tempdir().unwrap();
-    let out = std::env::var_os("SOIL_PLOT_KEEP").map_or_else(|| tmp.path().to_path_buf(), PathBuf::from);
+    let out =
+        std::env::var_os("SOIL_PLOT_KEEP").map_or_else(|| tmp.path().to_path_buf(), PathBuf::from);
     let spec = PlotSpec {
         out: out.join("door"),
         group_by: soil_deploy::plot::GroupBy::Run,
@@ -187,7 +338,11 @@ fn renders_docs_results() {
     assert_eq!(png_size(&files[0]), (900, 600));
     let spec = PlotSpec {
         out: out.join("door-inverse"),
-        label_keys: vec!["learner.lam_0".into(), "inverse.label_clip".into(), "learner.init_log_std".into()],
+        label_keys: vec![
+            "learner.lam_0".into(),
+            "inverse.label_clip".into(),
+            "learner.init_log_std".into(),
+        ],
         x: XAxis::EnvSteps,
         log_y: true,
         ..PlotSpec::default()
@@ -210,9 +365,19 @@ fn the_soil_plot_command() {
         .arg(&stem)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let printed: Vec<PathBuf> = String::from_utf8_lossy(&out.stdout).lines().map(PathBuf::from).collect();
-    assert_eq!(printed, [stem.with_extension("png"), stem.with_extension("svg")]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let printed: Vec<PathBuf> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(PathBuf::from)
+        .collect();
+    assert_eq!(
+        printed,
+        [stem.with_extension("png"), stem.with_extension("svg")]
+    );
     check_outputs(&printed, &stem, (900, 600), &["npg (2 seeds)"]);
     let bad = std::process::Command::new(env!("CARGO_BIN_EXE_soil"))
         .args(["plot", "/nonexistent/run", "--out"])
@@ -220,5 +385,9 @@ fn the_soil_plot_command() {
         .output()
         .unwrap();
     assert!(!bad.status.success());
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("/nonexistent/run"), "{}", String::from_utf8_lossy(&bad.stderr));
+    assert!(
+        String::from_utf8_lossy(&bad.stderr).contains("/nonexistent/run"),
+        "{}",
+        String::from_utf8_lossy(&bad.stderr)
+    );
 }

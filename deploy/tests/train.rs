@@ -14,7 +14,8 @@ fn demo_files(dir: &Path) -> Option<(PathBuf, PathBuf)> {
         eprintln!("skipping: no hand_dapg data (../shared/data/dapg or $SOIL_DATA)");
         return None;
     };
-    let mut set = demos::import_pickle(&data::demos_pickle_path(&data, TaskId::Door), TaskId::Door).unwrap();
+    let mut set =
+        demos::import_pickle(&data::demos_pickle_path(&data, TaskId::Door), TaskId::Door).unwrap();
     // Three shortened demos keep the tests fast.
     set.episodes.truncate(3);
     for e in &mut set.episodes {
@@ -50,10 +51,25 @@ fn train(cfg: RunConfig, dir: &Path, resume: bool) -> anyhow::Result<Vec<Map<Str
     train_until(cfg, dir, resume, None)
 }
 
-fn train_until(cfg: RunConfig, dir: &Path, resume: bool, stop_after: Option<usize>) -> anyhow::Result<Vec<Map<String, Value>>> {
+fn train_until(
+    cfg: RunConfig,
+    dir: &Path,
+    resume: bool,
+    stop_after: Option<usize>,
+) -> anyhow::Result<Vec<Map<String, Value>>> {
     let run = RunDir::create(dir)?;
     let assets = soil_actor::assets::default_dir();
-    serial::run(cfg, &run, serial::Options { assets: &assets, threads: 2, resume, quiet: true, stop_after })?;
+    serial::run(
+        cfg,
+        &run,
+        serial::Options {
+            assets: &assets,
+            threads: 2,
+            resume,
+            quiet: true,
+            stop_after,
+        },
+    )?;
     run.rows()
 }
 
@@ -66,28 +82,56 @@ fn untimed(mut row: Map<String, Value>) -> Map<String, Value> {
 #[test]
 fn every_method_runs_two_iterations_on_door() {
     let tmp = tempfile::tempdir().unwrap();
-    let Some((with, _)) = demo_files(tmp.path()) else { return };
+    let Some((with, _)) = demo_files(tmp.path()) else {
+        return;
+    };
     use Method::*;
-    for method in [Npg, Bc, Bcrl, Dapg, Soil, Ppo, PpoDapg, PpoSoil, Chamfer, Nearest, Dtw, Density] {
+    for method in [
+        Npg, Bc, Bcrl, Dapg, Soil, Ppo, PpoDapg, PpoSoil, Chamfer, Nearest, Dtw, Density,
+    ] {
         let demos = method.uses_demos().then_some(with.as_path());
-        let rows = train(config(method, demos, 2), &tmp.path().join(method.name()), false).unwrap();
+        let rows = train(
+            config(method, demos, 2),
+            &tmp.path().join(method.name()),
+            false,
+        )
+        .unwrap();
         let expect = if method == Method::Bc { 1 } else { 2 };
         assert_eq!(rows.len(), expect, "{method:?}");
         for r in &rows {
-            assert!(r["eval_score"].as_f64().unwrap().is_finite(), "{method:?}: {r:?}");
+            assert!(
+                r["eval_score"].as_f64().unwrap().is_finite(),
+                "{method:?}: {r:?}"
+            );
             if method != Method::Bc {
                 assert_eq!(r["num_samples"].as_u64(), Some(600), "{method:?}");
             }
-            assert_eq!(r.contains_key("inv_loss_train"), method.inverse_model(), "{method:?}");
-            assert_eq!(r.contains_key("sr_beta"), method.state_reward().is_some(), "{method:?}");
+            assert_eq!(
+                r.contains_key("inv_loss_train"),
+                method.inverse_model(),
+                "{method:?}"
+            );
+            assert_eq!(
+                r.contains_key("sr_beta"),
+                method.state_reward().is_some(),
+                "{method:?}"
+            );
             if method.state_reward().is_some() {
                 // the learner saw shaped rewards; the row reports the task's own return
                 assert_ne!(r["shaped_pol_mean"], r["stoc_pol_mean"], "{method:?}");
             }
         }
-        assert!(tmp.path().join(method.name()).join("checkpoint.bin").is_file());
-        let policy = std::fs::read_to_string(tmp.path().join(method.name()).join("policy.json")).unwrap();
-        soil_nn::GaussianPolicy::from_json_str(&policy).unwrap().check_dims(39, 28).unwrap();
+        assert!(tmp
+            .path()
+            .join(method.name())
+            .join("checkpoint.bin")
+            .is_file());
+        let policy =
+            std::fs::read_to_string(tmp.path().join(method.name()).join("policy.json")).unwrap();
+        soil_nn::GaussianPolicy::from_json_str(&policy)
+            .unwrap()
+            .check_dims(39, 28)
+            .unwrap();
     }
 }
 
@@ -95,10 +139,23 @@ fn every_method_runs_two_iterations_on_door() {
 fn a_state_only_baseline_with_learned_state_resumes_bit_for_bit() {
     // the density baseline's discriminator (network, Adam, RNG) is in the checkpoint
     let tmp = tempfile::tempdir().unwrap();
-    let Some((with, _)) = demo_files(tmp.path()) else { return };
-    let whole = train(config(Method::Density, Some(&with), 3), &tmp.path().join("whole"), false).unwrap();
+    let Some((with, _)) = demo_files(tmp.path()) else {
+        return;
+    };
+    let whole = train(
+        config(Method::Density, Some(&with), 3),
+        &tmp.path().join("whole"),
+        false,
+    )
+    .unwrap();
     let split = tmp.path().join("split");
-    train_until(config(Method::Density, Some(&with), 3), &split, false, Some(2)).unwrap();
+    train_until(
+        config(Method::Density, Some(&with), 3),
+        &split,
+        false,
+        Some(2),
+    )
+    .unwrap();
     let resumed = train(config(Method::Density, Some(&with), 3), &split, true).unwrap();
     let a: Vec<_> = whole.into_iter().map(untimed).collect();
     let b: Vec<_> = resumed.into_iter().map(untimed).collect();
@@ -108,11 +165,23 @@ fn a_state_only_baseline_with_learned_state_resumes_bit_for_bit() {
 #[test]
 fn resume_continues_the_same_curve_bit_for_bit() {
     let tmp = tempfile::tempdir().unwrap();
-    let Some((with, _)) = demo_files(tmp.path()) else { return };
-    let whole = train(config(Method::Soil, Some(&with), 3), &tmp.path().join("whole"), false).unwrap();
+    let Some((with, _)) = demo_files(tmp.path()) else {
+        return;
+    };
+    let whole = train(
+        config(Method::Soil, Some(&with), 3),
+        &tmp.path().join("whole"),
+        false,
+    )
+    .unwrap();
     let split = tmp.path().join("split");
     // Interrupted after the first iteration, then resumed by the same command.
-    assert_eq!(train_until(config(Method::Soil, Some(&with), 3), &split, false, Some(1)).unwrap().len(), 1);
+    assert_eq!(
+        train_until(config(Method::Soil, Some(&with), 3), &split, false, Some(1))
+            .unwrap()
+            .len(),
+        1
+    );
     let resumed = train(config(Method::Soil, Some(&with), 3), &split, true).unwrap();
     assert_eq!(resumed.len(), 3, "no duplicated or missing rows");
     let a: Vec<_> = whole.into_iter().map(untimed).collect();
@@ -132,27 +201,57 @@ fn a_run_directory_is_not_overwritten_without_resume() {
     }
     let dir = tmp.path().join("run");
     train(config(Method::Npg, None, 1), &dir, false).unwrap();
-    let err = train(config(Method::Npg, None, 1), &dir, false).unwrap_err().to_string();
+    let err = train(config(Method::Npg, None, 1), &dir, false)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("--resume"), "{err}");
 }
 
 #[test]
 fn state_action_methods_refuse_state_only_demos_and_soil_ignores_actions() {
     let tmp = tempfile::tempdir().unwrap();
-    let Some((with, without)) = demo_files(tmp.path()) else { return };
+    let Some((with, without)) = demo_files(tmp.path()) else {
+        return;
+    };
     for method in [Method::Dapg, Method::Bc, Method::Bcrl] {
-        let err = train(config(method, Some(&without), 1), &tmp.path().join(method.name()), false).unwrap_err();
+        let err = train(
+            config(method, Some(&without), 1),
+            &tmp.path().join(method.name()),
+            false,
+        )
+        .unwrap_err();
         let msg = format!("{err:#}");
-        assert!(msg.contains("needs demonstrations with actions") && msg.contains("state-only.demos"), "{msg}");
+        assert!(
+            msg.contains("needs demonstrations with actions") && msg.contains("state-only.demos"),
+            "{msg}"
+        );
     }
-    let err = RunConfig::resolve(None, Some(TaskId::Door), Some(Method::Soil), &[]).unwrap_err().to_string();
+    let err = RunConfig::resolve(None, Some(TaskId::Door), Some(Method::Soil), &[])
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("--demos"), "{err}");
     // SOIL learns the same with or without the demo actions in the file (they only feed the
     // inv_err_demo diagnostic).
-    let a = train(config(Method::Soil, Some(&with), 2), &tmp.path().join("soil-with"), false).unwrap();
-    let b = train(config(Method::Soil, Some(&without), 2), &tmp.path().join("soil-without"), false).unwrap();
+    let a = train(
+        config(Method::Soil, Some(&with), 2),
+        &tmp.path().join("soil-with"),
+        false,
+    )
+    .unwrap();
+    let b = train(
+        config(Method::Soil, Some(&without), 2),
+        &tmp.path().join("soil-without"),
+        false,
+    )
+    .unwrap();
     let strip = |rows: Vec<Map<String, Value>>| -> Vec<_> {
-        rows.into_iter().map(|r| { let mut r = untimed(r); r.remove("inv_err_demo"); r }).collect()
+        rows.into_iter()
+            .map(|r| {
+                let mut r = untimed(r);
+                r.remove("inv_err_demo");
+                r
+            })
+            .collect()
     };
     assert_eq!(strip(a), strip(b));
     assert_eq!(
@@ -166,25 +265,53 @@ fn state_action_methods_refuse_state_only_demos_and_soil_ignores_actions() {
 #[test]
 fn the_input_transform_can_come_from_the_demo_states() {
     let tmp = tempfile::tempdir().unwrap();
-    let Some((_, without)) = demo_files(tmp.path()) else { return };
+    let Some((_, without)) = demo_files(tmp.path()) else {
+        return;
+    };
     let mut cfg = config(Method::Soil, Some(&without), 1);
     cfg.learner.input_transform = soil_learner::InputTransform::DemoStates;
     train(cfg, &tmp.path().join("soil"), false).unwrap();
-    let policy: Value = serde_json::from_slice(&std::fs::read(tmp.path().join("soil/policy.json")).unwrap()).unwrap();
+    let policy: Value =
+        serde_json::from_slice(&std::fs::read(tmp.path().join("soil/policy.json")).unwrap())
+            .unwrap();
     let set = soil_protocol::demos::DemoSet::read(&without).unwrap();
-    let obs: Vec<f64> = set.episodes.iter().flat_map(|e| e.observations.iter().copied()).collect();
+    let obs: Vec<f64> = set
+        .episodes
+        .iter()
+        .flat_map(|e| e.observations.iter().copied())
+        .collect();
     let rows = obs.len() / 39;
-    for (d, (shift, scale)) in policy["in_shift"].as_array().unwrap().iter().zip(policy["in_scale"].as_array().unwrap()).enumerate() {
+    for (d, (shift, scale)) in policy["in_shift"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(policy["in_scale"].as_array().unwrap())
+        .enumerate()
+    {
         let col: Vec<f64> = obs.iter().skip(d).step_by(39).copied().collect();
         let mean = col.iter().sum::<f64>() / rows as f64;
         let std = (col.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / rows as f64).sqrt();
-        assert!((shift.as_f64().unwrap() - mean).abs() < 1e-9, "dim {d}: shift");
-        assert!((scale.as_f64().unwrap() - std.max(soil_learner::DEMO_STATE_STD_FLOOR)).abs() < 1e-9, "dim {d}: scale");
+        assert!(
+            (shift.as_f64().unwrap() - mean).abs() < 1e-9,
+            "dim {d}: shift"
+        );
+        assert!(
+            (scale.as_f64().unwrap() - std.max(soil_learner::DEMO_STATE_STD_FLOOR)).abs() < 1e-9,
+            "dim {d}: scale"
+        );
     }
-    assert!(std::fs::read_to_string(tmp.path().join("soil/config.toml")).unwrap().contains("input_transform = \"demo_states\""));
+    assert!(std::fs::read_to_string(tmp.path().join("soil/config.toml"))
+        .unwrap()
+        .contains("input_transform = \"demo_states\""));
 
     let mut npg = config(Method::Npg, None, 1);
     npg.learner.input_transform = soil_learner::InputTransform::DemoStates;
-    let err = format!("{:#}", train(npg, &tmp.path().join("npg"), false).unwrap_err());
-    assert!(err.contains("demo_states") && err.contains("--demos"), "{err}");
+    let err = format!(
+        "{:#}",
+        train(npg, &tmp.path().join("npg"), false).unwrap_err()
+    );
+    assert!(
+        err.contains("demo_states") && err.contains("--demos"),
+        "{err}"
+    );
 }

@@ -31,7 +31,12 @@ fn trajectory(iteration: u32, episode: u32, rng: &mut Pcg64) -> Trajectory {
         obs.extend_from_slice(&s);
     }
     Trajectory {
-        item: WorkItem { iteration, episode, seed: 0, mode: Mode::Train },
+        item: WorkItem {
+            iteration,
+            episode,
+            seed: 0,
+            mode: Mode::Train,
+        },
         policy_version: iteration,
         obs_dim: N,
         act_dim: M,
@@ -56,22 +61,40 @@ fn demos(rng: &mut Pcg64) -> DemoSet {
             init_state: None,
         })
         .collect();
-    let header = DemoHeader { task: "door".into(), obs_dim: N, act_dim: M, has_actions: true, source: "bench".into() };
+    let header = DemoHeader {
+        task: "door".into(),
+        obs_dim: N,
+        act_dim: M,
+        has_actions: true,
+        source: "bench".into(),
+    };
     DemoSet { header, episodes }
 }
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let iters = args.iter().position(|a| a == "--iters").and_then(|i| args.get(i + 1)).and_then(|s| s.parse().ok()).unwrap_or(3u32);
+    let iters = args
+        .iter()
+        .position(|a| a == "--iters")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(3u32);
     let skip_1m = args.iter().any(|a| a == "--no-1m");
     let mut rng = Pcg64::seed_from_u64(0);
     let demos = demos(&mut rng);
-    println!("demos: {} episodes, {} states", demos.episodes.len(), demos.total_steps());
+    println!(
+        "demos: {} episodes, {} states",
+        demos.episodes.len(),
+        demos.total_steps()
+    );
 
     // grad_shards 1 (one thread) and the default 2 (two threads), same data, in one run.
     let mut tr = InverseTrainer::new(InverseConfig::default(), N, M, 1).unwrap();
     for shards in [1, 2] {
-        let cfg = InverseConfig { grad_shards: shards, ..Default::default() };
+        let cfg = InverseConfig {
+            grad_shards: shards,
+            ..Default::default()
+        };
         tr = InverseTrainer::new(cfg, N, M, 1).unwrap();
         let mut rng = Pcg64::seed_from_u64(0);
         for it in 0..iters {
@@ -97,7 +120,10 @@ fn main() {
     for _ in 0..reps {
         std::hint::black_box(tr.label(&demos).unwrap());
     }
-    println!("label() alone, 6 704 pairs: {:.4} s (mean of {reps})", t.elapsed().as_secs_f64() / reps as f64);
+    println!(
+        "label() alone, 6 704 pairs: {:.4} s (mean of {reps})",
+        t.elapsed().as_secs_f64() / reps as f64
+    );
 
     println!(
         "buffer layout estimate, 1M transitions of 39/28 (T = 200): {:.1} MB",
@@ -107,16 +133,32 @@ fn main() {
         return;
     }
     // Fill a trainer's buffer with 1 M transitions (25 iterations of 200 × 200).
-    let mut full = InverseTrainer::new(InverseConfig { n_inv: 0, ..Default::default() }, N, M, 2).unwrap();
+    let mut full = InverseTrainer::new(
+        InverseConfig {
+            n_inv: 0,
+            ..Default::default()
+        },
+        N,
+        M,
+        2,
+    )
+    .unwrap();
     for it in 0..25 {
         let batch: Vec<Trajectory> = (0..200).map(|j| trajectory(it, j, &mut rng)).collect();
         full.observe_batch(&batch).unwrap();
     }
     let b = full.buffer();
-    println!("buffer with {} transitions: memory_bytes = {:.1} MB", b.len(), b.memory_bytes() as f64 / 1e6);
+    println!(
+        "buffer with {} transitions: memory_bytes = {:.1} MB",
+        b.len(),
+        b.memory_bytes() as f64 / 1e6
+    );
     let t = Instant::now();
     full.train();
-    println!("normalizer fit over 1M transitions: {:.3} s", t.elapsed().as_secs_f64());
+    println!(
+        "normalizer fit over 1M transitions: {:.3} s",
+        t.elapsed().as_secs_f64()
+    );
     let t = Instant::now();
     let bytes = full.to_bytes();
     let enc = t.elapsed().as_secs_f64();
@@ -124,10 +166,17 @@ fn main() {
     let back = InverseTrainer::from_bytes(&bytes).unwrap();
     let dec = t.elapsed().as_secs_f64();
     assert_eq!(back.buffer().len(), full.buffer().len());
-    println!("checkpoint of the 1M buffer: {:.1} MB, to_bytes {enc:.3} s, from_bytes {dec:.3} s", bytes.len() as f64 / 1e6);
+    println!(
+        "checkpoint of the 1M buffer: {:.1} MB, to_bytes {enc:.3} s, from_bytes {dec:.3} s",
+        bytes.len() as f64 / 1e6
+    );
     let dir = std::env::temp_dir().join(format!("bench-inverse-{}", std::process::id()));
     let t = Instant::now();
     full.save(&dir.join("inverse.bin")).unwrap();
-    println!("save() to {} (write + fsync + rename): {:.3} s", dir.display(), t.elapsed().as_secs_f64());
+    println!(
+        "save() to {} (write + fsync + rename): {:.3} s",
+        dir.display(),
+        t.elapsed().as_secs_f64()
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -67,7 +67,15 @@ pub struct ReplayBuffer {
 impl ReplayBuffer {
     /// Empty buffer; `capacity` only matters for [`BufferKind::Fifo`].
     pub fn new(kind: BufferKind, capacity: usize, obs_dim: usize, act_dim: usize) -> Self {
-        Self { kind, capacity, obs_dim, act_dim, segs: VecDeque::new(), head: 0, tail: 0 }
+        Self {
+            kind,
+            capacity,
+            obs_dim,
+            act_dim,
+            segs: VecDeque::new(),
+            head: 0,
+            tail: 0,
+        }
     }
 
     /// Buffer policy.
@@ -135,7 +143,11 @@ impl ReplayBuffer {
         if steps == 0 {
             return;
         }
-        assert_eq!(traj.observations.len(), (steps + 1) * self.obs_dim, "observation rows");
+        assert_eq!(
+            traj.observations.len(),
+            (steps + 1) * self.obs_dim,
+            "observation rows"
+        );
         assert_eq!(traj.actions.len(), steps * self.act_dim, "action rows");
         self.segs.push_back(Segment {
             first: self.tail,
@@ -198,15 +210,25 @@ impl ReplayBuffer {
 
     /// Heap and inline bytes held by the buffer, from its actual allocations.
     pub fn memory_bytes(&self) -> usize {
-        let data: usize = self.segs.iter().map(|s| (s.obs.len() + s.act.len()) * size_of::<f32>()).sum();
+        let data: usize = self
+            .segs
+            .iter()
+            .map(|s| (s.obs.len() + s.act.len()) * size_of::<f32>())
+            .sum();
         size_of::<Self>() + self.segs.capacity() * size_of::<Segment>() + data
     }
 
     /// Bytes this layout needs for `transitions` transitions in trajectories of `horizon` steps
     /// (whole trajectories; the VecDeque's spare capacity not counted).
-    pub fn layout_bytes(transitions: usize, horizon: usize, obs_dim: usize, act_dim: usize) -> usize {
+    pub fn layout_bytes(
+        transitions: usize,
+        horizon: usize,
+        obs_dim: usize,
+        act_dim: usize,
+    ) -> usize {
         let trajs = transitions.div_ceil(horizon.max(1));
-        let per_traj = ((horizon + 1) * obs_dim + horizon * act_dim) * size_of::<f32>() + size_of::<Segment>();
+        let per_traj =
+            ((horizon + 1) * obs_dim + horizon * act_dim) * size_of::<f32>() + size_of::<Segment>();
         size_of::<Self>() + trajs * per_traj
     }
 }

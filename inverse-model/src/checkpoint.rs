@@ -69,12 +69,19 @@ const P3: u64 = 0x1656_67B1_9E37_79F9;
 
 #[inline]
 fn round(acc: u64, w: u64) -> u64 {
-    acc.wrapping_add(w.wrapping_mul(P2)).rotate_left(31).wrapping_mul(P1)
+    acc.wrapping_add(w.wrapping_mul(P2))
+        .rotate_left(31)
+        .wrapping_mul(P1)
 }
 
 impl Hasher {
     fn new() -> Self {
-        Self { lanes: [P1.wrapping_add(P2), P2, 0, 0u64.wrapping_sub(P1)], buf: [0; 32], buf_len: 0, total: 0 }
+        Self {
+            lanes: [P1.wrapping_add(P2), P2, 0, 0u64.wrapping_sub(P1)],
+            buf: [0; 32],
+            buf_len: 0,
+            total: 0,
+        }
     }
 
     #[inline]
@@ -109,13 +116,19 @@ impl Hasher {
 
     fn finish(&self) -> u64 {
         let [a, b, c, d] = self.lanes;
-        let mut h = a.rotate_left(1).wrapping_add(b.rotate_left(7)).wrapping_add(c.rotate_left(12)).wrapping_add(d.rotate_left(18));
+        let mut h = a
+            .rotate_left(1)
+            .wrapping_add(b.rotate_left(7))
+            .wrapping_add(c.rotate_left(12))
+            .wrapping_add(d.rotate_left(18));
         for l in self.lanes {
             h = (h ^ round(0, l)).wrapping_mul(P1).wrapping_add(P3);
         }
         h = h.wrapping_add(self.total);
         for &byte in &self.buf[..self.buf_len] {
-            h = (h ^ (byte as u64).wrapping_mul(P3)).rotate_left(11).wrapping_mul(P1);
+            h = (h ^ (byte as u64).wrapping_mul(P3))
+                .rotate_left(11)
+                .wrapping_mul(P1);
         }
         h ^= h >> 33;
         h = h.wrapping_mul(P2);
@@ -171,7 +184,12 @@ impl InverseTrainer {
             train_steps: self.train_steps,
             norm_mean: self.model.normalizer.mean().to_vec(),
             norm_std: self.model.normalizer.std().to_vec(),
-            params: self.model.members.iter().map(|m| m.params().to_vec()).collect(),
+            params: self
+                .model
+                .members
+                .iter()
+                .map(|m| m.params().to_vec())
+                .collect(),
             opts: self.opts.clone(),
             rngs: self.rngs.clone(),
             head: b.head,
@@ -182,15 +200,25 @@ impl InverseTrainer {
 
     /// Size in bytes of [`InverseTrainer::to_bytes`]'s output.
     pub fn checkpoint_len(&self) -> usize {
-        let h = postcard::to_allocvec(&self.header()).expect("postcard encoding of plain data cannot fail");
-        let data: usize = self.buffer.segs.iter().map(|s| (s.obs.len() + s.act.len()) * 4).sum();
+        let h = postcard::to_allocvec(&self.header())
+            .expect("postcard encoding of plain data cannot fail");
+        let data: usize = self
+            .buffer
+            .segs
+            .iter()
+            .map(|s| (s.obs.len() + s.act.len()) * 4)
+            .sum();
         PREFIX + h.len() + data + 8
     }
 
     /// Streams the checkpoint into `w` (see the module docs for the layout).
     pub fn write_to<W: Write>(&self, w: &mut W) -> std::io::Result<()> {
-        let header = postcard::to_allocvec(&self.header()).expect("postcard encoding of plain data cannot fail");
-        let mut hw = HashWriter { inner: w, hash: Hasher::new() };
+        let header = postcard::to_allocvec(&self.header())
+            .expect("postcard encoding of plain data cannot fail");
+        let mut hw = HashWriter {
+            inner: w,
+            hash: Hasher::new(),
+        };
         hw.put(MAGIC)?;
         hw.put(&FORMAT_VERSION.to_le_bytes())?;
         hw.put(&(header.len() as u64).to_le_bytes())?;
@@ -207,7 +235,8 @@ impl InverseTrainer {
     /// The checkpoint as bytes.
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut out = Vec::with_capacity(self.checkpoint_len());
-        self.write_to(&mut out).expect("writing to a Vec cannot fail");
+        self.write_to(&mut out)
+            .expect("writing to a Vec cannot fail");
         out
     }
 
@@ -215,14 +244,21 @@ impl InverseTrainer {
     /// truncation, a wrong version or inconsistent contents give [`InverseError::Checkpoint`].
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, InverseError> {
         if bytes.len() < PREFIX + 8 {
-            return Err(corrupt(format!("{} bytes is too short for a checkpoint", bytes.len())));
+            return Err(corrupt(format!(
+                "{} bytes is too short for a checkpoint",
+                bytes.len()
+            )));
         }
         if &bytes[..8] != MAGIC {
-            return Err(corrupt("not an inverse-model checkpoint (no SOILINV magic)"));
+            return Err(corrupt(
+                "not an inverse-model checkpoint (no SOILINV magic)",
+            ));
         }
         let version = u32::from_le_bytes(bytes[8..12].try_into().unwrap());
         if version != FORMAT_VERSION {
-            return Err(corrupt(format!("format version {version}, this build reads version {FORMAT_VERSION}")));
+            return Err(corrupt(format!(
+                "format version {version}, this build reads version {FORMAT_VERSION}"
+            )));
         }
         let (body, sum) = bytes.split_at(bytes.len() - 8);
         if checksum(body) != u64::from_le_bytes(sum.try_into().unwrap()) {
@@ -233,10 +269,19 @@ impl InverseTrainer {
 
     /// Writes the checkpoint to `path` atomically (temporary sibling, fsync, rename).
     pub fn save(&self, path: &Path) -> Result<(), InverseError> {
-        let io = |source| InverseError::Io { path: path.display().to_string(), source };
-        let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let io = |source| InverseError::Io {
+            path: path.display().to_string(),
+            source,
+        };
+        let dir = path
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
         std::fs::create_dir_all(dir).map_err(io)?;
-        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
         let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
         let result = (|| {
             let f = std::fs::File::create(&tmp)?;
@@ -254,9 +299,14 @@ impl InverseTrainer {
 
     /// Reads a checkpoint written by [`InverseTrainer::save`].
     pub fn load(path: &Path) -> Result<Self, InverseError> {
-        let bytes = std::fs::read(path).map_err(|source| InverseError::Io { path: path.display().to_string(), source })?;
+        let bytes = std::fs::read(path).map_err(|source| InverseError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
         Self::from_bytes(&bytes).map_err(|e| match e {
-            InverseError::Checkpoint(m) => InverseError::Checkpoint(format!("{}: {m}", path.display())),
+            InverseError::Checkpoint(m) => {
+                InverseError::Checkpoint(format!("{}: {m}", path.display()))
+            }
             e => e,
         })
     }
@@ -267,16 +317,28 @@ fn decode(body: &[u8]) -> Result<InverseTrainer, InverseError> {
     let hlen = u64::from_le_bytes(body[12..20].try_into().unwrap());
     let rest = &body[PREFIX..];
     if hlen > rest.len() as u64 {
-        return Err(corrupt(format!("header length {hlen} exceeds the {} bytes left", rest.len())));
+        return Err(corrupt(format!(
+            "header length {hlen} exceeds the {} bytes left",
+            rest.len()
+        )));
     }
     let (hbytes, data) = rest.split_at(hlen as usize);
-    let (h, extra): (Header, _) = postcard::take_from_bytes(hbytes).map_err(|e| corrupt(format!("header: {e}")))?;
+    let (h, extra): (Header, _) =
+        postcard::take_from_bytes(hbytes).map_err(|e| corrupt(format!("header: {e}")))?;
     if !extra.is_empty() {
-        return Err(corrupt(format!("{} stray bytes after the header", extra.len())));
+        return Err(corrupt(format!(
+            "{} stray bytes after the header",
+            extra.len()
+        )));
     }
     h.cfg.validate().map_err(|e| corrupt(e.to_string()))?;
-    let (n, m) = (usize::try_from(h.obs_dim).ok(), usize::try_from(h.act_dim).ok());
-    let (Some(n), Some(m)) = (n, m) else { return Err(corrupt("dimensions do not fit in usize")) };
+    let (n, m) = (
+        usize::try_from(h.obs_dim).ok(),
+        usize::try_from(h.act_dim).ok(),
+    );
+    let (Some(n), Some(m)) = (n, m) else {
+        return Err(corrupt("dimensions do not fit in usize"));
+    };
     if n == 0 || m == 0 || n > 1 << 20 || m > 1 << 20 {
         return Err(corrupt(format!("implausible dimensions {n}/{m}")));
     }
@@ -289,18 +351,25 @@ fn decode(body: &[u8]) -> Result<InverseTrainer, InverseError> {
             h.rngs.len()
         )));
     }
-    let normalizer = Normalizer::new(h.norm_mean, h.norm_std).map_err(|e| corrupt(format!("normalizer: {e}")))?;
+    let normalizer = Normalizer::new(h.norm_mean, h.norm_std)
+        .map_err(|e| corrupt(format!("normalizer: {e}")))?;
     if normalizer.dim() != n {
-        return Err(corrupt(format!("normalizer has {} dims, states {n}", normalizer.dim())));
+        return Err(corrupt(format!(
+            "normalizer has {} dims, states {n}",
+            normalizer.dim()
+        )));
     }
     let sizes = h.cfg.layer_sizes(n, m);
     let mut members = Vec::with_capacity(k);
     for p in h.params {
-        let net = Mlp::from_params(&sizes, h.cfg.activation, p).map_err(|e| corrupt(format!("member: {e}")))?;
+        let net = Mlp::from_params(&sizes, h.cfg.activation, p)
+            .map_err(|e| corrupt(format!("member: {e}")))?;
         members.push(net);
     }
     for (net, opt) in members.iter().zip(&h.opts) {
-        if opt.first_moment().len() != net.num_params() || opt.second_moment().len() != net.num_params() {
+        if opt.first_moment().len() != net.num_params()
+            || opt.second_moment().len() != net.num_params()
+        {
             return Err(corrupt("optimizer state does not match the network size"));
         }
     }
@@ -321,14 +390,19 @@ fn decode(body: &[u8]) -> Result<InverseTrainer, InverseError> {
                 return Err(corrupt("buffer segments are not contiguous"));
             }
         }
-        let end = first.checked_add(steps).ok_or_else(|| corrupt("segment id overflow"))?;
+        let end = first
+            .checked_add(steps)
+            .ok_or_else(|| corrupt("segment id overflow"))?;
         expect_first = Some(end);
         let vals = steps
             .checked_add(1)
             .and_then(|s1| s1.checked_mul(n as u64))
             .and_then(|o| steps.checked_mul(m as u64).and_then(|a| o.checked_add(a)))
             .ok_or_else(|| corrupt("segment size overflow"))?;
-        need = vals.checked_mul(4).and_then(|b| need.checked_add(b)).ok_or_else(|| corrupt("buffer size overflow"))?;
+        need = vals
+            .checked_mul(4)
+            .and_then(|b| need.checked_add(b))
+            .ok_or_else(|| corrupt("buffer size overflow"))?;
     }
     let consistent = match (h.segments.first(), expect_first) {
         (Some(&(first, steps)), Some(end)) => head >= first && head < first + steps && end == tail,
@@ -341,7 +415,10 @@ fn decode(body: &[u8]) -> Result<InverseTrainer, InverseError> {
         return Err(corrupt("buffer holds more transitions than its capacity"));
     }
     if need != data.len() as u64 {
-        return Err(corrupt(format!("buffer data is {} bytes, the segments need {need}", data.len())));
+        return Err(corrupt(format!(
+            "buffer data is {} bytes, the segments need {need}",
+            data.len()
+        )));
     }
     let mut segs = VecDeque::with_capacity(h.segments.len());
     let mut off = 0usize;
@@ -358,10 +435,29 @@ fn decode(body: &[u8]) -> Result<InverseTrainer, InverseError> {
         let steps = steps as usize;
         let obs = take((steps + 1) * n);
         let act = take(steps * m);
-        segs.push_back(Segment { first, steps, obs, act });
+        segs.push_back(Segment {
+            first,
+            steps,
+            obs,
+            act,
+        });
     }
-    let buffer = ReplayBuffer { kind: h.cfg.buffer, capacity: h.cfg.buffer_capacity, obs_dim: n, act_dim: m, segs, head, tail };
-    let model = InverseModel { obs_dim: n, act_dim: m, encoding: h.cfg.input, members, normalizer };
+    let buffer = ReplayBuffer {
+        kind: h.cfg.buffer,
+        capacity: h.cfg.buffer_capacity,
+        obs_dim: n,
+        act_dim: m,
+        segs,
+        head,
+        tail,
+    };
+    let model = InverseModel {
+        obs_dim: n,
+        act_dim: m,
+        encoding: h.cfg.input,
+        members,
+        normalizer,
+    };
     Ok(InverseTrainer {
         cfg: h.cfg,
         seed: h.seed,
@@ -383,7 +479,12 @@ mod tests {
     /// (or accepted only if consistent), never panic.
     #[test]
     fn consistent_checksum_with_bad_contents_is_an_error() {
-        let cfg = InverseConfig { hidden_sizes: vec![4], n_inv: 1, batch_size: 2, ..Default::default() };
+        let cfg = InverseConfig {
+            hidden_sizes: vec![4],
+            n_inv: 1,
+            batch_size: 2,
+            ..Default::default()
+        };
         let tr = InverseTrainer::new(cfg, 3, 2, 5).unwrap();
         let bytes = tr.to_bytes();
         let hlen = u64::from_le_bytes(bytes[12..20].try_into().unwrap()) as usize;

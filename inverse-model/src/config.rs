@@ -112,10 +112,16 @@ impl InverseConfig {
     pub fn validate(&self) -> Result<(), InverseError> {
         let bad = |m: String| Err(InverseError::Config(m));
         if self.hidden_sizes.contains(&0) {
-            return bad(format!("hidden_sizes {:?} contains a zero width", self.hidden_sizes));
+            return bad(format!(
+                "hidden_sizes {:?} contains a zero width",
+                self.hidden_sizes
+            ));
         }
         if !(self.std_floor.is_finite() && self.std_floor > 0.0) {
-            return bad(format!("std_floor {} must be positive and finite", self.std_floor));
+            return bad(format!(
+                "std_floor {} must be positive and finite",
+                self.std_floor
+            ));
         }
         if !(self.lr.is_finite() && self.lr > 0.0) {
             return bad(format!("lr {} must be positive and finite", self.lr));

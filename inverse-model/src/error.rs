@@ -11,7 +11,11 @@ pub enum InverseError {
     Dims(String),
     /// A trajectory is malformed (sizes or non-finite values).
     #[error("trajectory {iteration}/{episode}: {reason}")]
-    Trajectory { iteration: u32, episode: u32, reason: String },
+    Trajectory {
+        iteration: u32,
+        episode: u32,
+        reason: String,
+    },
     /// A demonstration set is malformed.
     #[error("demonstrations, episode {episode}: {reason}")]
     Demo { episode: usize, reason: String },
@@ -20,5 +24,8 @@ pub enum InverseError {
     Checkpoint(String),
     /// Reading or writing a checkpoint file failed.
     #[error("{path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
 }

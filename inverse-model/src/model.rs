@@ -21,16 +21,25 @@ pub struct Normalizer {
 impl Normalizer {
     /// mean 0, std 1 (the state before the first fit).
     pub fn identity(obs_dim: usize) -> Self {
-        Self { mean: vec![0.0; obs_dim], std: vec![1.0; obs_dim] }
+        Self {
+            mean: vec![0.0; obs_dim],
+            std: vec![1.0; obs_dim],
+        }
     }
 
     /// From explicit statistics; `std` must be positive and both finite.
     pub fn new(mean: Vec<f64>, std: Vec<f64>) -> Result<Self, InverseError> {
         if mean.len() != std.len() {
-            return Err(InverseError::Dims(format!("normalizer mean has {} dims, std {}", mean.len(), std.len())));
+            return Err(InverseError::Dims(format!(
+                "normalizer mean has {} dims, std {}",
+                mean.len(),
+                std.len()
+            )));
         }
         if !mean.iter().all(|x| x.is_finite()) || !std.iter().all(|s| s.is_finite() && *s > 0.0) {
-            return Err(InverseError::Config("normalizer needs finite means and positive finite stds".into()));
+            return Err(InverseError::Config(
+                "normalizer needs finite means and positive finite stds".into(),
+            ));
         }
         Ok(Self { mean, std })
     }
@@ -59,7 +68,10 @@ impl Normalizer {
                 *a += d * d;
             }
         });
-        let std = sq.iter().map(|v| (v / count as f64).sqrt().max(floor)).collect();
+        let std = sq
+            .iter()
+            .map(|v| (v / count as f64).sqrt().max(floor))
+            .collect();
         Self { mean, std }
     }
 
@@ -104,10 +116,24 @@ pub struct InverseModel {
 impl InverseModel {
     /// K = `rngs.len()` independently initialised members (U(±1/√fan_in), §9.2 "Init"),
     /// member k drawn from `rngs[k]`; identity normalizer.
-    pub fn new<R: Rng>(cfg: &InverseConfig, obs_dim: usize, act_dim: usize, rngs: &mut [R]) -> Self {
+    pub fn new<R: Rng>(
+        cfg: &InverseConfig,
+        obs_dim: usize,
+        act_dim: usize,
+        rngs: &mut [R],
+    ) -> Self {
         let sizes = cfg.layer_sizes(obs_dim, act_dim);
-        let members = rngs.iter_mut().map(|r| Mlp::new(&sizes, cfg.activation, r)).collect();
-        Self { obs_dim, act_dim, encoding: cfg.input, members, normalizer: Normalizer::identity(obs_dim) }
+        let members = rngs
+            .iter_mut()
+            .map(|r| Mlp::new(&sizes, cfg.activation, r))
+            .collect();
+        Self {
+            obs_dim,
+            act_dim,
+            encoding: cfg.input,
+            members,
+            normalizer: Normalizer::identity(obs_dim),
+        }
     }
 
     /// State dimension n.
@@ -137,7 +163,11 @@ impl InverseModel {
     /// Replace the input standardisation (dimension must match).
     pub fn set_normalizer(&mut self, normalizer: Normalizer) -> Result<(), InverseError> {
         if normalizer.dim() != self.obs_dim {
-            return Err(InverseError::Dims(format!("normalizer has {} dims, model {}", normalizer.dim(), self.obs_dim)));
+            return Err(InverseError::Dims(format!(
+                "normalizer has {} dims, model {}",
+                normalizer.dim(),
+                self.obs_dim
+            )));
         }
         self.normalizer = normalizer;
         Ok(())
@@ -146,9 +176,18 @@ impl InverseModel {
     /// Writes the network input for one transition (length [`InverseModel::input_dim`]) into
     /// `out`; `s_prev` is read only by [`InputEncoding::HistoryDelta`].
     #[inline]
-    pub fn encode<T: Copy + Into<f64>>(&self, s_prev: &[T], s: &[T], s_next: &[T], out: &mut [f64]) {
+    pub fn encode<T: Copy + Into<f64>>(
+        &self,
+        s_prev: &[T],
+        s: &[T],
+        s_next: &[T],
+        out: &mut [f64],
+    ) {
         let n = self.obs_dim;
-        assert!(s.len() == n && s_next.len() == n && out.len() == self.input_dim(), "encode: lengths");
+        assert!(
+            s.len() == n && s_next.len() == n && out.len() == self.input_dim(),
+            "encode: lengths"
+        );
         let (mean, std) = (&self.normalizer.mean, &self.normalizer.std);
         let z = |x: T, i: usize| (x.into() - mean[i]) / std[i];
         let (lo, rest) = out.split_at_mut(n);
@@ -176,7 +215,10 @@ impl InverseModel {
         let rows = x.len() / d;
         assert_eq!(out.len(), rows * m, "output length");
         let k = self.members.len();
-        for (xc, oc) in x.chunks(PREDICT_CHUNK * d).zip(out.chunks_mut(PREDICT_CHUNK * m)) {
+        for (xc, oc) in x
+            .chunks(PREDICT_CHUNK * d)
+            .zip(out.chunks_mut(PREDICT_CHUNK * m))
+        {
             for (j, net) in self.members.iter().enumerate() {
                 let y = net.forward(xc, ws);
                 if j == 0 {
@@ -198,7 +240,13 @@ impl InverseModel {
 
     /// Predicted actions for pairs (s_t row i of `s`, s_{t+1} row i of `s_next`), rows × n each,
     /// into `out` (rows × m): the mean over the members.
-    pub fn predict_with(&self, s: &[f64], s_next: &[f64], out: &mut [f64], ws: &mut PredictWorkspace) {
+    pub fn predict_with(
+        &self,
+        s: &[f64],
+        s_next: &[f64],
+        out: &mut [f64],
+        ws: &mut PredictWorkspace,
+    ) {
         self.predict_impl(None, s, s_next, out, ws);
     }
 
@@ -212,7 +260,14 @@ impl InverseModel {
         self.predict_impl(Some(k), s, s_next, out, &mut PredictWorkspace::new());
     }
 
-    fn predict_impl(&self, member: Option<usize>, s: &[f64], s_next: &[f64], out: &mut [f64], ws: &mut PredictWorkspace) {
+    fn predict_impl(
+        &self,
+        member: Option<usize>,
+        s: &[f64],
+        s_next: &[f64],
+        out: &mut [f64],
+        ws: &mut PredictWorkspace,
+    ) {
         let (n, m) = (self.obs_dim, self.act_dim);
         assert_eq!(s.len(), s_next.len(), "s and s_next rows");
         assert_eq!(s.len() % n, 0, "state length");
@@ -227,7 +282,10 @@ impl InverseModel {
         match member {
             None => self.predict_encoded(&ws.x, out, &mut ws.mlp),
             Some(k) => {
-                for (xc, oc) in ws.x.chunks(PREDICT_CHUNK * d).zip(out.chunks_mut(PREDICT_CHUNK * m)) {
+                for (xc, oc) in
+                    ws.x.chunks(PREDICT_CHUNK * d)
+                        .zip(out.chunks_mut(PREDICT_CHUNK * m))
+                {
                     oc.copy_from_slice(self.members[k].forward(xc, &mut ws.mlp));
                 }
             }

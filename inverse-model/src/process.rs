@@ -45,7 +45,8 @@ pub struct RunConfigView {
 
 impl RunConfigView {
     pub fn read(path: &Path) -> Result<RunConfigView, Error> {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("reading {}: {e}", path.display()))?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| format!("reading {}: {e}", path.display()))?;
         Ok(toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?)
     }
 }
@@ -102,14 +103,20 @@ fn load(path: &Path) -> Result<(InverseTrainer, Option<LastLabels>), Error> {
     let bad = |what: &str| -> Error { format!("{}: {what}", path.display()).into() };
     let (trainer, last) = match bytes.get(..8) {
         Some(m) if m == MAGIC => {
-            let len = bytes.get(8..16).ok_or_else(|| bad("truncated checkpoint"))?;
+            let len = bytes
+                .get(8..16)
+                .ok_or_else(|| bad("truncated checkpoint"))?;
             let len = u64::from_le_bytes(len.try_into().expect("8 bytes")) as usize;
-            let labels = bytes.get(16..16usize.saturating_add(len)).ok_or_else(|| bad("truncated checkpoint"))?;
-            let last: Option<LastLabels> = postcard::from_bytes(labels).map_err(|e| bad(&e.to_string()))?;
+            let labels = bytes
+                .get(16..16usize.saturating_add(len))
+                .ok_or_else(|| bad("truncated checkpoint"))?;
+            let last: Option<LastLabels> =
+                postcard::from_bytes(labels).map_err(|e| bad(&e.to_string()))?;
             (&bytes[16 + len..], last)
         }
         Some(m) if m == MAGIC_V1 => {
-            let ck: InverseCheckpoint = postcard::from_bytes(&bytes[8..]).map_err(|e| bad(&e.to_string()))?;
+            let ck: InverseCheckpoint =
+                postcard::from_bytes(&bytes[8..]).map_err(|e| bad(&e.to_string()))?;
             let t = InverseTrainer::from_bytes(&ck.trainer).map_err(|e| bad(&e.to_string()))?;
             return Ok((t, ck.last));
         }
@@ -156,16 +163,38 @@ pub fn run(cfg: &ProcessConfig) -> Result<(), Error> {
     let ck_path = cfg.run_dir.join(CHECKPOINT_FILE);
     let (mut trainer, mut last) = if ck_path.is_file() {
         let (t, last) = load(&ck_path)?;
-        tracing::info!("inverse: resuming from {} after {} iterations", ck_path.display(), t.iterations());
+        tracing::info!(
+            "inverse: resuming from {} after {} iterations",
+            ck_path.display(),
+            t.iterations()
+        );
         (t, last)
     } else {
         // The serial trainer's seed (serial.rs).
-        (InverseTrainer::new(cfg.inverse.clone(), n, m, derive(cfg.seed, Purpose::Inverse, 0, 0))?, None)
+        (
+            InverseTrainer::new(
+                cfg.inverse.clone(),
+                n,
+                m,
+                derive(cfg.seed, Purpose::Inverse, 0, 0),
+            )?,
+            None,
+        )
     };
     if trainer.obs_dim() != n || trainer.act_dim() != m {
-        return Err(format!("{}: dims {}/{} but the task has {n}/{m}", ck_path.display(), trainer.obs_dim(), trainer.act_dim()).into());
+        return Err(format!(
+            "{}: dims {}/{} but the task has {n}/{m}",
+            ck_path.display(),
+            trainer.obs_dim(),
+            trainer.act_dim()
+        )
+        .into());
     }
-    let pairs: usize = demos.episodes.iter().map(|e| e.len().saturating_sub(1)).sum();
+    let pairs: usize = demos
+        .episodes
+        .iter()
+        .map(|e| e.len().saturating_sub(1))
+        .sum();
 
     let run = Run::new(&cfg.run)?;
     let node = wire::node::<Ipc>("soil-inverse")?;
@@ -182,12 +211,18 @@ pub fn run(cfg: &ProcessConfig) -> Result<(), Error> {
     let labels_pub = labels.publisher(pairs * m)?;
     let labels_ev = labels.notifier()?;
 
-    let io_err = |what: &str, e: &dyn std::fmt::Debug| -> Error { format!("inverse: {what}: {e:?}").into() };
-    let ws = WaitSetBuilder::new().create::<Ipc>().map_err(|e| io_err("creating the WaitSet", &e))?;
+    let io_err =
+        |what: &str, e: &dyn std::fmt::Debug| -> Error { format!("inverse: {what}: {e:?}").into() };
+    let ws = WaitSetBuilder::new()
+        .create::<Ipc>()
+        .map_err(|e| io_err("creating the WaitSet", &e))?;
     let _g = (
-        ws.attach_notification(&traj_ev).map_err(|e| io_err("attaching", &e))?,
-        ws.attach_notification(&control_ev).map_err(|e| io_err("attaching", &e))?,
-        ws.attach_interval(TICK).map_err(|e| io_err("attaching the tick", &e))?,
+        ws.attach_notification(&traj_ev)
+            .map_err(|e| io_err("attaching", &e))?,
+        ws.attach_notification(&control_ev)
+            .map_err(|e| io_err("attaching", &e))?,
+        ws.attach_interval(TICK)
+            .map_err(|e| io_err("attaching the tick", &e))?,
     );
 
     // (k, j) → episode (None: diverged) with its inv_err_new part once computed; only
@@ -200,11 +235,19 @@ pub fn run(cfg: &ProcessConfig) -> Result<(), Error> {
         labels_ev.notify().map_err(|e| io_err("notify", &e))?;
         Ok(())
     };
-    tracing::info!("inverse: run {} ready at iteration {} ({pairs} demo pairs)", cfg.run, next_k(&last));
+    tracing::info!(
+        "inverse: run {} ready at iteration {} ({pairs} demo pairs)",
+        cfg.run,
+        next_k(&last)
+    );
 
     loop {
-        traj_ev.try_wait(|_| {}).map_err(|e| io_err("traj doorbell", &e))?;
-        control_ev.try_wait(|_| {}).map_err(|e| io_err("control doorbell", &e))?;
+        traj_ev
+            .try_wait(|_| {})
+            .map_err(|e| io_err("traj doorbell", &e))?;
+        control_ev
+            .try_wait(|_| {})
+            .map_err(|e| io_err("control doorbell", &e))?;
         if node.wait(Duration::ZERO).is_err() {
             break;
         }
@@ -240,7 +283,10 @@ pub fn run(cfg: &ProcessConfig) -> Result<(), Error> {
             break;
         }
         let next = next_k(&last);
-        while let Some(s) = traj_sub.receive().map_err(|e| WireError::transfer("trajectories", "receive", e))? {
+        while let Some(s) = traj_sub
+            .receive()
+            .map_err(|e| WireError::transfer("trajectories", "receive", e))?
+        {
             let ep = match wire::read_trajectory(s.user_header(), s.payload()) {
                 Ok(ep) => ep,
                 Err(e) => {
@@ -252,7 +298,9 @@ pub fn run(cfg: &ProcessConfig) -> Result<(), Error> {
             if item.mode != Mode::Train || item.iteration < next {
                 continue; // evaluation episodes and stale duplicates
             }
-            let std::collections::btree_map::Entry::Vacant(slot) = episodes.entry((item.iteration, item.episode)) else {
+            let std::collections::btree_map::Entry::Vacant(slot) =
+                episodes.entry((item.iteration, item.episode))
+            else {
                 continue; // a duplicate
             };
             slot.insert(match ep {
@@ -279,11 +327,19 @@ pub fn run(cfg: &ProcessConfig) -> Result<(), Error> {
                     batch.push(t);
                 }
                 let (labels, stats) = trainer.iteration_with_errors(&batch, &sums, &demos)?;
-                let l = LastLabels { k, stats, actions: labels.actions };
+                let l = LastLabels {
+                    k,
+                    stats,
+                    actions: labels.actions,
+                };
                 // Checkpoint before publishing: labels the learner saw are always recoverable.
                 save(&cfg.run_dir, &trainer, &Some(l.clone()))?;
                 publish(&l)?;
-                tracing::info!("inverse: iteration {k}: {} episodes, loss {:.4}", batch.len(), l.stats.inv_loss_train);
+                tracing::info!(
+                    "inverse: iteration {k}: {} episodes, loss {:.4}",
+                    batch.len(),
+                    l.stats.inv_loss_train
+                );
                 last = Some(l);
                 want = None;
                 episodes.retain(|&(i, _), _| i > k);

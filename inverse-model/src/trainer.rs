@@ -113,16 +113,39 @@ fn target(mode: TargetMode, a: f32) -> f64 {
 
 impl InverseTrainer {
     /// A fresh trainer for n-dim states and m-dim actions; everything random follows from `seed`.
-    pub fn new(cfg: InverseConfig, obs_dim: usize, act_dim: usize, seed: u64) -> Result<Self, InverseError> {
+    pub fn new(
+        cfg: InverseConfig,
+        obs_dim: usize,
+        act_dim: usize,
+        seed: u64,
+    ) -> Result<Self, InverseError> {
         cfg.validate()?;
         if obs_dim == 0 || act_dim == 0 {
-            return Err(InverseError::Dims(format!("obs_dim {obs_dim} and act_dim {act_dim} must be positive")));
+            return Err(InverseError::Dims(format!(
+                "obs_dim {obs_dim} and act_dim {act_dim} must be positive"
+            )));
         }
-        let mut rngs: Vec<Pcg64> = (0..cfg.ensemble).map(|k| Pcg64::seed_from_u64(member_seed(seed, k))).collect();
+        let mut rngs: Vec<Pcg64> = (0..cfg.ensemble)
+            .map(|k| Pcg64::seed_from_u64(member_seed(seed, k)))
+            .collect();
         let model = InverseModel::new(&cfg, obs_dim, act_dim, &mut rngs);
-        let opts = model.members.iter().map(|m| Adam::new(m.num_params(), cfg.lr)).collect();
+        let opts = model
+            .members
+            .iter()
+            .map(|m| Adam::new(m.num_params(), cfg.lr))
+            .collect();
         let buffer = ReplayBuffer::new(cfg.buffer, cfg.buffer_capacity, obs_dim, act_dim);
-        Ok(Self { cfg, seed, buffer, model, opts, rngs, iterations: 0, train_steps: 0, scratch: Scratch::default() })
+        Ok(Self {
+            cfg,
+            seed,
+            buffer,
+            model,
+            opts,
+            rngs,
+            iterations: 0,
+            train_steps: 0,
+            scratch: Scratch::default(),
+        })
     }
 
     /// Configuration.
@@ -162,12 +185,24 @@ impl InverseTrainer {
     pub fn check_trajectories(&self, trajs: &[Trajectory]) -> Result<(), InverseError> {
         let (n, m) = (self.obs_dim(), self.act_dim());
         for t in trajs {
-            let err = |reason: String| InverseError::Trajectory { iteration: t.item.iteration, episode: t.item.episode, reason };
+            let err = |reason: String| InverseError::Trajectory {
+                iteration: t.item.iteration,
+                episode: t.item.episode,
+                reason,
+            };
             if t.obs_dim != n || t.act_dim != m {
-                return Err(err(format!("dims {}/{} but the inverse model has {n}/{m}", t.obs_dim, t.act_dim)));
+                return Err(err(format!(
+                    "dims {}/{} but the inverse model has {n}/{m}",
+                    t.obs_dim, t.act_dim
+                )));
             }
             t.validate().map_err(err)?;
-            if !t.observations.iter().chain(&t.actions).all(|x| x.is_finite()) {
+            if !t
+                .observations
+                .iter()
+                .chain(&t.actions)
+                .all(|x| x.is_finite())
+            {
                 return Err(err("holds a NaN or infinite observation or action".into()));
             }
         }
@@ -189,7 +224,11 @@ impl InverseTrainer {
     /// Σ_j sums_j / Σ_j T_j, added in batch order (NaN without transitions).
     fn mean_error(trajs: &[Trajectory], sums: &[f64]) -> f64 {
         let count: usize = trajs.iter().map(Trajectory::len).sum();
-        if count == 0 { f64::NAN } else { sums.iter().sum::<f64>() / count as f64 }
+        if count == 0 {
+            f64::NAN
+        } else {
+            sums.iter().sum::<f64>() / count as f64
+        }
     }
 
     /// One trajectory's part of `inv_err_new`: Σ_t ‖h(s_t, s_{t+1}) − target(a_t)‖² with the
@@ -205,7 +244,9 @@ impl InverseTrainer {
     fn error_sum_unchecked(&mut self, tr: &Trajectory) -> f64 {
         let d = self.model.input_dim();
         let mode = self.cfg.target;
-        let Scratch { pred, x, y, out, .. } = &mut self.scratch;
+        let Scratch {
+            pred, x, y, out, ..
+        } = &mut self.scratch;
         let mut total = 0.0f64;
         for start in (0..tr.len()).step_by(PREDICT_CHUNK) {
             x.clear();
@@ -213,12 +254,21 @@ impl InverseTrainer {
             for t in start..(start + PREDICT_CHUNK).min(tr.len()) {
                 let r = x.len();
                 x.resize(r + d, 0.0);
-                self.model.encode(tr.obs(t.saturating_sub(1)), tr.obs(t), tr.obs(t + 1), &mut x[r..]);
+                self.model.encode(
+                    tr.obs(t.saturating_sub(1)),
+                    tr.obs(t),
+                    tr.obs(t + 1),
+                    &mut x[r..],
+                );
                 y.extend(tr.action(t).iter().map(|&a| target(mode, a)));
             }
             out.resize(y.len(), 0.0);
             self.model.predict_encoded(x, out, &mut pred.mlp);
-            total += out.iter().zip(y.iter()).map(|(o, t)| (o - t) * (o - t)).sum::<f64>();
+            total += out
+                .iter()
+                .zip(y.iter())
+                .map(|(o, t)| (o - t) * (o - t))
+                .sum::<f64>();
         }
         total
     }
@@ -239,13 +289,24 @@ impl InverseTrainer {
     pub fn train(&mut self) -> TrainStats {
         let start = Instant::now();
         if self.buffer.is_empty() {
-            return TrainStats { loss: f64::NAN, steps: 0, seconds: start.elapsed().as_secs_f64() };
+            return TrainStats {
+                loss: f64::NAN,
+                steps: 0,
+                seconds: start.elapsed().as_secs_f64(),
+            };
         }
         self.model.normalizer = Normalizer::fit(&self.buffer, self.cfg.std_floor);
         let (d, m, bsz) = (self.model.input_dim(), self.act_dim(), self.cfg.batch_size);
         let (steps, mode) = (self.cfg.n_inv, self.cfg.target);
         let shards = self.cfg.grad_shards.clamp(1, bsz);
-        let Scratch { mse, shard_ws, grad, x, y, .. } = &mut self.scratch;
+        let Scratch {
+            mse,
+            shard_ws,
+            grad,
+            x,
+            y,
+            ..
+        } = &mut self.scratch;
         x.resize(bsz * d, 0.0);
         y.resize(bsz * m, 0.0);
         shard_ws.resize_with(shards - 1, MseWorkspace::default);
@@ -262,9 +323,17 @@ impl InverseTrainer {
                     }
                 }
                 loss_sum += if shards == 1 {
-                    mse_step(&mut model.members[k], &mut self.opts[k], x, y, MseReduction::MeanOverBatch, mse)
+                    mse_step(
+                        &mut model.members[k],
+                        &mut self.opts[k],
+                        x,
+                        y,
+                        MseReduction::MeanOverBatch,
+                        mse,
+                    )
                 } else {
-                    let loss = sharded_grad(&model.members[k], x, y, bsz, shards, mse, shard_ws, grad);
+                    let loss =
+                        sharded_grad(&model.members[k], x, y, bsz, shards, mse, shard_ws, grad);
                     self.opts[k].step(model.members[k].params_mut(), grad);
                     loss
                 };
@@ -272,8 +341,16 @@ impl InverseTrainer {
         }
         self.train_steps += steps as u64;
         let denom = (steps * self.model.members.len()) as f64;
-        let loss = if steps == 0 { f64::NAN } else { loss_sum / denom };
-        TrainStats { loss, steps, seconds: start.elapsed().as_secs_f64() }
+        let loss = if steps == 0 {
+            f64::NAN
+        } else {
+            loss_sum / denom
+        };
+        TrainStats {
+            loss,
+            steps,
+            seconds: start.elapsed().as_secs_f64(),
+        }
     }
 
     /// §9.3: a′_t = h_φ(s_t^d, s_{t+1}^d) for every demo and t = 0..T_d−2 (clipped to [−1, 1]
@@ -281,7 +358,11 @@ impl InverseTrainer {
     pub fn label(&self, demos: &DemoSet) -> Result<Labels, InverseError> {
         let (n, m, d) = (self.obs_dim(), self.act_dim(), self.model.input_dim());
         check_demos(demos, n, m)?;
-        let total: usize = demos.episodes.iter().map(|e| e.len().saturating_sub(1)).sum();
+        let total: usize = demos
+            .episodes
+            .iter()
+            .map(|e| e.len().saturating_sub(1))
+            .sum();
         let mut obs = Vec::with_capacity(total * n);
         let mut x = Vec::with_capacity(total * d);
         for ep in &demos.episodes {
@@ -295,13 +376,19 @@ impl InverseTrainer {
             }
         }
         let mut actions = vec![0.0; total * m];
-        self.model.predict_encoded(&x, &mut actions, &mut Default::default());
+        self.model
+            .predict_encoded(&x, &mut actions, &mut Default::default());
         if self.cfg.label_clip {
             for a in &mut actions {
                 *a = a.clamp(-1.0, 1.0);
             }
         }
-        Ok(Labels { obs_dim: n, act_dim: m, obs, actions })
+        Ok(Labels {
+            obs_dim: n,
+            act_dim: m,
+            obs,
+            actions,
+        })
     }
 
     /// `inv_err_demo`: mean over labelled pairs of ‖a′_t − a_t^d‖² (sum over action dims),
@@ -318,7 +405,11 @@ impl InverseTrainer {
             for t in 0..ep.len().saturating_sub(1) {
                 let pred = labels.actions.get(row * m..(row + 1) * m)?;
                 let truth = acts.get(t * m..(t + 1) * m)?;
-                total += pred.iter().zip(truth).map(|(p, a)| (p - a) * (p - a)).sum::<f64>();
+                total += pred
+                    .iter()
+                    .zip(truth)
+                    .map(|(p, a)| (p - a) * (p - a))
+                    .sum::<f64>();
                 row += 1;
             }
         }
@@ -327,7 +418,11 @@ impl InverseTrainer {
 
     /// One iteration in the paper's order (§9.5 steps 2–4): observe τ_i (inv_err_new, insert),
     /// train, relabel all demos. Inputs are checked before anything changes.
-    pub fn iteration(&mut self, trajs: &[Trajectory], demos: &DemoSet) -> Result<(Labels, InverseStats), InverseError> {
+    pub fn iteration(
+        &mut self,
+        trajs: &[Trajectory],
+        demos: &DemoSet,
+    ) -> Result<(Labels, InverseStats), InverseError> {
         self.iteration_impl(trajs, None, demos)
     }
 
@@ -340,7 +435,11 @@ impl InverseTrainer {
         demos: &DemoSet,
     ) -> Result<(Labels, InverseStats), InverseError> {
         if error_sums.len() != trajs.len() {
-            return Err(InverseError::Dims(format!("{} error sums for {} trajectories", error_sums.len(), trajs.len())));
+            return Err(InverseError::Dims(format!(
+                "{} error sums for {} trajectories",
+                error_sums.len(),
+                trajs.len()
+            )));
         }
         self.iteration_impl(trajs, Some(error_sums), demos)
     }
@@ -377,7 +476,11 @@ impl InverseTrainer {
             train_seconds: train.seconds,
             label_seconds,
         };
-        tracing::debug!(iteration = self.iterations, ?stats, "inverse model iteration");
+        tracing::debug!(
+            iteration = self.iterations,
+            ?stats,
+            "inverse model iteration"
+        );
         Ok((labels, stats))
     }
 }
@@ -385,9 +488,14 @@ impl InverseTrainer {
 fn check_demos(demos: &DemoSet, n: usize, m: usize) -> Result<(), InverseError> {
     let h = &demos.header;
     if h.obs_dim != n || h.act_dim != m {
-        return Err(InverseError::Dims(format!("demos have dims {}/{} but the inverse model {n}/{m}", h.obs_dim, h.act_dim)));
+        return Err(InverseError::Dims(format!(
+            "demos have dims {}/{} but the inverse model {n}/{m}",
+            h.obs_dim, h.act_dim
+        )));
     }
-    demos.validate().map_err(|(episode, reason)| InverseError::Demo { episode, reason })
+    demos
+        .validate()
+        .map_err(|(episode, reason)| InverseError::Demo { episode, reason })
 }
 
 /// The minibatch's L_inv and its gradient (into `grad`), computed as `shards` contiguous row
@@ -406,7 +514,12 @@ fn sharded_grad(
 ) -> f64 {
     let (d, m) = (x.len() / bsz, y.len() / bsz);
     let bounds: Vec<usize> = (0..=shards).map(|s| s * bsz / shards).collect();
-    let part = |s: usize| (&x[bounds[s] * d..bounds[s + 1] * d], &y[bounds[s] * m..bounds[s + 1] * m]);
+    let part = |s: usize| {
+        (
+            &x[bounds[s] * d..bounds[s + 1] * d],
+            &y[bounds[s] * m..bounds[s + 1] * m],
+        )
+    };
     let mut losses = vec![0.0; shards];
     std::thread::scope(|scope| {
         let handles: Vec<_> = rest
@@ -450,12 +563,26 @@ mod tests {
         let full_loss = mse_grad(&net, &x, &y, MseReduction::MeanOverBatch, &mut ws);
         let full = ws.grad().to_vec();
         for shards in [2, 3, 5] {
-            let (mut ws0, mut rest, mut grad) = (MseWorkspace::default(), vec![MseWorkspace::default(); shards - 1], vec![]);
+            let (mut ws0, mut rest, mut grad) = (
+                MseWorkspace::default(),
+                vec![MseWorkspace::default(); shards - 1],
+                vec![],
+            );
             let loss = sharded_grad(&net, &x, &y, bsz, shards, &mut ws0, &mut rest, &mut grad);
-            assert!((loss - full_loss).abs() < 1e-12 * full_loss.abs().max(1.0), "{shards} shards: loss {loss} vs {full_loss}");
-            let err = grad.iter().zip(&full).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            assert!(
+                (loss - full_loss).abs() < 1e-12 * full_loss.abs().max(1.0),
+                "{shards} shards: loss {loss} vs {full_loss}"
+            );
+            let err = grad
+                .iter()
+                .zip(&full)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
             let scale = full.iter().map(|g| g.abs()).fold(0.0, f64::max);
-            assert!(err < 1e-12 * scale, "{shards} shards: max gradient difference {err} (scale {scale})");
+            assert!(
+                err < 1e-12 * scale,
+                "{shards} shards: max gradient difference {err} (scale {scale})"
+            );
             // and the same bits every time
             let mut again = vec![];
             sharded_grad(&net, &x, &y, bsz, shards, &mut ws0, &mut rest, &mut again);

@@ -22,7 +22,11 @@ fn fifo_evicts_oldest_transitions_first_and_keeps_capacity() {
     assert_eq!(b.total_inserted(), 12);
     // The two oldest transitions (tag 1, t = 0, 1) are gone; order is insertion order.
     let order: Vec<(u32, u32)> = b.iter().map(|tr| tag_of(tr.s[0])).collect();
-    let expect: Vec<(u32, u32)> = [(1, 2), (1, 3)].into_iter().chain((0..4).map(|t| (2, t))).chain((0..4).map(|t| (3, t))).collect();
+    let expect: Vec<(u32, u32)> = [(1, 2), (1, 3)]
+        .into_iter()
+        .chain((0..4).map(|t| (2, t)))
+        .chain((0..4).map(|t| (3, t)))
+        .collect();
     assert_eq!(order, expect);
     // Transitions stay consistent: s_{t+1} is the next row, a_t the matching action.
     for tr in b.iter() {
@@ -75,17 +79,28 @@ fn empty_trajectories_are_skipped() {
 fn sampling_is_uniform_over_transitions() {
     // Trajectories of very different lengths: uniform over transitions, not over trajectories.
     let mut b = ReplayBuffer::new(BufferKind::Fifo, 1000, 1, 1);
-    b.push_batch(&[tagged_traj(1, 2, 1, 1), tagged_traj(2, 30, 1, 1), tagged_traj(3, 8, 1, 1)]);
+    b.push_batch(&[
+        tagged_traj(1, 2, 1, 1),
+        tagged_traj(2, 30, 1, 1),
+        tagged_traj(3, 8, 1, 1),
+    ]);
     let len = b.len();
     let mut counts = vec![0usize; len];
     let mut rng = Pcg64::seed_from_u64(3);
     let draws = 400_000;
-    let index: std::collections::HashMap<(u32, u32), usize> = b.iter().enumerate().map(|(i, tr)| (tag_of(tr.s[0]), i)).collect();
+    let index: std::collections::HashMap<(u32, u32), usize> = b
+        .iter()
+        .enumerate()
+        .map(|(i, tr)| (tag_of(tr.s[0]), i))
+        .collect();
     for _ in 0..draws {
         counts[index[&tag_of(b.sample(&mut rng).s[0])]] += 1;
     }
     let expect = draws as f64 / len as f64;
-    let chi2: f64 = counts.iter().map(|&c| (c as f64 - expect).powi(2) / expect).sum();
+    let chi2: f64 = counts
+        .iter()
+        .map(|&c| (c as f64 - expect).powi(2) / expect)
+        .sum();
     // 39 degrees of freedom: the 99.99 % quantile is ≈ 80.
     assert!(chi2 < 80.0, "chi² = {chi2}, counts {counts:?}");
 }
@@ -100,9 +115,19 @@ fn memory_layout_of_one_million_door_transitions_is_under_half_a_gigabyte() {
     // The actual allocations of a 20k buffer agree with the layout formula.
     let mut b = ReplayBuffer::new(BufferKind::Fifo, 1_000_000, 39, 28);
     for k in 0..100 {
-        b.push(&common::make_traj(0, k, 39, 28, vec![0.5; 201 * 39], vec![0.1; 200 * 28]));
+        b.push(&common::make_traj(
+            0,
+            k,
+            39,
+            28,
+            vec![0.5; 201 * 39],
+            vec![0.1; 200 * 28],
+        ));
     }
     let est = ReplayBuffer::layout_bytes(20_000, 200, 39, 28) as f64;
     let real = b.memory_bytes() as f64;
-    assert!((real - est).abs() / est < 0.02, "memory_bytes {real} vs layout {est}");
+    assert!(
+        (real - est).abs() / est < 0.02,
+        "memory_bytes {real} vs layout {est}"
+    );
 }

@@ -30,10 +30,12 @@ fn episode(steps: usize, rng: &mut Pcg64) -> (Vec<f32>, Vec<f32>) {
 }
 
 fn batch(k: u32, rng: &mut Pcg64) -> Vec<Trajectory> {
-    (0..10).map(|j| {
-        let (o, a) = episode(40, rng);
-        common::make_traj(k, j, N, N, o, a)
-    }).collect()
+    (0..10)
+        .map(|j| {
+            let (o, a) = episode(40, rng);
+            common::make_traj(k, j, N, N, o, a)
+        })
+        .collect()
 }
 
 fn demos(rng: &mut Pcg64) -> DemoSet {
@@ -52,14 +54,24 @@ fn demos(rng: &mut Pcg64) -> DemoSet {
             e
         })
         .collect();
-    DemoSet { header: common::demo_header(N, N, true), episodes }
+    DemoSet {
+        header: common::demo_header(N, N, true),
+        episodes,
+    }
 }
 
 fn demo_error(input: InputEncoding) -> f64 {
     let mut rng = Pcg64::seed_from_u64(7);
     let demos = demos(&mut rng);
     // A linear model: the history encoding makes the inverse exactly linear.
-    let cfg = InverseConfig { input, hidden_sizes: vec![], n_inv: 1500, batch_size: 64, lr: 3e-3, ..Default::default() };
+    let cfg = InverseConfig {
+        input,
+        hidden_sizes: vec![],
+        n_inv: 1500,
+        batch_size: 64,
+        lr: 3e-3,
+        ..Default::default()
+    };
     let mut tr = InverseTrainer::new(cfg, N, N, 1).unwrap();
     let mut err = f64::NAN;
     for k in 0..4 {
@@ -74,6 +86,12 @@ fn the_previous_state_resolves_the_hidden_velocity() {
     let pair = demo_error(InputEncoding::ConcatDelta);
     let history = demo_error(InputEncoding::HistoryDelta);
     eprintln!("per-element demo MSE: concat_delta {pair:.5}, history_delta {history:.5}");
-    assert!(history < 5e-3, "history_delta per-element MSE {history} (U[-1,1] variance: 0.33)");
-    assert!(pair > 20.0 * history, "concat_delta {pair} vs history_delta {history}");
+    assert!(
+        history < 5e-3,
+        "history_delta per-element MSE {history} (U[-1,1] variance: 0.33)"
+    );
+    assert!(
+        pair > 20.0 * history,
+        "concat_delta {pair} vs history_delta {history}"
+    );
 }

@@ -7,7 +7,12 @@ use soil_inverse::{InverseConfig, InverseTrainer};
 #[test]
 fn recovers_the_inverse_of_a_linear_system() {
     let sys = LinearSystem::new(8, 4, 11);
-    let cfg = InverseConfig { hidden_sizes: vec![64, 64], n_inv: 600, batch_size: 128, ..Default::default() };
+    let cfg = InverseConfig {
+        hidden_sizes: vec![64, 64],
+        n_inv: 600,
+        batch_size: 128,
+        ..Default::default()
+    };
     let mut tr = InverseTrainer::new(cfg, 8, 4, 1).unwrap();
     let demos = sys.demos(&[60, 45, 80], 999); // held out: never in the buffer
     let mut last = None;

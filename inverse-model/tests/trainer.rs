@@ -2,25 +2,51 @@
 
 mod common;
 use common::LinearSystem;
-use soil_inverse::{BufferKind, InverseConfig, InverseError, InverseStats, InverseTrainer, Labels, TargetMode};
+use soil_inverse::{
+    BufferKind, InverseConfig, InverseError, InverseStats, InverseTrainer, Labels, TargetMode,
+};
 use soil_protocol::demos::DemoSet;
 
 fn small_cfg() -> InverseConfig {
-    InverseConfig { hidden_sizes: vec![32, 32], n_inv: 50, batch_size: 64, ..Default::default() }
+    InverseConfig {
+        hidden_sizes: vec![32, 32],
+        n_inv: 50,
+        batch_size: 64,
+        ..Default::default()
+    }
 }
 
 /// Stats without the wall times.
 fn det(s: &InverseStats) -> (u64, u64, Option<u64>, usize) {
-    (s.inv_loss_train.to_bits(), s.inv_err_new.to_bits(), s.inv_err_demo.map(f64::to_bits), s.buffer_size)
+    (
+        s.inv_loss_train.to_bits(),
+        s.inv_err_new.to_bits(),
+        s.inv_err_demo.map(f64::to_bits),
+        s.buffer_size,
+    )
 }
 
 fn bits(l: &Labels) -> (Vec<u64>, Vec<u64>) {
-    (l.obs.iter().map(|x| x.to_bits()).collect(), l.actions.iter().map(|x| x.to_bits()).collect())
+    (
+        l.obs.iter().map(|x| x.to_bits()).collect(),
+        l.actions.iter().map(|x| x.to_bits()).collect(),
+    )
 }
 
-fn run(cfg: &InverseConfig, seed: u64, iters: u32, sys: &LinearSystem, demos: &DemoSet) -> (InverseTrainer, Vec<(Labels, InverseStats)>) {
+fn run(
+    cfg: &InverseConfig,
+    seed: u64,
+    iters: u32,
+    sys: &LinearSystem,
+    demos: &DemoSet,
+) -> (InverseTrainer, Vec<(Labels, InverseStats)>) {
     let mut tr = InverseTrainer::new(cfg.clone(), sys.n, sys.m, seed).unwrap();
-    let out = (0..iters).map(|i| tr.iteration(&sys.batch(i, 4, 30, 7 + i as u64), demos).unwrap()).collect();
+    let out = (0..iters)
+        .map(|i| {
+            tr.iteration(&sys.batch(i, 4, 30, 7 + i as u64), demos)
+                .unwrap()
+        })
+        .collect();
     (tr, out)
 }
 
@@ -28,7 +54,13 @@ fn run(cfg: &InverseConfig, seed: u64, iters: u32, sys: &LinearSystem, demos: &D
 fn same_seed_is_bit_identical_and_different_seeds_differ() {
     let sys = LinearSystem::new(5, 3, 1);
     let demos = sys.demos(&[20, 31], 2);
-    for cfg in [small_cfg(), InverseConfig { ensemble: 3, ..small_cfg() }] {
+    for cfg in [
+        small_cfg(),
+        InverseConfig {
+            ensemble: 3,
+            ..small_cfg()
+        },
+    ] {
         let (_, a) = run(&cfg, 42, 3, &sys, &demos);
         let (_, b) = run(&cfg, 42, 3, &sys, &demos);
         let (_, c) = run(&cfg, 43, 3, &sys, &demos);
@@ -36,7 +68,11 @@ fn same_seed_is_bit_identical_and_different_seeds_differ() {
             assert_eq!(bits(la), bits(lb));
             assert_eq!(det(sa), det(sb));
         }
-        assert_ne!(bits(&a[2].0).1, bits(&c[2].0).1, "different seeds must give different labels");
+        assert_ne!(
+            bits(&a[2].0).1,
+            bits(&c[2].0).1,
+            "different seeds must give different labels"
+        );
     }
 }
 
@@ -46,8 +82,17 @@ fn checkpoint_round_trip_continues_bit_for_bit() {
     let demos = sys.demos(&[25, 12], 4);
     for cfg in [
         small_cfg(),
-        InverseConfig { ensemble: 2, buffer: BufferKind::Fifo, buffer_capacity: 150, ..small_cfg() },
-        InverseConfig { buffer: BufferKind::None, target: TargetMode::Raw, ..small_cfg() },
+        InverseConfig {
+            ensemble: 2,
+            buffer: BufferKind::Fifo,
+            buffer_capacity: 150,
+            ..small_cfg()
+        },
+        InverseConfig {
+            buffer: BufferKind::None,
+            target: TargetMode::Raw,
+            ..small_cfg()
+        },
     ] {
         let (mut a, _) = run(&cfg, 9, 2, &sys, &demos);
         let bytes = a.to_bytes();
@@ -74,8 +119,15 @@ fn checkpoint_files_round_trip() {
     let path = dir.path().join("inv.ckpt");
     a.save(&path).unwrap();
     assert_eq!(std::fs::read(&path).unwrap(), a.to_bytes());
-    assert_eq!(InverseTrainer::load(&path).unwrap().to_bytes(), a.to_bytes());
-    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "no temporary file left");
+    assert_eq!(
+        InverseTrainer::load(&path).unwrap().to_bytes(),
+        a.to_bytes()
+    );
+    assert_eq!(
+        std::fs::read_dir(dir.path()).unwrap().count(),
+        1,
+        "no temporary file left"
+    );
     std::fs::write(&path, b"junk").unwrap();
     let e = InverseTrainer::load(&path).unwrap_err().to_string();
     assert!(e.contains("inv.ckpt"), "{e}");
@@ -88,22 +140,38 @@ fn garbage_and_truncated_checkpoints_are_errors() {
     let (a, _) = run(&small_cfg(), 1, 1, &sys, &demos);
     let bytes = a.to_bytes();
     for cut in (0..bytes.len()).step_by(97).chain([bytes.len() - 1]) {
-        assert!(InverseTrainer::from_bytes(&bytes[..cut]).is_err(), "cut at {cut} accepted");
+        assert!(
+            InverseTrainer::from_bytes(&bytes[..cut]).is_err(),
+            "cut at {cut} accepted"
+        );
     }
     for i in (0..bytes.len()).step_by(61) {
         let mut b = bytes.clone();
         b[i] ^= 0x10;
-        assert!(InverseTrainer::from_bytes(&b).is_err(), "flip at {i} accepted");
+        assert!(
+            InverseTrainer::from_bytes(&b).is_err(),
+            "flip at {i} accepted"
+        );
     }
     let mut b = bytes.clone();
     b.push(0);
-    assert!(InverseTrainer::from_bytes(&b).is_err(), "trailing byte accepted");
-    assert!(matches!(InverseTrainer::from_bytes(b"hello"), Err(InverseError::Checkpoint(_))));
-    let noise: Vec<u8> = (0..5000u32).map(|i| (i.wrapping_mul(2654435761) >> 13) as u8).collect();
+    assert!(
+        InverseTrainer::from_bytes(&b).is_err(),
+        "trailing byte accepted"
+    );
+    assert!(matches!(
+        InverseTrainer::from_bytes(b"hello"),
+        Err(InverseError::Checkpoint(_))
+    ));
+    let noise: Vec<u8> = (0..5000u32)
+        .map(|i| (i.wrapping_mul(2654435761) >> 13) as u8)
+        .collect();
     assert!(InverseTrainer::from_bytes(&noise).is_err());
     let mut wrong_version = bytes.clone();
     wrong_version[8] = 7;
-    let e = InverseTrainer::from_bytes(&wrong_version).unwrap_err().to_string();
+    let e = InverseTrainer::from_bytes(&wrong_version)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("version 7"), "{e}");
 }
 
@@ -127,19 +195,29 @@ proptest::proptest! {
 fn ensemble_prediction_is_the_member_mean_and_members_differ() {
     let sys = LinearSystem::new(5, 3, 12);
     let demos = sys.demos(&[40], 13);
-    let cfg = InverseConfig { ensemble: 5, ..small_cfg() };
+    let cfg = InverseConfig {
+        ensemble: 5,
+        ..small_cfg()
+    };
     let (tr, out) = run(&cfg, 5, 2, &sys, &demos);
     let model = tr.model();
     assert_eq!(model.members().len(), 5);
     for i in 0..5 {
         for j in i + 1..5 {
-            assert_ne!(model.members()[i].params(), model.members()[j].params(), "members {i} and {j}");
+            assert_ne!(
+                model.members()[i].params(),
+                model.members()[j].params(),
+                "members {i} and {j}"
+            );
         }
     }
     let n = 5;
     let ep = &demos.episodes[0];
     let rows = ep.len() - 1;
-    let (s, s1) = (&ep.observations[..rows * n], &ep.observations[n..(rows + 1) * n]);
+    let (s, s1) = (
+        &ep.observations[..rows * n],
+        &ep.observations[n..(rows + 1) * n],
+    );
     let mut mean = vec![0.0; rows * 3];
     let mut per = vec![vec![0.0; rows * 3]; 5];
     for (k, p) in per.iter_mut().enumerate() {
@@ -179,7 +257,11 @@ fn labels_count_and_alignment() {
             assert_eq!(&labels.obs[row * 6..(row + 1) * 6], s, "row {row} is s_t");
             let mut a = [0.0; 2];
             tr.model().predict(s, s1, &mut a);
-            assert_eq!(&labels.actions[row * 2..(row + 1) * 2], &a, "row {row} is h(s_t, s_t+1)");
+            assert_eq!(
+                &labels.actions[row * 2..(row + 1) * 2],
+                &a,
+                "row {row} is h(s_t, s_t+1)"
+            );
             row += 1;
         }
     }
@@ -195,7 +277,16 @@ fn door_sized_demos_give_6704_labels() {
     assert_eq!(lengths.iter().sum::<usize>(), 6729);
     let sys = LinearSystem::new(39, 28, 1);
     let demos = sys.demos(&lengths, 2);
-    let tr = InverseTrainer::new(InverseConfig { hidden_sizes: vec![8], ..Default::default() }, 39, 28, 0).unwrap();
+    let tr = InverseTrainer::new(
+        InverseConfig {
+            hidden_sizes: vec![8],
+            ..Default::default()
+        },
+        39,
+        28,
+        0,
+    )
+    .unwrap();
     assert_eq!(tr.label(&demos).unwrap().len(), 6704);
 }
 
@@ -207,11 +298,26 @@ fn label_clip_and_state_only_demos() {
     for x in &mut demos.episodes[0].observations {
         *x *= 50.0;
     }
-    let cfg = InverseConfig { label_clip: false, ..small_cfg() };
+    let cfg = InverseConfig {
+        label_clip: false,
+        ..small_cfg()
+    };
     let (tr, _) = run(&cfg, 1, 1, &sys, &demos);
     let raw = tr.label(&demos).unwrap();
-    assert!(raw.actions.iter().any(|a| a.abs() > 1.0), "test needs labels beyond ±1");
-    let (trc, _) = run(&InverseConfig { label_clip: true, ..cfg }, 1, 1, &sys, &demos);
+    assert!(
+        raw.actions.iter().any(|a| a.abs() > 1.0),
+        "test needs labels beyond ±1"
+    );
+    let (trc, _) = run(
+        &InverseConfig {
+            label_clip: true,
+            ..cfg
+        },
+        1,
+        1,
+        &sys,
+        &demos,
+    );
     let clipped = trc.label(&demos).unwrap();
     for (c, r) in clipped.actions.iter().zip(&raw.actions) {
         assert_eq!(*c, r.clamp(-1.0, 1.0));
@@ -228,18 +334,36 @@ fn label_clip_and_state_only_demos() {
 fn inv_err_new_is_measured_before_training_on_the_batch() {
     let sys = LinearSystem::new(6, 3, 40);
     let demos = sys.demos(&[10], 41);
-    let mut tr = InverseTrainer::new(InverseConfig { n_inv: 300, ..small_cfg() }, 6, 3, 2).unwrap();
+    let mut tr = InverseTrainer::new(
+        InverseConfig {
+            n_inv: 300,
+            ..small_cfg()
+        },
+        6,
+        3,
+        2,
+    )
+    .unwrap();
     let batch = sys.batch(0, 10, 40, 42);
     let before = tr.loss_on(&batch).unwrap();
     let (_, s1) = tr.iteration(&batch, &demos).unwrap();
-    assert_eq!(s1.inv_err_new.to_bits(), before.to_bits(), "inv_err_new = loss of the untrained model");
+    assert_eq!(
+        s1.inv_err_new.to_bits(),
+        before.to_bits(),
+        "inv_err_new = loss of the untrained model"
+    );
     assert!(s1.inv_err_new > 0.3, "untrained error {}", s1.inv_err_new);
     assert!(s1.inv_loss_train < s1.inv_err_new);
     // The same data again: now the model has trained on it.
     let after = tr.loss_on(&batch).unwrap();
     let (_, s2) = tr.iteration(&batch, &demos).unwrap();
     assert_eq!(s2.inv_err_new.to_bits(), after.to_bits());
-    assert!(s2.inv_err_new < 0.5 * s1.inv_err_new, "{} vs {}", s2.inv_err_new, s1.inv_err_new);
+    assert!(
+        s2.inv_err_new < 0.5 * s1.inv_err_new,
+        "{} vs {}",
+        s2.inv_err_new,
+        s1.inv_err_new
+    );
     assert_eq!(s2.buffer_size, 800);
     assert_eq!(tr.train_steps(), 600);
 }
@@ -248,11 +372,32 @@ fn inv_err_new_is_measured_before_training_on_the_batch() {
 fn none_buffer_trains_on_the_latest_batch_only() {
     let sys = LinearSystem::new(4, 2, 50);
     let demos = sys.demos(&[10], 51);
-    let (tr, out) = run(&InverseConfig { buffer: BufferKind::None, ..small_cfg() }, 1, 3, &sys, &demos);
+    let (tr, out) = run(
+        &InverseConfig {
+            buffer: BufferKind::None,
+            ..small_cfg()
+        },
+        1,
+        3,
+        &sys,
+        &demos,
+    );
     assert!(out.iter().all(|(_, s)| s.buffer_size == 120));
     assert_eq!(tr.buffer().len(), 120);
-    let (_, out) = run(&InverseConfig { buffer: BufferKind::Unbounded, ..small_cfg() }, 1, 3, &sys, &demos);
-    assert_eq!(out.iter().map(|(_, s)| s.buffer_size).collect::<Vec<_>>(), [120, 240, 360]);
+    let (_, out) = run(
+        &InverseConfig {
+            buffer: BufferKind::Unbounded,
+            ..small_cfg()
+        },
+        1,
+        3,
+        &sys,
+        &demos,
+    );
+    assert_eq!(
+        out.iter().map(|(_, s)| s.buffer_size).collect::<Vec<_>>(),
+        [120, 240, 360]
+    );
 }
 
 #[test]
@@ -269,9 +414,16 @@ fn normalizer_is_refit_on_the_buffer_states() {
     }
     tr.observe_batch(&batch).unwrap();
     tr.train();
-    let states: Vec<&[f32]> = batch.iter().flat_map(|t| t.observations.chunks_exact(3)).collect();
+    let states: Vec<&[f32]> = batch
+        .iter()
+        .flat_map(|t| t.observations.chunks_exact(3))
+        .collect();
     let mean0 = states.iter().map(|r| r[0] as f64).sum::<f64>() / states.len() as f64;
-    let var0 = states.iter().map(|r| (r[0] as f64 - mean0).powi(2)).sum::<f64>() / states.len() as f64;
+    let var0 = states
+        .iter()
+        .map(|r| (r[0] as f64 - mean0).powi(2))
+        .sum::<f64>()
+        / states.len() as f64;
     let nz = tr.model().normalizer();
     assert!((nz.mean()[0] - mean0).abs() < 1e-12);
     assert!((nz.std()[0] - var0.sqrt()).abs() < 1e-12);
@@ -286,26 +438,53 @@ fn bad_inputs_are_errors_and_change_nothing() {
     let mut tr = InverseTrainer::new(small_cfg(), 4, 2, 0).unwrap();
     let mut batch = sys.batch(0, 2, 10, 72);
     batch[1].actions[3] = f32::NAN;
-    assert!(matches!(tr.observe_batch(&batch), Err(InverseError::Trajectory { episode: 1, .. })));
+    assert!(matches!(
+        tr.observe_batch(&batch),
+        Err(InverseError::Trajectory { episode: 1, .. })
+    ));
     batch[1].actions.pop();
     assert!(tr.observe_batch(&batch).is_err());
     assert!(tr.buffer().is_empty());
     let other = LinearSystem::new(5, 2, 1).batch(0, 1, 5, 1);
     assert!(tr.observe_batch(&other).is_err());
     let wrong = LinearSystem::new(5, 2, 1).demos(&[5], 1);
-    assert!(matches!(tr.iteration(&sys.batch(0, 1, 5, 1), &wrong), Err(InverseError::Dims(_))));
+    assert!(matches!(
+        tr.iteration(&sys.batch(0, 1, 5, 1), &wrong),
+        Err(InverseError::Dims(_))
+    ));
     assert!(tr.buffer().is_empty(), "a failed iteration inserts nothing");
     assert!(tr.label(&wrong).is_err());
     assert!(tr.label(&demos).is_ok());
     for bad in [
-        InverseConfig { batch_size: 0, ..small_cfg() },
-        InverseConfig { ensemble: 0, ..small_cfg() },
-        InverseConfig { lr: -1.0, ..small_cfg() },
-        InverseConfig { std_floor: 0.0, ..small_cfg() },
-        InverseConfig { hidden_sizes: vec![0], ..small_cfg() },
-        InverseConfig { buffer_capacity: 0, ..small_cfg() },
+        InverseConfig {
+            batch_size: 0,
+            ..small_cfg()
+        },
+        InverseConfig {
+            ensemble: 0,
+            ..small_cfg()
+        },
+        InverseConfig {
+            lr: -1.0,
+            ..small_cfg()
+        },
+        InverseConfig {
+            std_floor: 0.0,
+            ..small_cfg()
+        },
+        InverseConfig {
+            hidden_sizes: vec![0],
+            ..small_cfg()
+        },
+        InverseConfig {
+            buffer_capacity: 0,
+            ..small_cfg()
+        },
     ] {
-        assert!(matches!(InverseTrainer::new(bad, 4, 2, 0), Err(InverseError::Config(_))));
+        assert!(matches!(
+            InverseTrainer::new(bad, 4, 2, 0),
+            Err(InverseError::Config(_))
+        ));
     }
     assert!(InverseTrainer::new(small_cfg(), 0, 2, 0).is_err());
     // An empty buffer trains nothing.
@@ -319,13 +498,37 @@ fn bad_inputs_are_errors_and_change_nothing() {
 fn config_defaults_and_serde() {
     let c = InverseConfig::default();
     assert_eq!(c.hidden_sizes, [256, 256]);
-    assert_eq!((c.lr, c.batch_size, c.n_inv, c.buffer_capacity, c.ensemble), (1e-3, 256, 500, 1_000_000, 1));
-    assert_eq!((c.std_floor, c.target, c.buffer, c.label_clip, c.grad_shards), (1e-3, TargetMode::Clip, BufferKind::Fifo, true, 2));
+    assert_eq!(
+        (c.lr, c.batch_size, c.n_inv, c.buffer_capacity, c.ensemble),
+        (1e-3, 256, 500, 1_000_000, 1)
+    );
+    assert_eq!(
+        (c.std_floor, c.target, c.buffer, c.label_clip, c.grad_shards),
+        (1e-3, TargetMode::Clip, BufferKind::Fifo, true, 2)
+    );
     let json = serde_json_like(&c);
-    assert!(json.contains("\"concat_delta\"") && json.contains("\"relu\"") && json.contains("\"fifo\""), "{json}");
-    let partial: InverseConfig = serde_json::from_str(r#"{"buffer": "none", "ensemble": 5, "input": "concat", "target": "raw"}"#).unwrap();
-    assert_eq!(partial, InverseConfig { buffer: BufferKind::None, ensemble: 5, input: soil_inverse::InputEncoding::Concat, target: TargetMode::Raw, ..c.clone() });
-    assert!(serde_json::from_str::<InverseConfig>(r#"{"n_inverse": 3}"#).is_err(), "unknown keys rejected");
+    assert!(
+        json.contains("\"concat_delta\"") && json.contains("\"relu\"") && json.contains("\"fifo\""),
+        "{json}"
+    );
+    let partial: InverseConfig = serde_json::from_str(
+        r#"{"buffer": "none", "ensemble": 5, "input": "concat", "target": "raw"}"#,
+    )
+    .unwrap();
+    assert_eq!(
+        partial,
+        InverseConfig {
+            buffer: BufferKind::None,
+            ensemble: 5,
+            input: soil_inverse::InputEncoding::Concat,
+            target: TargetMode::Raw,
+            ..c.clone()
+        }
+    );
+    assert!(
+        serde_json::from_str::<InverseConfig>(r#"{"n_inverse": 3}"#).is_err(),
+        "unknown keys rejected"
+    );
     let back: InverseConfig = serde_json::from_str(&json).unwrap();
     assert_eq!(back, c);
 }
@@ -340,7 +543,14 @@ fn stats_and_labels_serialize() {
     let demos = sys.demos(&[6], 81);
     let (_, out) = run(&small_cfg(), 0, 1, &sys, &demos);
     let s = serde_json::to_string(&out[0].1).unwrap();
-    for key in ["inv_loss_train", "inv_err_new", "inv_err_demo", "buffer_size", "train_seconds", "label_seconds"] {
+    for key in [
+        "inv_loss_train",
+        "inv_err_new",
+        "inv_err_demo",
+        "buffer_size",
+        "train_seconds",
+        "label_seconds",
+    ] {
         assert!(s.contains(key), "{s}");
     }
     let bytes = postcard::to_allocvec(&out[0].0).unwrap();
@@ -353,8 +563,14 @@ fn per_trajectory_errors_computed_early_give_the_same_iteration() {
     // serial iteration's, bit for bit.
     let sys = common::LinearSystem::new(5, 3, 11);
     let demos = sys.demos(&[12, 9], 1);
-    let batches: Vec<Vec<soil_protocol::Trajectory>> = (0..2).map(|k| sys.batch(k, 5, 9, 40 + k as u64)).collect();
-    let cfg = soil_inverse::InverseConfig { n_inv: 7, batch_size: 16, hidden_sizes: vec![8], ..Default::default() };
+    let batches: Vec<Vec<soil_protocol::Trajectory>> =
+        (0..2).map(|k| sys.batch(k, 5, 9, 40 + k as u64)).collect();
+    let cfg = soil_inverse::InverseConfig {
+        n_inv: 7,
+        batch_size: 16,
+        hidden_sizes: vec![8],
+        ..Default::default()
+    };
     let mut a = soil_inverse::InverseTrainer::new(cfg.clone(), 5, 3, 5).unwrap();
     let mut b = soil_inverse::InverseTrainer::new(cfg, 5, 3, 5).unwrap();
     for batch in &batches {
@@ -366,5 +582,9 @@ fn per_trajectory_errors_computed_early_give_the_same_iteration() {
         assert_eq!(sa.inv_loss_train.to_bits(), sb.inv_loss_train.to_bits());
     }
     assert_eq!(a.to_bytes(), b.to_bytes());
-    assert!(b.iteration_with_errors(&batches[0], &[1.0], &demos).is_err(), "wrong number of sums");
+    assert!(
+        b.iteration_with_errors(&batches[0], &[1.0], &demos)
+            .is_err(),
+        "wrong number of sums"
+    );
 }

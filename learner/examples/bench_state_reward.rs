@@ -39,7 +39,10 @@ mod reference {
     pub fn chamfer_costs(traj: &[f64], demos: &[&[f64]], dim: usize, costs: &mut [f64]) -> Closest {
         let t_len = traj.len() / dim;
         let mut fwd = vec![0.0; t_len];
-        let mut best = Closest { demo: 0, distance: f64::INFINITY };
+        let mut best = Closest {
+            demo: 0,
+            distance: f64::INFINITY,
+        };
         let mut best_coverage = 0.0;
         for (i, demo) in demos.iter().enumerate() {
             fwd.fill(f64::INFINITY);
@@ -50,7 +53,10 @@ mod reference {
             coverage /= (demo.len() / dim) as f64;
             let cd = fwd.iter().sum::<f64>() / t_len as f64 + coverage;
             if cd < best.distance || i == 0 {
-                best = Closest { demo: i, distance: cd };
+                best = Closest {
+                    demo: i,
+                    distance: cd,
+                };
                 best_coverage = coverage;
                 costs.copy_from_slice(&fwd);
             }
@@ -90,7 +96,13 @@ mod reference {
         }
     }
 
-    fn dtw_cost(traj: &[f64], demo: &[f64], dim: usize, prev: &mut Vec<f64>, cur: &mut Vec<f64>) -> f64 {
+    fn dtw_cost(
+        traj: &[f64],
+        demo: &[f64],
+        dim: usize,
+        prev: &mut Vec<f64>,
+        cur: &mut Vec<f64>,
+    ) -> f64 {
         let d_len = demo.len() / dim;
         prev.resize(d_len, 0.0);
         cur.resize(2 * d_len, 0.0);
@@ -108,21 +120,41 @@ mod reference {
         let (t_len, d_len) = (traj.len() / dim, demo.len() / dim);
         let (mut local, mut acc) = (vec![0.0; t_len * d_len], vec![0.0; t_len * d_len]);
         for t in 0..t_len {
-            local_row(&traj[t * dim..(t + 1) * dim], demo, dim, &mut local[t * d_len..(t + 1) * d_len]);
+            local_row(
+                &traj[t * dim..(t + 1) * dim],
+                demo,
+                dim,
+                &mut local[t * d_len..(t + 1) * d_len],
+            );
             let (done, rest) = acc.split_at_mut(t * d_len);
-            let prev = if t == 0 { &[][..] } else { &done[(t - 1) * d_len..] };
-            accumulate_row(&local[t * d_len..(t + 1) * d_len], prev, &mut rest[..d_len], t == 0);
+            let prev = if t == 0 {
+                &[][..]
+            } else {
+                &done[(t - 1) * d_len..]
+            };
+            accumulate_row(
+                &local[t * d_len..(t + 1) * d_len],
+                prev,
+                &mut rest[..d_len],
+                t == 0,
+            );
         }
         soil_learner::state_reward::dtw::path_costs(&local, &acc, t_len, d_len, costs);
     }
 
     pub fn dtw_costs(traj: &[f64], demos: &[&[f64]], dim: usize, costs: &mut [f64]) -> Closest {
         let (mut prev, mut cur) = (Vec::new(), Vec::new());
-        let mut best = Closest { demo: 0, distance: f64::INFINITY };
+        let mut best = Closest {
+            demo: 0,
+            distance: f64::INFINITY,
+        };
         for (i, demo) in demos.iter().enumerate() {
             let cost = dtw_cost(traj, demo, dim, &mut prev, &mut cur);
             if cost < best.distance || i == 0 {
-                best = Closest { demo: i, distance: cost };
+                best = Closest {
+                    demo: i,
+                    distance: cost,
+                };
             }
         }
         dtw_path_costs(traj, demos[best.demo], dim, costs);
@@ -131,7 +163,9 @@ mod reference {
 }
 
 fn gaussian(rng: &mut Pcg64, rows: usize, mean: f64) -> Vec<f64> {
-    (0..rows * DIM).map(|_| mean + (0..12).map(|_| rng.random::<f64>()).sum::<f64>() - 6.0).collect()
+    (0..rows * DIM)
+        .map(|_| mean + (0..12).map(|_| rng.random::<f64>()).sum::<f64>() - 6.0)
+        .collect()
 }
 
 #[derive(Clone, Copy, PartialEq)]
@@ -142,7 +176,13 @@ enum Kind {
 }
 
 /// Costs of one trajectory, new implementation.
-fn new_costs(kind: Kind, demos: &DemoStates, x: &[f64], c: &mut [f64], s: &mut Scratch) -> Option<Closest> {
+fn new_costs(
+    kind: Kind,
+    demos: &DemoStates,
+    x: &[f64],
+    c: &mut [f64],
+    s: &mut Scratch,
+) -> Option<Closest> {
     match kind {
         Kind::Chamfer => Some(demos.chamfer_costs(x, c, s)),
         Kind::Nearest => {
@@ -153,7 +193,13 @@ fn new_costs(kind: Kind, demos: &DemoStates, x: &[f64], c: &mut [f64], s: &mut S
     }
 }
 
-fn ref_costs(kind: Kind, demos: &[&[f64]], stacked: &[f64], x: &[f64], c: &mut [f64]) -> Option<Closest> {
+fn ref_costs(
+    kind: Kind,
+    demos: &[&[f64]],
+    stacked: &[f64],
+    x: &[f64],
+    c: &mut [f64],
+) -> Option<Closest> {
     match kind {
         Kind::Chamfer => Some(reference::chamfer_costs(x, demos, DIM, c)),
         Kind::Nearest => {
@@ -167,7 +213,10 @@ fn ref_costs(kind: Kind, demos: &[&[f64]], stacked: &[f64], x: &[f64], c: &mut [
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let reps: usize = args.first().map_or(3, |a| a.parse().expect("REPS"));
-    let ref_trajs: usize = args.get(1).map_or(20, |a| a.parse().expect("REF_TRAJS")).min(PATHS);
+    let ref_trajs: usize = args
+        .get(1)
+        .map_or(20, |a| a.parse().expect("REF_TRAJS"))
+        .min(PATHS);
     let mut rng = Pcg64::seed_from_u64(1);
     // 25 demos of 229..309 states (door's lengths vary around 270), 6 729 in all.
     let mut lens: Vec<usize> = (0..DEMOS).map(|i| 229 + (i * 37) % 81).collect();
@@ -176,9 +225,14 @@ fn main() {
     let demo_data: Vec<Vec<f64>> = lens.iter().map(|&n| gaussian(&mut rng, n, 0.0)).collect();
     let demos: Vec<&[f64]> = demo_data.iter().map(|d| d.as_slice()).collect();
     let stacked = demo_data.concat();
-    let trajs: Vec<Vec<f64>> = (0..PATHS).map(|j| gaussian(&mut rng, T, 0.3 * (j % 5) as f64)).collect();
+    let trajs: Vec<Vec<f64>> = (0..PATHS)
+        .map(|j| gaussian(&mut rng, T, 0.3 * (j % 5) as f64))
+        .collect();
     println!("{PATHS} trajectories × {T} steps × {DIM} dims against {DEMOS} demos, {} states; single thread", stacked.len() / DIM);
-    println!("{:<8} {:>12} {:>12} {:>8} {:>12} {:>10}", "kind", "new ms/iter", "old ms/iter", "ratio", "max rel diff", "same d*");
+    println!(
+        "{:<8} {:>12} {:>12} {:>8} {:>12} {:>10}",
+        "kind", "new ms/iter", "old ms/iter", "ratio", "max rel diff", "same d*"
+    );
 
     for kind in [Kind::Chamfer, Kind::Nearest, Kind::Dtw] {
         let name = match kind {
@@ -222,6 +276,9 @@ fn main() {
             max_rel = rel;
             same = format!("{n_same}/{ref_trajs}");
         }
-        println!("{name:<8} {new_ms:>12.1} {old_ms:>12.1} {:>7.1}× {max_rel:>12.1e} {same:>10}", old_ms / new_ms);
+        println!(
+            "{name:<8} {new_ms:>12.1} {old_ms:>12.1} {:>7.1}× {max_rel:>12.1e} {same:>10}",
+            old_ms / new_ms
+        );
     }
 }

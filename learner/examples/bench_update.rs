@@ -30,16 +30,27 @@ fn rollouts(learner: &Learner, iter: u32, rng: &mut Pcg64) -> Vec<Trajectory> {
                 obs.extend(s.iter().map(|&x| x as f32));
                 pol.sample(&s, rng, &mut a);
                 act.extend(a.iter().map(|&x| x as f32));
-                let r = -s.iter().take(N_ACT).zip(&a).map(|(x, u)| (x + u.clamp(-1.0, 1.0)).powi(2)).sum::<f64>();
+                let r = -s
+                    .iter()
+                    .take(N_ACT)
+                    .zip(&a)
+                    .map(|(x, u)| (x + u.clamp(-1.0, 1.0)).powi(2))
+                    .sum::<f64>();
                 rew.push(r as f32);
                 for (i, x) in s.iter_mut().enumerate() {
                     let u = a[i % N_ACT].clamp(-1.0, 1.0);
-                    *x = (0.95 * *x + 0.05 * u + 0.01 * rng.random_range(-1.0..1.0)).clamp(-3.0, 3.0);
+                    *x = (0.95 * *x + 0.05 * u + 0.01 * rng.random_range(-1.0..1.0))
+                        .clamp(-3.0, 3.0);
                 }
             }
             obs.extend(s.iter().map(|&x| x as f32));
             Trajectory {
-                item: WorkItem { iteration: iter, episode: j as u32, seed: 0, mode: Mode::Train },
+                item: WorkItem {
+                    iteration: iter,
+                    episode: j as u32,
+                    seed: 0,
+                    mode: Mode::Train,
+                },
                 policy_version: iter,
                 obs_dim: N_OBS,
                 act_dim: N_ACT,
@@ -55,7 +66,8 @@ fn rollouts(learner: &Learner, iter: u32, rng: &mut Pcg64) -> Vec<Trajectory> {
 
 fn row(label: &str, m: &UpdateMetrics) {
     let npg_or_ppo = m.time_npg.or(m.t_opt).unwrap_or(0.0);
-    let other = m.time_update - m.time_advantages - m.time_vpg.unwrap_or(0.0) - npg_or_ppo - m.time_vf;
+    let other =
+        m.time_update - m.time_advantages - m.time_vpg.unwrap_or(0.0) - npg_or_ppo - m.time_vf;
     println!(
         "{label:<14} {:>4} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}   kl {:.4} VF {:.3}→{:.3} cg {}",
         m.iteration,
@@ -73,15 +85,25 @@ fn row(label: &str, m: &UpdateMetrics) {
 }
 
 fn main() {
-    let updates: usize = std::env::args().skip(1).find_map(|s| s.parse().ok()).unwrap_or(6);
+    let updates: usize = std::env::args()
+        .skip(1)
+        .find_map(|s| s.parse().ok())
+        .unwrap_or(6);
     let mut rng = Pcg64::seed_from_u64(7);
     let demos = DemoPairs {
-        obs: (0..M_DEMO * N_OBS).map(|_| rng.random_range(-1.0..1.0)).collect(),
-        actions: (0..M_DEMO * N_ACT).map(|_| rng.random_range(-1.0..1.0)).collect(),
+        obs: (0..M_DEMO * N_OBS)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect(),
+        actions: (0..M_DEMO * N_ACT)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect(),
     };
     println!("batch {PATHS} paths × {T} steps = {} samples, obs {N_OBS}, act {N_ACT}, demo pairs {M_DEMO}", PATHS * T);
     println!("times in ms; 'other' = KL/surrogate logging and bookkeeping");
-    println!("{:<14} {:>4} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}", "variant", "it", "advant.", "vpg", "cg/npg|ppo", "value fit", "other", "total");
+    println!(
+        "{:<14} {:>4} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
+        "variant", "it", "advant.", "vpg", "cg/npg|ppo", "value fit", "other", "total"
+    );
     let parallel = std::env::args().any(|a| a == "--parallel");
     let ppo = std::env::args().any(|a| a == "--ppo");
     let mut variants = vec![(false, false), (true, false)];
@@ -90,10 +112,18 @@ fn main() {
     }
     let algorithm = if ppo { Algorithm::Ppo } else { Algorithm::Npg };
     for (with_demos, par) in variants {
-        let cfg = LearnerConfig { parallel_value_fit: par, algorithm, ..LearnerConfig::default() };
+        let cfg = LearnerConfig {
+            parallel_value_fit: par,
+            algorithm,
+            ..LearnerConfig::default()
+        };
         let mut learner = Learner::new(cfg, N_OBS, N_ACT, 123);
         let name = if ppo { "PPO" } else { "NPG" };
-        let label = format!("{name}{}{}", if with_demos { "+demos" } else { "" }, if par { " ‖VF" } else { "" });
+        let label = format!(
+            "{name}{}{}",
+            if with_demos { "+demos" } else { "" },
+            if par { " ‖VF" } else { "" }
+        );
         let label = label.as_str();
         let mut totals = Vec::new();
         for it in 0..updates {
@@ -113,6 +143,11 @@ fn main() {
         );
         let best = totals.iter().copied().fold(f64::INFINITY, f64::min);
         let last = *totals.last().unwrap();
-        println!("{label}: best {:.1} ms, last {:.1} ms (last/best {:.2})", 1e3 * best, 1e3 * last, last / best);
+        println!(
+            "{label}: best {:.1} ms, last {:.1} ms (last/best {:.2})",
+            1e3 * best,
+            1e3 * last,
+            last / best
+        );
     }
 }

@@ -29,7 +29,13 @@ pub struct BaselineConfig {
 
 impl Default for BaselineConfig {
     fn default() -> Self {
-        Self { hidden: vec![128, 128], lr: 1e-3, reg_coef: 1e-3, batch_size: 64, epochs: 2 }
+        Self {
+            hidden: vec![128, 128],
+            lr: 1e-3,
+            reg_coef: 1e-3,
+            batch_size: 64,
+            epochs: 2,
+        }
     }
 }
 
@@ -55,12 +61,20 @@ pub fn feature_row(s: &[f64], t: usize, out: &mut [f64]) {
 pub fn features_into(obs: &[f64], obs_dim: usize, path_starts: &[usize], out: &mut Vec<f64>) {
     let w = obs_dim + TIME_FEATURES;
     let total = *path_starts.last().unwrap_or(&0);
-    assert_eq!(obs.len(), total * obs_dim, "observations and path offsets disagree");
+    assert_eq!(
+        obs.len(),
+        total * obs_dim,
+        "observations and path offsets disagree"
+    );
     out.clear();
     out.resize(total * w, 0.0);
     for p in path_starts.windows(2) {
         for (t, i) in (p[0]..p[1]).enumerate() {
-            feature_row(&obs[i * obs_dim..(i + 1) * obs_dim], t, &mut out[i * w..(i + 1) * w]);
+            feature_row(
+                &obs[i * obs_dim..(i + 1) * obs_dim],
+                t,
+                &mut out[i * w..(i + 1) * w],
+            );
         }
     }
 }
@@ -131,7 +145,9 @@ pub fn flush_tiny_state(net: &mut Mlp, opt: &mut Adam) -> usize {
             v: &v,
             t: opt.steps(),
         };
-        let rebuilt = postcard::to_allocvec(&image).ok().and_then(|b| postcard::from_bytes::<Adam>(&b).ok());
+        let rebuilt = postcard::to_allocvec(&image)
+            .ok()
+            .and_then(|b| postcard::from_bytes::<Adam>(&b).ok());
         match rebuilt {
             // accept only an exact rebuild (guards against a change of Adam's serde layout)
             Some(a)
@@ -151,7 +167,11 @@ pub fn flush_tiny_state(net: &mut Mlp, opt: &mut Adam) -> usize {
 
 /// `Σ(R − V)² / (ΣR² + 1e-8)` (§4, mjrl's VF_error).
 pub fn vf_error(returns: &[f64], values: &[f64]) -> f64 {
-    let num: f64 = returns.iter().zip(values).map(|(r, v)| (r - v) * (r - v)).sum();
+    let num: f64 = returns
+        .iter()
+        .zip(values)
+        .map(|(r, v)| (r - v) * (r - v))
+        .sum();
     let den: f64 = returns.iter().map(|r| r * r).sum();
     num / (den + 1e-8)
 }
@@ -183,7 +203,10 @@ pub struct MlpBaseline {
 
 impl PartialEq for MlpBaseline {
     fn eq(&self, o: &Self) -> bool {
-        self.net == o.net && self.opt == o.opt && self.batch_size == o.batch_size && self.epochs == o.epochs
+        self.net == o.net
+            && self.opt == o.opt
+            && self.batch_size == o.batch_size
+            && self.epochs == o.epochs
     }
 }
 
@@ -195,7 +218,13 @@ impl MlpBaseline {
         sizes.push(1);
         let net = Mlp::new(&sizes, Activation::Relu, rng);
         let opt = Adam::new(net.num_params(), cfg.lr).with_weight_decay(cfg.reg_coef);
-        Self { net, opt, batch_size: cfg.batch_size.max(1), epochs: cfg.epochs, ws: Workspace::default() }
+        Self {
+            net,
+            opt,
+            batch_size: cfg.batch_size.max(1),
+            epochs: cfg.epochs,
+            ws: Workspace::default(),
+        }
     }
 
     /// The network (input n + 4, output 1).
@@ -238,11 +267,19 @@ impl MlpBaseline {
 
     /// V(s_t, t) for t = 0..T−1 of every path.
     pub fn predict_paths(&mut self, paths: &[Trajectory]) -> Vec<Vec<f64>> {
-        paths.iter().map(|p| self.predict(&path_features(p))).collect()
+        paths
+            .iter()
+            .map(|p| self.predict(&path_features(p)))
+            .collect()
     }
 
     /// Fit to the returns (§4); returns `(VF_error_before, VF_error_after)`.
-    pub fn fit<R: Rng + ?Sized>(&mut self, features: &[f64], returns: &[f64], rng: &mut R) -> (f64, f64) {
+    pub fn fit<R: Rng + ?Sized>(
+        &mut self,
+        features: &[f64],
+        returns: &[f64],
+        rng: &mut R,
+    ) -> (f64, f64) {
         let before = self.predict(features);
         self.fit_with_predictions(features, returns, &before, rng)
     }
@@ -277,7 +314,14 @@ impl MlpBaseline {
                     ws.xb[r * w..(r + 1) * w].copy_from_slice(&features[i * w..(i + 1) * w]);
                     ws.yb[r] = returns[i];
                 }
-                mse_step(&mut self.net, &mut self.opt, &ws.xb, &ws.yb, MseReduction::MeanOverElements, &mut ws.mse);
+                mse_step(
+                    &mut self.net,
+                    &mut self.opt,
+                    &ws.xb,
+                    &ws.yb,
+                    MseReduction::MeanOverElements,
+                    &mut ws.mse,
+                );
             }
         }
         flush_tiny_state(&mut self.net, &mut self.opt);
@@ -311,17 +355,31 @@ mod tests {
                 if flush && step % 1248 == 0 {
                     flush_tiny_state(&mut net, &mut opt);
                 }
-                let all = net.params().iter().chain(opt.first_moment()).chain(opt.second_moment());
+                let all = net
+                    .params()
+                    .iter()
+                    .chain(opt.first_moment())
+                    .chain(opt.second_moment());
                 seen_subnormal |= all.clone().any(|x| x.is_subnormal());
             }
             (seen_subnormal, net, opt)
         };
         let (without, _, _) = run(false);
-        assert!(without, "the scenario does reach subnormals without the flush");
+        assert!(
+            without,
+            "the scenario does reach subnormals without the flush"
+        );
         let (with, net, opt) = run(true);
         assert!(!with, "no subnormal value with the flush");
-        assert_eq!(opt.steps(), 40_000, "the rebuilt optimiser keeps its step count");
-        assert!(net.params().iter().all(|&p| p == 0.0 || p.abs() >= FLUSH_BELOW));
+        assert_eq!(
+            opt.steps(),
+            40_000,
+            "the rebuilt optimiser keeps its step count"
+        );
+        assert!(net
+            .params()
+            .iter()
+            .all(|&p| p == 0.0 || p.abs() >= FLUSH_BELOW));
     }
 
     #[test]
@@ -329,10 +387,16 @@ mod tests {
         let mut rng = Pcg64::seed_from_u64(2);
         let mut net = Mlp::new(&[2, 3, 1], Activation::Relu, &mut rng);
         let mut opt = Adam::new(net.num_params(), 1e-3).with_weight_decay(1e-3);
-        let g: Vec<f64> = (0..net.num_params()).map(|i| if i == 3 { 1e-200 } else { 0.1 * i as f64 }).collect();
+        let g: Vec<f64> = (0..net.num_params())
+            .map(|i| if i == 3 { 1e-200 } else { 0.1 * i as f64 })
+            .collect();
         opt.step(net.params_mut(), &g);
         net.params_mut()[5] = 1e-150;
-        let (p0, m0, v0) = (net.params().to_vec(), opt.first_moment().to_vec(), opt.second_moment().to_vec());
+        let (p0, m0, v0) = (
+            net.params().to_vec(),
+            opt.first_moment().to_vec(),
+            opt.second_moment().to_vec(),
+        );
         assert!(flush_tiny_state(&mut net, &mut opt) >= 1);
         for i in 0..p0.len() {
             let want = |x: f64| if x.abs() < FLUSH_BELOW { 0.0 } else { x };

@@ -36,7 +36,11 @@ pub struct SampleBatch {
 impl SampleBatch {
     /// Empty batch for the given dimensions.
     pub fn new(obs_dim: usize, act_dim: usize) -> Self {
-        Self { obs_dim, act_dim, ..Self::default() }
+        Self {
+            obs_dim,
+            act_dim,
+            ..Self::default()
+        }
     }
 
     /// Number of samples N.
@@ -97,7 +101,8 @@ impl SampleBatch {
             }
             tr.validate().map_err(LearnerError::BadTrajectory)?;
             let t = tr.len();
-            self.obs.extend(tr.observations[..t * n].iter().map(|&x| x as f64));
+            self.obs
+                .extend(tr.observations[..t * n].iter().map(|&x| x as f64));
             self.actions.extend(tr.actions.iter().map(|&x| x as f64));
             self.rewards.extend(tr.rewards.iter().map(|&x| x as f64));
             self.path_starts.push(self.rewards.len());
@@ -110,7 +115,9 @@ impl SampleBatch {
         // No early exit, so that the check vectorises.
         let finite = |v: &[f64]| v.iter().fold(true, |ok, x| ok & x.is_finite());
         if !finite(&self.obs) || !finite(&self.actions) || !finite(&self.rewards) {
-            return Err(LearnerError::BadTrajectory("batch holds a NaN or infinite value".into()));
+            return Err(LearnerError::BadTrajectory(
+                "batch holds a NaN or infinite value".into(),
+            ));
         }
         Ok(())
     }
@@ -118,8 +125,19 @@ impl SampleBatch {
     /// §3.1–3.4 on every path: MC returns `R` (value targets, no bootstrap) and GAE advantages
     /// `A` from the baseline predictions `values` (N, the current baseline), with `b_T` per
     /// §3.3. Written into `ret` and `adv` (resized to N). Not normalised.
-    pub fn returns_and_gae(&self, values: &[f64], gamma: f64, lambda: f64, ret: &mut Vec<f64>, adv: &mut Vec<f64>) {
-        assert_eq!(values.len(), self.len(), "one baseline prediction per sample");
+    pub fn returns_and_gae(
+        &self,
+        values: &[f64],
+        gamma: f64,
+        lambda: f64,
+        ret: &mut Vec<f64>,
+        adv: &mut Vec<f64>,
+    ) {
+        assert_eq!(
+            values.len(),
+            self.len(),
+            "one baseline prediction per sample"
+        );
         ret.clear();
         adv.clear();
         for p in 0..self.num_paths() {

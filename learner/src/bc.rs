@@ -21,7 +21,11 @@ pub struct BcConfig {
 
 impl Default for BcConfig {
     fn default() -> Self {
-        Self { epochs: 5, batch_size: 32, lr: 1e-3 }
+        Self {
+            epochs: 5,
+            batch_size: 32,
+            lr: 1e-3,
+        }
     }
 }
 
@@ -54,7 +58,12 @@ pub fn column_mean_std(x: &[f64], d: usize) -> (Vec<f64>, Vec<f64>) {
             *s += (v - m) * (v - m);
         }
     }
-    (mean, var.iter().map(|s| (s / rows.max(1) as f64).sqrt()).collect())
+    (
+        mean,
+        var.iter()
+            .map(|s| (s / rows.max(1) as f64).sqrt())
+            .collect(),
+    )
 }
 
 /// BC pre-training (§6.2): transforms from all demo samples (§1.3; population std), then
@@ -69,23 +78,39 @@ pub fn bc_pretrain<R: Rng + ?Sized>(
     let (n, m) = (policy.obs_dim(), policy.act_dim());
     let h = &demos.header;
     if h.obs_dim != n || h.act_dim != m {
-        return Err(LearnerError::Dims { what: "demo set".into(), expected: (n, m), got: (h.obs_dim, h.act_dim) });
+        return Err(LearnerError::Dims {
+            what: "demo set".into(),
+            expected: (n, m),
+            got: (h.obs_dim, h.act_dim),
+        });
     }
     if !h.has_actions {
         return Err(LearnerError::DemosWithoutActions { episode: 0 });
     }
-    demos.validate().map_err(|(i, e)| LearnerError::BadDemos(format!("episode {i}: {e}")))?;
+    demos
+        .validate()
+        .map_err(|(i, e)| LearnerError::BadDemos(format!("episode {i}: {e}")))?;
     let mut obs = Vec::with_capacity(demos.total_steps() * n);
     let mut act = Vec::with_capacity(demos.total_steps() * m);
     for (i, ep) in demos.episodes.iter().enumerate() {
-        let a = ep.actions.as_ref().ok_or(LearnerError::DemosWithoutActions { episode: i })?;
+        let a = ep
+            .actions
+            .as_ref()
+            .ok_or(LearnerError::DemosWithoutActions { episode: i })?;
         obs.extend_from_slice(&ep.observations);
         act.extend_from_slice(a);
     }
     if act.is_empty() {
         return Err(LearnerError::BadDemos("no demo samples".into()));
     }
-    Ok(bc_on_samples(policy, &obs, &act, LogStd::FromActions, cfg, rng))
+    Ok(bc_on_samples(
+        policy,
+        &obs,
+        &act,
+        LogStd::FromActions,
+        cfg,
+        rng,
+    ))
 }
 
 /// What BC does with the policy's ℓ.
@@ -114,7 +139,9 @@ pub fn bc_on_samples<R: Rng + ?Sized>(
     // §1.3: transforms from the demos, then (DAPG) ℓ = log(std(a) + 1e-12), clamped at −3.
     let (in_shift, in_scale) = column_mean_std(obs, n);
     let (out_shift, out_scale) = column_mean_std(act, m);
-    policy.set_transforms(&in_shift, &in_scale, &out_shift, &out_scale).expect("dimensions checked");
+    policy
+        .set_transforms(&in_shift, &in_scale, &out_shift, &out_scale)
+        .expect("dimensions checked");
     if log_std == LogStd::FromActions {
         let l: Vec<f64> = out_scale.iter().map(|s| (s + 1e-12).ln()).collect();
         policy.set_log_std(&l);
@@ -141,5 +168,10 @@ pub fn bc_on_samples<R: Rng + ?Sized>(
         }
     }
     let loss_after = policy.grad_mse(obs, act).0;
-    BcStats { loss_before, loss_after, steps: cfg.epochs * steps_per_epoch, num_samples: num }
+    BcStats {
+        loss_before,
+        loss_after,
+        steps: cfg.epochs * steps_per_epoch,
+        num_samples: num,
+    }
 }

@@ -22,7 +22,10 @@ impl DemoPairs {
     pub fn from_demo_set(demos: &DemoSet) -> Result<Self, LearnerError> {
         let mut pairs = DemoPairs::default();
         for (i, ep) in demos.episodes.iter().enumerate() {
-            let a = ep.actions.as_ref().ok_or(LearnerError::DemosWithoutActions { episode: i })?;
+            let a = ep
+                .actions
+                .as_ref()
+                .ok_or(LearnerError::DemosWithoutActions { episode: i })?;
             pairs.obs.extend_from_slice(&ep.observations);
             pairs.actions.extend_from_slice(a);
         }
@@ -76,7 +79,13 @@ pub struct GradientWeights {
 /// The §6.1 weights. With demos (`num_demo` = Some(M)) and λ0 > 0:
 /// `w_i = 0.01·Â_i/(std(Â) + 1e-8)`, `w_j = 0.01·λ0·λ1^k`, `sample_coef = (N+M)/N`, and `k` is
 /// incremented after use. Otherwise the plain branch: `w_i = Â_i`, k unchanged.
-pub fn gradient_weights(adv_hat: &[f64], num_demo: Option<usize>, lam0: f64, lam1: f64, k: &mut u64) -> GradientWeights {
+pub fn gradient_weights(
+    adv_hat: &[f64],
+    num_demo: Option<usize>,
+    lam0: f64,
+    lam1: f64,
+    k: &mut u64,
+) -> GradientWeights {
     let n = adv_hat.len();
     match num_demo {
         Some(m) if lam0 > 0.0 => {
@@ -93,6 +102,12 @@ pub fn gradient_weights(adv_hat: &[f64], num_demo: Option<usize>, lam0: f64, lam
                 k: used,
             }
         }
-        _ => GradientWeights { policy: adv_hat.to_vec(), demo: None, sample_coef: 1.0, demo_weight: 0.0, k: *k },
+        _ => GradientWeights {
+            policy: adv_hat.to_vec(),
+            demo: None,
+            sample_coef: 1.0,
+            demo_weight: 0.0,
+            k: *k,
+        },
     }
 }

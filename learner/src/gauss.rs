@@ -58,7 +58,8 @@ impl Snapshot {
     pub fn fill_from_means(&mut self, log_std: &[f64], actions: &[f64]) {
         self.log_std.clear();
         self.log_std.extend_from_slice(log_std);
-        self.log_lik.resize(self.means.len() / log_std.len().max(1), 0.0);
+        self.log_lik
+            .resize(self.means.len() / log_std.len().max(1), 0.0);
         log_lik_from_means(&self.means, &self.log_std, actions, &mut self.log_lik);
     }
 }
@@ -68,7 +69,11 @@ pub fn log_lik_from_means(means: &[f64], log_std: &[f64], actions: &[f64], out: 
     let m = log_std.len();
     let sigma: Vec<f64> = log_std.iter().map(|l| l.exp()).collect();
     let c = log_std.iter().sum::<f64>() + 0.5 * m as f64 * (2.0 * std::f64::consts::PI).ln();
-    for ((o, mu), a) in out.iter_mut().zip(means.chunks_exact(m)).zip(actions.chunks_exact(m)) {
+    for ((o, mu), a) in out
+        .iter_mut()
+        .zip(means.chunks_exact(m))
+        .zip(actions.chunks_exact(m))
+    {
         let mut q = 0.0;
         for j in 0..m {
             let u = (a[j] - mu[j]) / sigma[j];
@@ -93,7 +98,8 @@ pub fn mean_kl(old: &Snapshot, new: &Snapshot) -> f64 {
         let mut kl = 0.0;
         for j in 0..m {
             let d = mo[j] - mn[j];
-            kl += (d * d + var_old[j] - var_new[j]) / (2.0 * var_new[j] + KL_EPS) + new.log_std[j] - old.log_std[j];
+            kl += (d * d + var_old[j] - var_new[j]) / (2.0 * var_new[j] + KL_EPS) + new.log_std[j]
+                - old.log_std[j];
         }
         total += kl;
     }
@@ -106,7 +112,13 @@ pub fn cpi_surrogate(old: &Snapshot, new: &Snapshot, adv: &[f64]) -> f64 {
     if n == 0 {
         return 0.0;
     }
-    let s: f64 = old.log_lik.iter().zip(&new.log_lik).zip(adv).map(|((lo, ln), a)| (ln - lo).exp() * a).sum();
+    let s: f64 = old
+        .log_lik
+        .iter()
+        .zip(&new.log_lik)
+        .zip(adv)
+        .map(|((lo, ln), a)| (ln - lo).exp() * a)
+        .sum();
     s / n as f64
 }
 
@@ -120,7 +132,13 @@ mod tests {
     fn match_the_policy_log_likelihood_and_kl() {
         let mut rng = Pcg64::seed_from_u64(3);
         let mut p = GaussianPolicy::new(4, 3, &[8, 8], -0.2, &mut rng);
-        p.set_transforms(&[0.1, 0.0, -0.3, 0.2], &[1.0, 0.5, 2.0, 1.0], &[0.1, -0.1, 0.0], &[0.5, 1.5, 1.0]).unwrap();
+        p.set_transforms(
+            &[0.1, 0.0, -0.3, 0.2],
+            &[1.0, 0.5, 2.0, 1.0],
+            &[0.1, -0.1, 0.0],
+            &[0.5, 1.5, 1.0],
+        )
+        .unwrap();
         let obs: Vec<f64> = (0..50 * 4).map(|_| rng.random_range(-1.0..1.0)).collect();
         let act: Vec<f64> = (0..50 * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
         let s = Samples::new(&obs, &act);
@@ -130,12 +148,18 @@ mod tests {
             assert!((a - b).abs() < 1e-12 * b.abs().max(1.0));
         }
         let old_params = p.params().to_vec();
-        let th: Vec<f64> = old_params.iter().map(|x| x + 0.05 * rng.random_range(-1.0..1.0)).collect();
+        let th: Vec<f64> = old_params
+            .iter()
+            .map(|x| x + 0.05 * rng.random_range(-1.0..1.0))
+            .collect();
         p.set_params(&th);
         let new = Snapshot::take(&p, s);
         let want = p.mean_kl_from_params(&old_params, &obs);
         let got = mean_kl(&old, &new);
-        assert!(want > 0.0 && (got - want).abs() < 1e-12 * want, "{got} vs {want}");
+        assert!(
+            want > 0.0 && (got - want).abs() < 1e-12 * want,
+            "{got} vs {want}"
+        );
         assert!((cpi_surrogate(&old, &old, &[1.0; 50]) - 1.0).abs() < 1e-15);
     }
 }

@@ -85,7 +85,8 @@ pub struct LearnerConfig {
 
 /// The keys a serialized [`LearnerConfig`] leaves out at their default (so that the saved
 /// configs of runs made before the key existed still match), with that default as TOML reads.
-pub const OMITTED_AT_DEFAULT: &[(&str, &str)] = &[("input_transform", "identity"), ("bc_warm_start", "false")];
+pub const OMITTED_AT_DEFAULT: &[(&str, &str)] =
+    &[("input_transform", "identity"), ("bc_warm_start", "false")];
 
 /// Where the policy's fixed input transform (§1.3) comes from when BC does not set it.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -144,13 +145,25 @@ impl LearnerConfig {
         if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.gae_lambda) {
             return bad("gamma and gae_lambda must lie in [0, 1]");
         }
-        if self.npg.delta.is_nan() || self.npg.delta <= 0.0 || self.npg.damping.is_nan() || self.npg.damping < 0.0 {
+        if self.npg.delta.is_nan()
+            || self.npg.delta <= 0.0
+            || self.npg.damping.is_nan()
+            || self.npg.damping < 0.0
+        {
             return bad("npg.delta must be positive and npg.damping non-negative");
         }
-        if self.baseline.batch_size == 0 || self.ppo.batch_size == 0 || self.ppo.demo_batch_size == 0 || self.bc.batch_size == 0 {
+        if self.baseline.batch_size == 0
+            || self.ppo.batch_size == 0
+            || self.ppo.demo_batch_size == 0
+            || self.bc.batch_size == 0
+        {
             return bad("batch sizes must be positive");
         }
-        if !self.min_log_std.is_finite() || !self.init_log_std.is_finite() || !self.lam_0.is_finite() || !self.lam_1.is_finite() {
+        if !self.min_log_std.is_finite()
+            || !self.init_log_std.is_finite()
+            || !self.lam_0.is_finite()
+            || !self.lam_1.is_finite()
+        {
             return bad("min_log_std, init_log_std, lam_0 and lam_1 must be finite");
         }
         Ok(())
@@ -220,7 +233,10 @@ pub struct UpdateMetrics {
 impl UpdateMetrics {
     /// Zero every wall-clock field (to compare runs for determinism).
     pub fn without_timings(mut self) -> Self {
-        for t in [&mut self.time_vpg, &mut self.time_npg, &mut self.t_opt].into_iter().flatten() {
+        for t in [&mut self.time_vpg, &mut self.time_npg, &mut self.t_opt]
+            .into_iter()
+            .flatten()
+        {
             *t = 0.0;
         }
         self.time_vf = 0.0;
@@ -321,7 +337,9 @@ impl Serialize for ConfigJson {
 impl<'de> Deserialize<'de> for ConfigJson {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
         let text = String::deserialize(d)?;
-        serde_json::from_str(&text).map(ConfigJson).map_err(serde::de::Error::custom)
+        serde_json::from_str(&text)
+            .map(ConfigJson)
+            .map_err(serde::de::Error::custom)
     }
 }
 
@@ -348,15 +366,73 @@ struct ConfigV1 {
 
 impl<C> StateOf<C> {
     fn map_cfg<D>(self, f: impl FnOnce(C) -> D) -> StateOf<D> {
-        let StateOf { cfg, obs_dim, act_dim, policy, baseline, ppo_adam, rng, vf_rng, k, running_score, updates } = self;
-        StateOf { cfg: f(cfg), obs_dim, act_dim, policy, baseline, ppo_adam, rng, vf_rng, k, running_score, updates }
+        let StateOf {
+            cfg,
+            obs_dim,
+            act_dim,
+            policy,
+            baseline,
+            ppo_adam,
+            rng,
+            vf_rng,
+            k,
+            running_score,
+            updates,
+        } = self;
+        StateOf {
+            cfg: f(cfg),
+            obs_dim,
+            act_dim,
+            policy,
+            baseline,
+            ppo_adam,
+            rng,
+            vf_rng,
+            k,
+            running_score,
+            updates,
+        }
     }
 }
 
 impl From<ConfigV1> for LearnerConfig {
     fn from(c: ConfigV1) -> Self {
-        let ConfigV1 { algorithm, gamma, gae_lambda, policy_hidden, init_log_std, min_log_std, lam_0, lam_1, time_limit_terminal, success_threshold, parallel_value_fit, npg, baseline, ppo, bc } = c;
-        LearnerConfig { algorithm, gamma, gae_lambda, policy_hidden, init_log_std, min_log_std, lam_0, lam_1, time_limit_terminal, success_threshold, parallel_value_fit, npg, baseline, ppo, bc, input_transform: InputTransform::Identity, bc_warm_start: false }
+        let ConfigV1 {
+            algorithm,
+            gamma,
+            gae_lambda,
+            policy_hidden,
+            init_log_std,
+            min_log_std,
+            lam_0,
+            lam_1,
+            time_limit_terminal,
+            success_threshold,
+            parallel_value_fit,
+            npg,
+            baseline,
+            ppo,
+            bc,
+        } = c;
+        LearnerConfig {
+            algorithm,
+            gamma,
+            gae_lambda,
+            policy_hidden,
+            init_log_std,
+            min_log_std,
+            lam_0,
+            lam_1,
+            time_limit_terminal,
+            success_threshold,
+            parallel_value_fit,
+            npg,
+            baseline,
+            ppo,
+            bc,
+            input_transform: InputTransform::Identity,
+            bc_warm_start: false,
+        }
     }
 }
 
@@ -379,15 +455,31 @@ impl Learner {
     }
 
     /// As [`Learner::new`], returning configuration errors.
-    pub fn try_new(cfg: LearnerConfig, obs_dim: usize, act_dim: usize, seed: u64) -> Result<Self, LearnerError> {
+    pub fn try_new(
+        cfg: LearnerConfig,
+        obs_dim: usize,
+        act_dim: usize,
+        seed: u64,
+    ) -> Result<Self, LearnerError> {
         cfg.validate()?;
         if obs_dim == 0 || act_dim == 0 {
-            return Err(LearnerError::Config(format!("dimensions must be positive (obs {obs_dim}, act {act_dim})")));
+            return Err(LearnerError::Config(format!(
+                "dimensions must be positive (obs {obs_dim}, act {act_dim})"
+            )));
         }
         let mut rng = Pcg64::seed_from_u64(seed);
-        let mut policy = GaussianPolicy::new(obs_dim, act_dim, &cfg.policy_hidden, cfg.init_log_std, &mut rng);
+        let mut policy = GaussianPolicy::new(
+            obs_dim,
+            act_dim,
+            &cfg.policy_hidden,
+            cfg.init_log_std,
+            &mut rng,
+        );
         if cfg.min_log_std != policy.min_log_std() {
-            policy = PolicyState::of(&policy).with_min_log_std(cfg.min_log_std).build().map_err(|e| LearnerError::Config(e.to_string()))?;
+            policy = PolicyState::of(&policy)
+                .with_min_log_std(cfg.min_log_std)
+                .build()
+                .map_err(|e| LearnerError::Config(e.to_string()))?;
             policy.set_log_std(&vec![cfg.init_log_std; act_dim]);
         }
         let baseline = MlpBaseline::new(obs_dim, &cfg.baseline, &mut rng);
@@ -404,7 +496,10 @@ impl Learner {
             k: 0,
             running_score: None,
             updates: 0,
-            scratch: Scratch { batch: SampleBatch::new(obs_dim, act_dim), ..Scratch::default() },
+            scratch: Scratch {
+                batch: SampleBatch::new(obs_dim, act_dim),
+                ..Scratch::default()
+            },
             fit_pending: false,
             cfg,
         })
@@ -475,15 +570,29 @@ impl Learner {
     /// θ are unchanged. Uses only the states, so it is legitimate for state-only methods.
     pub fn set_input_transform_from_demos(&mut self, demos: &DemoSet) -> Result<(), LearnerError> {
         let n = self.obs_dim;
-        demos.validate().map_err(|(i, e)| LearnerError::BadDemos(format!("episode {i}: {e}")))?;
-        let obs: Vec<f64> = demos.episodes.iter().flat_map(|ep| ep.observations.iter().copied()).collect();
+        demos
+            .validate()
+            .map_err(|(i, e)| LearnerError::BadDemos(format!("episode {i}: {e}")))?;
+        let obs: Vec<f64> = demos
+            .episodes
+            .iter()
+            .flat_map(|ep| ep.observations.iter().copied())
+            .collect();
         if obs.is_empty() || !obs.len().is_multiple_of(n) {
-            return Err(LearnerError::BadDemos(format!("{} demo state values for {n}-dim observations", obs.len())));
+            return Err(LearnerError::BadDemos(format!(
+                "{} demo state values for {n}-dim observations",
+                obs.len()
+            )));
         }
         let (shift, std) = crate::bc::column_mean_std(&obs, n);
         let scale: Vec<f64> = std.iter().map(|s| s.max(DEMO_STATE_STD_FLOOR)).collect();
-        let (out_shift, out_scale) = (self.policy.out_shift().to_vec(), self.policy.out_scale().to_vec());
-        self.policy.set_transforms(&shift, &scale, &out_shift, &out_scale).map_err(|e| LearnerError::Config(e.to_string()))
+        let (out_shift, out_scale) = (
+            self.policy.out_shift().to_vec(),
+            self.policy.out_scale().to_vec(),
+        );
+        self.policy
+            .set_transforms(&shift, &scale, &out_shift, &out_scale)
+            .map_err(|e| LearnerError::Config(e.to_string()))
     }
 
     /// As [`Learner::bc_pretrain`], with the full report.
@@ -499,12 +608,25 @@ impl Learner {
     /// Panics on malformed input (empty batch, wrong dimensions, inconsistent or non-finite
     /// arrays); [`Learner::try_update`] returns the error instead, with the learner unchanged.
     pub fn update(&mut self, batch: &[Trajectory], demos: Option<&DemoPairs>) -> UpdateMetrics {
-        self.try_update(batch, demos).unwrap_or_else(|e| panic!("learner update: {e}"))
+        self.try_update(batch, demos)
+            .unwrap_or_else(|e| panic!("learner update: {e}"))
     }
 
     /// As [`Learner::update`], returning input errors (then nothing has changed).
-    pub fn try_update(&mut self, batch: &[Trajectory], demos: Option<&DemoPairs>) -> Result<UpdateMetrics, LearnerError> {
-        self.update_impl(batch, demos, if self.cfg.parallel_value_fit { Fit::Beside } else { Fit::After })
+    pub fn try_update(
+        &mut self,
+        batch: &[Trajectory],
+        demos: Option<&DemoPairs>,
+    ) -> Result<UpdateMetrics, LearnerError> {
+        self.update_impl(
+            batch,
+            demos,
+            if self.cfg.parallel_value_fit {
+                Fit::Beside
+            } else {
+                Fit::After
+            },
+        )
     }
 
     /// The policy half of [`Learner::try_update`]: everything but the baseline fit, which
@@ -512,7 +634,11 @@ impl Learner {
     /// final when this returns, so a distributed learner can publish it and let the actors
     /// sample while the baseline fits (§4: V is first needed by the next iteration's GAE).
     /// The two calls give exactly what `try_update` gives.
-    pub fn try_update_policy(&mut self, batch: &[Trajectory], demos: Option<&DemoPairs>) -> Result<UpdateMetrics, LearnerError> {
+    pub fn try_update_policy(
+        &mut self,
+        batch: &[Trajectory],
+        demos: Option<&DemoPairs>,
+    ) -> Result<UpdateMetrics, LearnerError> {
         self.update_impl(batch, demos, Fit::Deferred)
     }
 
@@ -524,15 +650,28 @@ impl Learner {
         }
         let t = Instant::now();
         let sc = &self.scratch;
-        let (before, after) = self.baseline.fit_with_predictions(&sc.features, &sc.returns, &sc.values, &mut self.vf_rng);
+        let (before, after) = self.baseline.fit_with_predictions(
+            &sc.features,
+            &sc.returns,
+            &sc.values,
+            &mut self.vf_rng,
+        );
         m.time_vf = t.elapsed().as_secs_f64();
         m.vf_error_before = before;
         m.vf_error_after = after;
         m.time_update += m.time_vf;
     }
 
-    fn update_impl(&mut self, batch: &[Trajectory], demos: Option<&DemoPairs>, when: Fit) -> Result<UpdateMetrics, LearnerError> {
-        assert!(!self.fit_pending, "Learner: fit_baseline must follow try_update_policy before the next update");
+    fn update_impl(
+        &mut self,
+        batch: &[Trajectory],
+        demos: Option<&DemoPairs>,
+        when: Fit,
+    ) -> Result<UpdateMetrics, LearnerError> {
+        assert!(
+            !self.fit_pending,
+            "Learner: fit_baseline must follow try_update_policy before the next update"
+        );
         let t_all = Instant::now();
         let (n_dim, m_dim) = (self.obs_dim, self.act_dim);
         let num_demo = demos.map(|d| d.check(n_dim, m_dim)).transpose()?;
@@ -541,12 +680,19 @@ impl Learner {
 
         // §3: f64 samples, MC returns, GAE with the current (previous-iteration) baseline, Â.
         let t = Instant::now();
-        sc.batch.fill(batch, cfg.time_limit_terminal, cfg.success_threshold)?;
+        sc.batch
+            .fill(batch, cfg.time_limit_terminal, cfg.success_threshold)?;
         let b = &sc.batch;
         let n = b.len();
         features_into(&b.obs, n_dim, &b.path_starts, &mut sc.features);
         self.baseline.predict_into(&sc.features, &mut sc.values);
-        b.returns_and_gae(&sc.values, cfg.gamma, cfg.gae_lambda, &mut sc.returns, &mut sc.adv);
+        b.returns_and_gae(
+            &sc.values,
+            cfg.gamma,
+            cfg.gae_lambda,
+            &mut sc.returns,
+            &mut sc.adv,
+        );
         normalize(&mut sc.adv);
         let time_advantages = t.elapsed().as_secs_f64();
 
@@ -585,7 +731,17 @@ impl Learner {
         // Policy update (§5–6 or §8), then (§4 / §13.2) the baseline fit on the same batch. The
         // fit reads only the features, returns and old predictions, so it may overlap the
         // policy update on a second thread with identical results.
-        let Self { policy, baseline, ppo_adam, rng, vf_rng, k, running_score, updates, .. } = self;
+        let Self {
+            policy,
+            baseline,
+            ppo_adam,
+            rng,
+            vf_rng,
+            k,
+            running_score,
+            updates,
+            ..
+        } = self;
         let (features, returns, values, adv) = (&sc.features, &sc.returns, &sc.values, &sc.adv);
         let mut fit = move || {
             let t = Instant::now();
@@ -594,8 +750,20 @@ impl Learner {
         };
         let mut policy_update = |m: &mut UpdateMetrics| match (warm_start, cfg.algorithm) {
             (Some(pairs), _) => {
-                let s = bc_on_samples(policy, &pairs.obs, &pairs.actions, LogStd::Keep, &cfg.bc, rng);
-                tracing::info!(loss_before = s.loss_before, loss_after = s.loss_after, pairs = s.num_samples, "BC warm start on the demo pairs (§9.4 (b))");
+                let s = bc_on_samples(
+                    policy,
+                    &pairs.obs,
+                    &pairs.actions,
+                    LogStd::Keep,
+                    &cfg.bc,
+                    rng,
+                );
+                tracing::info!(
+                    loss_before = s.loss_before,
+                    loss_after = s.loss_after,
+                    pairs = s.num_samples,
+                    "BC warm start on the demo pairs (§9.4 (b))"
+                );
                 m.num_demo_samples = s.num_samples;
             }
             (None, Algorithm::Npg) => {
@@ -610,7 +778,11 @@ impl Learner {
                 m.surr_improvement = s.surr_improvement;
                 m.demo_weight = w.demo_weight;
                 m.k = w.k;
-                m.num_demo_samples = if w.demo.is_some() { num_demo.unwrap_or(0) } else { 0 };
+                m.num_demo_samples = if w.demo.is_some() {
+                    num_demo.unwrap_or(0)
+                } else {
+                    0
+                };
             }
             (None, Algorithm::Ppo) => {
                 // [PROPOSAL] demo weight λ0·λ1^k·(M/N) on the demo mean log-likelihood; k as in DAPG.
@@ -621,7 +793,10 @@ impl Learner {
                         m.k = *k;
                         m.num_demo_samples = md;
                         *k += 1;
-                        Some(PpoDemo { samples, weight: dw * md as f64 / n as f64 })
+                        Some(PpoDemo {
+                            samples,
+                            weight: dw * md as f64 / n as f64,
+                        })
                     }
                     _ => None,
                 };
@@ -655,7 +830,11 @@ impl Learner {
         let (mean, std) = mean_std(&b.path_returns);
         m.stoc_pol_mean = mean;
         m.stoc_pol_std = std;
-        m.stoc_pol_max = b.path_returns.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        m.stoc_pol_max = b
+            .path_returns
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max);
         m.stoc_pol_min = b.path_returns.iter().copied().fold(f64::INFINITY, f64::min);
         m.success_rate = 100.0 * b.successes as f64 / b.num_paths() as f64;
         m.rollout_success = m.success_rate;
@@ -668,13 +847,19 @@ impl Learner {
         *updates += 1;
         m.time_update = t_all.elapsed().as_secs_f64();
         if !policy.params().iter().all(|x| x.is_finite()) {
-            tracing::warn!(iteration = m.iteration, "policy parameters are not finite after the update");
+            tracing::warn!(
+                iteration = m.iteration,
+                "policy parameters are not finite after the update"
+            );
         }
         Ok(m)
     }
 
     fn state(&self) -> LearnerState {
-        assert!(!self.fit_pending, "Learner: checkpoint between try_update_policy and fit_baseline");
+        assert!(
+            !self.fit_pending,
+            "Learner: checkpoint between try_update_policy and fit_baseline"
+        );
         LearnerState {
             cfg: ConfigJson(self.cfg.clone()),
             obs_dim: self.obs_dim,
@@ -714,7 +899,10 @@ impl Learner {
             k: s.k,
             running_score: s.running_score,
             updates: s.updates,
-            scratch: Scratch { batch: SampleBatch::new(s.obs_dim, s.act_dim), ..Scratch::default() },
+            scratch: Scratch {
+                batch: SampleBatch::new(s.obs_dim, s.act_dim),
+                ..Scratch::default()
+            },
             fit_pending: false,
             cfg: s.cfg,
         })
@@ -725,7 +913,10 @@ impl Learner {
     /// the running score and the update count.
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut out = CHECKPOINT_MAGIC.to_vec();
-        out.extend(postcard::to_allocvec(&self.state()).expect("postcard encoding of plain data cannot fail"));
+        out.extend(
+            postcard::to_allocvec(&self.state())
+                .expect("postcard encoding of plain data cannot fail"),
+        );
         out
     }
 
@@ -734,10 +925,14 @@ impl Learner {
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, LearnerError> {
         let bad = |m: String| LearnerError::Checkpoint(m);
         fn read<'a, T: Deserialize<'a>>(body: &'a [u8]) -> Result<T, LearnerError> {
-            let (s, rest): (T, _) =
-                postcard::take_from_bytes(body).map_err(|e| LearnerError::Checkpoint(format!("corrupt learner checkpoint: {e}")))?;
+            let (s, rest): (T, _) = postcard::take_from_bytes(body).map_err(|e| {
+                LearnerError::Checkpoint(format!("corrupt learner checkpoint: {e}"))
+            })?;
             if !rest.is_empty() {
-                return Err(LearnerError::Checkpoint(format!("corrupt learner checkpoint: {} trailing bytes", rest.len())));
+                return Err(LearnerError::Checkpoint(format!(
+                    "corrupt learner checkpoint: {} trailing bytes",
+                    rest.len()
+                )));
             }
             Ok(s)
         }
@@ -748,7 +943,9 @@ impl Learner {
             let s = read::<StateOf<ConfigV1>>(body)?;
             Self::from_state(s.map_cfg(|c| ConfigJson(c.into())))
         } else {
-            Err(bad("not a learner checkpoint (no SOILLRN2 or SOILLRN1 header)".into()))
+            Err(bad(
+                "not a learner checkpoint (no SOILLRN2 or SOILLRN1 header)".into(),
+            ))
         }
     }
 }
@@ -777,38 +974,101 @@ mod tests {
         cfg.lam_0 = 0.1;
         let learner = Learner::new(cfg, 5, 3, 9);
         let v1 = learner.state().map_cfg(|c| {
-            let LearnerConfig { algorithm, gamma, gae_lambda, policy_hidden, init_log_std, min_log_std, lam_0, lam_1, time_limit_terminal, success_threshold, parallel_value_fit, npg, baseline, ppo, bc, .. } = c.0;
-            ConfigV1 { algorithm, gamma, gae_lambda, policy_hidden, init_log_std, min_log_std, lam_0, lam_1, time_limit_terminal, success_threshold, parallel_value_fit, npg, baseline, ppo, bc }
+            let LearnerConfig {
+                algorithm,
+                gamma,
+                gae_lambda,
+                policy_hidden,
+                init_log_std,
+                min_log_std,
+                lam_0,
+                lam_1,
+                time_limit_terminal,
+                success_threshold,
+                parallel_value_fit,
+                npg,
+                baseline,
+                ppo,
+                bc,
+                ..
+            } = c.0;
+            ConfigV1 {
+                algorithm,
+                gamma,
+                gae_lambda,
+                policy_hidden,
+                init_log_std,
+                min_log_std,
+                lam_0,
+                lam_1,
+                time_limit_terminal,
+                success_threshold,
+                parallel_value_fit,
+                npg,
+                baseline,
+                ppo,
+                bc,
+            }
         });
         let mut bytes = CHECKPOINT_MAGIC_V1.to_vec();
         bytes.extend(postcard::to_allocvec(&v1).unwrap());
         let restored = Learner::from_bytes(&bytes).unwrap();
         assert_eq!(restored.to_bytes(), learner.to_bytes());
         assert_eq!(restored.config().lam_0, 0.1);
-        let err = Learner::from_bytes(b"SOILLRN9....").unwrap_err().to_string();
+        let err = Learner::from_bytes(b"SOILLRN9....")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("not a learner checkpoint"), "{err}");
     }
 
     #[test]
     fn the_input_transform_round_trips_through_a_checkpoint() {
-        let cfg = LearnerConfig { input_transform: InputTransform::DemoStates, ..LearnerConfig::default() };
+        let cfg = LearnerConfig {
+            input_transform: InputTransform::DemoStates,
+            ..LearnerConfig::default()
+        };
         let learner = Learner::new(cfg, 5, 3, 9);
         let restored = Learner::from_bytes(&learner.to_bytes()).unwrap();
-        assert_eq!(restored.config().input_transform, InputTransform::DemoStates);
+        assert_eq!(
+            restored.config().input_transform,
+            InputTransform::DemoStates
+        );
         // TOML (the run's config.toml) omits the default and names the other
-        let text = |t| toml::to_string(&LearnerConfig { input_transform: t, ..LearnerConfig::default() }).unwrap();
+        let text = |t| {
+            toml::to_string(&LearnerConfig {
+                input_transform: t,
+                ..LearnerConfig::default()
+            })
+            .unwrap()
+        };
         assert!(!text(InputTransform::Identity).contains("input_transform"));
         assert!(text(InputTransform::DemoStates).contains("input_transform = \"demo_states\""));
     }
 
     #[test]
     fn omitted_at_default_lists_each_key_the_default_config_leaves_out() {
-        let all: toml::Table = toml::from_str(&toml::to_string(&LearnerConfig::default()).unwrap()).unwrap();
+        let all: toml::Table =
+            toml::from_str(&toml::to_string(&LearnerConfig::default()).unwrap()).unwrap();
         for (key, value) in OMITTED_AT_DEFAULT {
-            assert!(!all.contains_key(*key), "{key} is serialized at its default");
-            let set: toml::Table = toml::from_str(&format!("{key} = {}", if *value == "false" { value.to_string() } else { format!("{value:?}") })).unwrap();
+            assert!(
+                !all.contains_key(*key),
+                "{key} is serialized at its default"
+            );
+            let set: toml::Table = toml::from_str(&format!(
+                "{key} = {}",
+                if *value == "false" {
+                    value.to_string()
+                } else {
+                    format!("{value:?}")
+                }
+            ))
+            .unwrap();
             let parsed: LearnerConfig = set.try_into().unwrap();
-            assert_eq!(parsed, LearnerConfig::default(), "{key} = {value} is not the default");
+            assert_eq!(
+                parsed,
+                LearnerConfig::default(),
+                "{key} = {value} is not the default"
+            );
         }
     }
 }

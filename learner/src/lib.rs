@@ -40,7 +40,10 @@ pub use batch::SampleBatch;
 pub use bc::{BcConfig, BcStats};
 pub use demo_term::{DemoPairs, GradientWeights};
 pub use gauss::Samples;
-pub use learner::{Algorithm, InputTransform, Learner, LearnerConfig, UpdateMetrics, CHECKPOINT_MAGIC, DEMO_STATE_STD_FLOOR, OMITTED_AT_DEFAULT};
+pub use learner::{
+    Algorithm, InputTransform, Learner, LearnerConfig, UpdateMetrics, CHECKPOINT_MAGIC,
+    DEMO_STATE_STD_FLOOR, OMITTED_AT_DEFAULT,
+};
 pub use npg::{NpgConfig, NpgStats};
 pub use policy_state::PolicyState;
 pub use ppo::{PpoConfig, PpoStats};

@@ -25,7 +25,12 @@ pub struct NpgConfig {
 
 impl Default for NpgConfig {
     fn default() -> Self {
-        Self { delta: 0.05, cg_iters: 10, damping: 1e-4, cg_tol: 1e-10 }
+        Self {
+            delta: 0.05,
+            cg_iters: 10,
+            damping: 1e-4,
+            cg_tol: 1e-10,
+        }
     }
 }
 
@@ -69,7 +74,13 @@ pub fn vanilla_gradient(
 
 /// The rest of [`vanilla_gradient`] once `g` holds the policy samples' sum: adds the demo
 /// samples' term (when `weights.demo` is set) and applies `sample_coef / (N + M)`.
-fn add_demo_term_and_scale(policy: &GaussianPolicy, n: usize, weights: &GradientWeights, demo: Option<Samples<'_>>, g: &mut [f64]) {
+fn add_demo_term_and_scale(
+    policy: &GaussianPolicy,
+    n: usize,
+    weights: &GradientWeights,
+    demo: Option<Samples<'_>>,
+    g: &mut [f64],
+) {
     let mut total = n;
     if let (Some(w_demo), Some(d)) = (weights.demo, demo) {
         let md = d.len(policy.act_dim());
@@ -91,9 +102,19 @@ pub fn damped_fvp(fisher: &mut FisherOperator<'_>, beta: f64, v: &[f64], out: &m
 
 /// x ≈ (F + βI)⁻¹ g by CG (§5.3), F the analytic Fisher (§5.2) on `obs` (policy samples only).
 /// Returns x and the iterations run.
-pub fn natural_direction(policy: &GaussianPolicy, obs: &[f64], g: &[f64], cfg: &NpgConfig) -> (Vec<f64>, usize) {
+pub fn natural_direction(
+    policy: &GaussianPolicy,
+    obs: &[f64],
+    g: &[f64],
+    cfg: &NpgConfig,
+) -> (Vec<f64>, usize) {
     let mut fisher = policy.fisher(obs);
-    cg::solve(|v, out| damped_fvp(&mut fisher, cfg.damping, v, out), g, cfg.cg_iters, cfg.cg_tol)
+    cg::solve(
+        |v, out| damped_fvp(&mut fisher, cfg.damping, v, out),
+        g,
+        cfg.cg_iters,
+        cfg.cg_tol,
+    )
 }
 
 /// One NPG/DAPG/SOIL step (§5.4): g from `weights` (§6.1), x by CG on the policy samples,
@@ -126,12 +147,22 @@ pub fn npg_step(
     let time_vpg = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
-    let (x, cg_iters) = cg::solve(|v, out| damped_fvp(&mut fisher, cfg.damping, v, out), &g, cfg.cg_iters, cfg.cg_tol);
+    let (x, cg_iters) = cg::solve(
+        |v, out| damped_fvp(&mut fisher, cfg.damping, v, out),
+        &g,
+        cfg.cg_iters,
+        cfg.cg_tol,
+    );
     drop(fisher);
     let alpha = (cfg.delta / (cg::dot(&g, &x) + 1e-20)).abs().sqrt();
     let time_npg = t.elapsed().as_secs_f64();
 
-    let theta: Vec<f64> = policy.params().iter().zip(&x).map(|(p, xi)| p + alpha * xi).collect();
+    let theta: Vec<f64> = policy
+        .params()
+        .iter()
+        .zip(&x)
+        .map(|(p, xi)| p + alpha * xi)
+        .collect();
     policy.set_params(&theta); // clamps ℓ ≥ min_log_std (§1.6)
 
     let new = Snapshot::take(policy, pol);

@@ -51,16 +51,33 @@ impl PolicyState {
         let mut off = 0;
         for w in s.windows(2) {
             let (n_in, n_out) = (w[0], w[1]);
-            let take = |off: usize, len: usize| self.theta.get(off..off + len).map(<[f64]>::to_vec).unwrap_or_default();
-            let weight = take(off, n_in * n_out).chunks(n_in.max(1)).map(<[f64]>::to_vec).collect();
+            let take = |off: usize, len: usize| {
+                self.theta
+                    .get(off..off + len)
+                    .map(<[f64]>::to_vec)
+                    .unwrap_or_default()
+            };
+            let weight = take(off, n_in * n_out)
+                .chunks(n_in.max(1))
+                .map(<[f64]>::to_vec)
+                .collect();
             let bias = take(off + n_in * n_out, n_out);
             off += n_in * n_out + n_out;
             layers.push(LayerJson { weight, bias });
         }
         let act_dim = s.last().copied().unwrap_or(0);
-        let log_std = self.theta.get(off..).map(<[f64]>::to_vec).unwrap_or_default();
+        let log_std = self
+            .theta
+            .get(off..)
+            .map(<[f64]>::to_vec)
+            .unwrap_or_default();
         if log_std.len() != act_dim {
-            return Err(PolicyError::VectorLen { field: "log_std", len: log_std.len(), expected: act_dim, what: "action dims" });
+            return Err(PolicyError::VectorLen {
+                field: "log_std",
+                len: log_std.len(),
+                expected: act_dim,
+                what: "action dims",
+            });
         }
         let j = PolicyJson {
             task: self.task.clone(),

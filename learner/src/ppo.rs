@@ -27,7 +27,13 @@ pub struct PpoConfig {
 
 impl Default for PpoConfig {
     fn default() -> Self {
-        Self { clip: 0.2, epochs: 10, batch_size: 64, lr: 3e-4, demo_batch_size: 64 }
+        Self {
+            clip: 0.2,
+            epochs: 10,
+            batch_size: 64,
+            lr: 3e-4,
+            demo_batch_size: 64,
+        }
     }
 }
 
@@ -68,8 +74,13 @@ pub fn clipped_surrogate(old: &Snapshot, new: &Snapshot, adv: &[f64], eps: f64) 
     if adv.is_empty() {
         return 0.0;
     }
-    let s: f64 =
-        old.log_lik.iter().zip(&new.log_lik).zip(adv).map(|((lo, ln), &a)| clipped_objective((ln - lo).exp(), a, eps)).sum();
+    let s: f64 = old
+        .log_lik
+        .iter()
+        .zip(&new.log_lik)
+        .zip(adv)
+        .map(|((lo, ln), &a)| clipped_objective((ln - lo).exp(), a, eps))
+        .sum();
     s / adv.len() as f64
 }
 
@@ -91,7 +102,10 @@ pub fn ppo_update<R: Rng + ?Sized>(
     let old = Snapshot::take(policy, pol);
 
     // Working copy without the ℓ clamp (§1.6: PPO's inner epochs do not clamp).
-    let mut work = PolicyState::of(policy).with_min_log_std(f64::MIN).build().expect("a valid policy rebuilds");
+    let mut work = PolicyState::of(policy)
+        .with_min_log_std(f64::MIN)
+        .build()
+        .expect("a valid policy rebuilds");
     let mut theta = work.params().to_vec();
     let mut grad = vec![0.0; theta.len()];
 
@@ -100,9 +114,18 @@ pub fn ppo_update<R: Rng + ?Sized>(
     let demo = demo.filter(|d| d.samples.len(m) > 0 && d.weight != 0.0);
     // One buffer for the policy minibatch (rows 0..B) followed by the demo minibatch (rows
     // B..B+B_d), so that one forward/backward pass gives the whole gradient.
-    let dbsz = if demo.is_some() { cfg.demo_batch_size.max(1) } else { 0 };
+    let dbsz = if demo.is_some() {
+        cfg.demo_batch_size.max(1)
+    } else {
+        0
+    };
     let rows = bsz + dbsz;
-    let (mut xb, mut ab, mut wb, mut llb) = (vec![0.0; rows * n_dim], vec![0.0; rows * m], vec![0.0; rows], vec![0.0; bsz]);
+    let (mut xb, mut ab, mut wb, mut llb) = (
+        vec![0.0; rows * n_dim],
+        vec![0.0; rows * m],
+        vec![0.0; rows],
+        vec![0.0; bsz],
+    );
     if let Some(d) = demo {
         wb[bsz..].fill(-d.weight / dbsz as f64); // [PROPOSAL] −λ0·λ1^k·(M/N)·mean_demo-mb[log π(a′|s)]
     }
@@ -115,14 +138,16 @@ pub fn ppo_update<R: Rng + ?Sized>(
             for (r, slot) in idx.iter_mut().enumerate() {
                 let i = rng.random_range(0..n);
                 *slot = i;
-                xb[r * n_dim..(r + 1) * n_dim].copy_from_slice(&pol.obs[i * n_dim..(i + 1) * n_dim]);
+                xb[r * n_dim..(r + 1) * n_dim]
+                    .copy_from_slice(&pol.obs[i * n_dim..(i + 1) * n_dim]);
                 ab[r * m..(r + 1) * m].copy_from_slice(&pol.actions[i * m..(i + 1) * m]);
             }
             if let Some(d) = demo {
                 let md = d.samples.len(m);
                 for r in bsz..rows {
                     let j = rng.random_range(0..md);
-                    xb[r * n_dim..(r + 1) * n_dim].copy_from_slice(&d.samples.obs[j * n_dim..(j + 1) * n_dim]);
+                    xb[r * n_dim..(r + 1) * n_dim]
+                        .copy_from_slice(&d.samples.obs[j * n_dim..(j + 1) * n_dim]);
                     ab[r * m..(r + 1) * m].copy_from_slice(&d.samples.actions[j * m..(j + 1) * m]);
                 }
             }
@@ -150,7 +175,8 @@ pub fn ppo_update<R: Rng + ?Sized>(
     PpoStats {
         kl_dist: mean_kl(&old, &new),
         surr_improvement: cpi_surrogate(&old, &new, adv_hat) - cpi_surrogate(&old, &old, adv_hat),
-        clipped_surr_improvement: clipped_surrogate(&old, &new, adv_hat, cfg.clip) - clipped_surrogate(&old, &old, adv_hat, cfg.clip),
+        clipped_surr_improvement: clipped_surrogate(&old, &new, adv_hat, cfg.clip)
+            - clipped_surrogate(&old, &old, adv_hat, cfg.clip),
         t_opt,
         steps,
     }

@@ -19,8 +19,8 @@
 
 use crate::checkpoint::Checkpoint;
 use crate::rundir::{RunDir, CHECKPOINT, CONFIG};
-use crate::{DemoPairs, InputTransform, Learner, LearnerConfig};
 use crate::state_reward::{report_true_returns, shape_into_row, StateReward, StateRewardConfig};
+use crate::{DemoPairs, InputTransform, Learner, LearnerConfig};
 use anyhow::{bail, Context, Result};
 use serde::Deserialize;
 use serde_json::{json, Map, Value};
@@ -75,7 +75,10 @@ impl RunConfigView {
         matches!(self.method.as_str(), "bc" | "bcrl" | "dapg" | "ppo-dapg")
     }
     fn demo_term(&self) -> bool {
-        matches!(self.method.as_str(), "dapg" | "soil" | "ppo-dapg" | "ppo-soil")
+        matches!(
+            self.method.as_str(),
+            "dapg" | "soil" | "ppo-dapg" | "ppo-soil"
+        )
     }
     /// Labels come from the `soil-inverse` process.
     pub fn inverse_model(&self) -> bool {
@@ -121,7 +124,11 @@ struct ActorView {
 
 impl Default for ActorView {
     fn default() -> Self {
-        Self { pid: 0, want: 0, heard: Instant::now() }
+        Self {
+            pid: 0,
+            want: 0,
+            heard: Instant::now(),
+        }
     }
 }
 
@@ -145,7 +152,10 @@ impl Queue {
             a != actor
         });
         if !back.is_empty() {
-            tracing::warn!("learner: actor {actor} {why}; {} items back to the queue", back.len());
+            tracing::warn!(
+                "learner: actor {actor} {why}; {} items back to the queue",
+                back.len()
+            );
         }
         back.sort_by_key(|&(v, i)| (v, i.mode as u8, i.iteration, i.episode));
         for b in back.into_iter().rev() {
@@ -207,60 +217,108 @@ fn label_states(demos: &DemoSet) -> Vec<f64> {
 
 /// Runs the whole run (or until SIGINT/SIGTERM); sends `Control::Stop` at the end.
 pub fn run(cfg: &ProcessConfig) -> Result<()> {
-    let config_toml = std::fs::read_to_string(&cfg.config).with_context(|| format!("reading {}", cfg.config.display()))?;
+    let config_toml = std::fs::read_to_string(&cfg.config)
+        .with_context(|| format!("reading {}", cfg.config.display()))?;
     let rc = RunConfigView::parse(&config_toml, &cfg.config.display().to_string())?;
-    let root = cfg.config.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."));
+    let root = cfg
+        .config
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| PathBuf::from("."));
     let dir = RunDir::create(&root)?;
     let (n, m) = (cfg.obs_dim, cfg.act_dim);
     let demos = match (cfg.demos.as_ref().or(rc.demos.as_ref()), rc.uses_demos()) {
-        (Some(p), true) => Some(DemoSet::read(p).with_context(|| format!("reading demos {}", p.display()))?),
-        (None, true) => bail!("method {} needs demonstrations (demos in the config or --demos)", rc.method),
+        (Some(p), true) => {
+            Some(DemoSet::read(p).with_context(|| format!("reading demos {}", p.display()))?)
+        }
+        (None, true) => bail!(
+            "method {} needs demonstrations (demos in the config or --demos)",
+            rc.method
+        ),
         _ => None,
     };
 
     // Fresh start or resume (serial.rs).
-    let (mut learner, mut state_reward, start, mut best_score, mut best_policy) = if dir.has_checkpoint() {
-        if !cfg.resume {
-            bail!("{} already holds a run; pass --resume to continue it", dir.root().display());
-        }
-        let name = dir.path(CHECKPOINT).display().to_string();
-        let ck = Checkpoint::from_bytes(&std::fs::read(dir.path(CHECKPOINT))?, &name)?;
-        if ck.config_toml != config_toml {
-            bail!("{}: the config differs from the run's saved {CONFIG}", dir.root().display());
-        }
-        let learner = Learner::from_bytes(&ck.learner).with_context(|| format!("{name}: learner state"))?;
-        let state_reward = match &ck.state_reward {
-            Some(b) => Some(StateReward::from_bytes(b).with_context(|| format!("{name}: state-reward state"))?),
-            None => None,
+    let (mut learner, mut state_reward, start, mut best_score, mut best_policy) =
+        if dir.has_checkpoint() {
+            if !cfg.resume {
+                bail!(
+                    "{} already holds a run; pass --resume to continue it",
+                    dir.root().display()
+                );
+            }
+            let name = dir.path(CHECKPOINT).display().to_string();
+            let ck = Checkpoint::from_bytes(&std::fs::read(dir.path(CHECKPOINT))?, &name)?;
+            if ck.config_toml != config_toml {
+                bail!(
+                    "{}: the config differs from the run's saved {CONFIG}",
+                    dir.root().display()
+                );
+            }
+            let learner = Learner::from_bytes(&ck.learner)
+                .with_context(|| format!("{name}: learner state"))?;
+            let state_reward = match &ck.state_reward {
+                Some(b) => Some(
+                    StateReward::from_bytes(b)
+                        .with_context(|| format!("{name}: state-reward state"))?,
+                ),
+                None => None,
+            };
+            let mut rows = dir.rows()?;
+            rows.truncate(ck.iterations_done);
+            dir.write_rows(&rows)?;
+            tracing::info!(
+                "learner: resuming {} at iteration {}",
+                dir.root().display(),
+                ck.iterations_done
+            );
+            (
+                learner,
+                state_reward,
+                ck.iterations_done,
+                ck.best_eval_score,
+                ck.best_policy_json,
+            )
+        } else {
+            if !dir.path(CONFIG).is_file() {
+                dir.write(CONFIG, config_toml.as_bytes())?;
+            }
+            dir.write_rows(&[])?;
+            let mut learner = Learner::try_new(
+                rc.learner.clone(),
+                n,
+                m,
+                derive(rc.seed, Purpose::Learner, 0, 0),
+            )?;
+            learner.set_success_threshold(cfg.success_threshold);
+            if rc.bc_pretrain() {
+                let set = demos.as_ref().expect("checked above");
+                let loss = learner.bc_pretrain(set)?;
+                tracing::info!(
+                    "learner: BC pre-training on {} demo steps: final MSE {loss:.4}",
+                    set.total_steps()
+                );
+            } else if rc.learner.input_transform == InputTransform::DemoStates {
+                let set = demos.as_ref().context(
+                    "learner.input_transform = \"demo_states\" needs demonstrations (--demos)",
+                )?;
+                learner.set_input_transform_from_demos(set)?;
+                tracing::info!(
+                    "learner: policy input transform from {} demo states",
+                    set.total_steps()
+                );
+            }
+            // The serial trainer's seed for the baseline (deploy/src/train/serial.rs).
+            let state_reward = match (&rc.state_reward, &demos) {
+                (Some(sc), Some(set)) => Some(StateReward::from_demo_set(
+                    sc.clone(),
+                    set,
+                    derive(rc.seed, Purpose::Learner, 0, 2),
+                )?),
+                _ => None,
+            };
+            (learner, state_reward, 0, f64::NEG_INFINITY, None)
         };
-        let mut rows = dir.rows()?;
-        rows.truncate(ck.iterations_done);
-        dir.write_rows(&rows)?;
-        tracing::info!("learner: resuming {} at iteration {}", dir.root().display(), ck.iterations_done);
-        (learner, state_reward, ck.iterations_done, ck.best_eval_score, ck.best_policy_json)
-    } else {
-        if !dir.path(CONFIG).is_file() {
-            dir.write(CONFIG, config_toml.as_bytes())?;
-        }
-        dir.write_rows(&[])?;
-        let mut learner = Learner::try_new(rc.learner.clone(), n, m, derive(rc.seed, Purpose::Learner, 0, 0))?;
-        learner.set_success_threshold(cfg.success_threshold);
-        if rc.bc_pretrain() {
-            let set = demos.as_ref().expect("checked above");
-            let loss = learner.bc_pretrain(set)?;
-            tracing::info!("learner: BC pre-training on {} demo steps: final MSE {loss:.4}", set.total_steps());
-        } else if rc.learner.input_transform == InputTransform::DemoStates {
-            let set = demos.as_ref().context("learner.input_transform = \"demo_states\" needs demonstrations (--demos)")?;
-            learner.set_input_transform_from_demos(set)?;
-            tracing::info!("learner: policy input transform from {} demo states", set.total_steps());
-        }
-        // The serial trainer's seed for the baseline (deploy/src/train/serial.rs).
-        let state_reward = match (&rc.state_reward, &demos) {
-            (Some(sc), Some(set)) => Some(StateReward::from_demo_set(sc.clone(), set, derive(rc.seed, Purpose::Learner, 0, 2))?),
-            _ => None,
-        };
-        (learner, state_reward, 0, f64::NEG_INFINITY, None)
-    };
     let dapg_pairs = match (&demos, rc.demo_term() && !rc.inverse_model()) {
         (Some(set), true) => Some(DemoPairs::from_demo_set(set)?),
         _ => None,
@@ -299,12 +357,18 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
     let control_pub = control.publisher()?;
     let control_ev = control.notifier()?;
     let ioerr = |what: &str, e: &dyn std::fmt::Debug| anyhow::anyhow!("learner: {what}: {e:?}");
-    let ws = WaitSetBuilder::new().create::<Ipc>().map_err(|e| ioerr("creating the WaitSet", &e))?;
+    let ws = WaitSetBuilder::new()
+        .create::<Ipc>()
+        .map_err(|e| ioerr("creating the WaitSet", &e))?;
     let _g = (
-        ws.attach_notification(&req_ev).map_err(|e| ioerr("attaching", &e))?,
-        ws.attach_notification(&traj_ev).map_err(|e| ioerr("attaching", &e))?,
-        ws.attach_notification(&labels_ev).map_err(|e| ioerr("attaching", &e))?,
-        ws.attach_interval(TICK).map_err(|e| ioerr("attaching the tick", &e))?,
+        ws.attach_notification(&req_ev)
+            .map_err(|e| ioerr("attaching", &e))?,
+        ws.attach_notification(&traj_ev)
+            .map_err(|e| ioerr("attaching", &e))?,
+        ws.attach_notification(&labels_ev)
+            .map_err(|e| ioerr("attaching", &e))?,
+        ws.attach_interval(TICK)
+            .map_err(|e| ioerr("attaching the tick", &e))?,
     );
 
     let mut q = Queue::default();
@@ -340,7 +404,14 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
                 Ok(None) => break,
                 Ok(Some(ActorMsg::Hello { actor, pid, .. })) => {
                     // A (re)announcing actor: its demand starts over (msg.rs); its Want follows.
-                    q.actors.insert(actor, ActorView { pid, want: 0, heard: Instant::now() });
+                    q.actors.insert(
+                        actor,
+                        ActorView {
+                            pid,
+                            want: 0,
+                            heard: Instant::now(),
+                        },
+                    );
                 }
                 Ok(Some(ActorMsg::Want { actor, n })) => {
                     let v = q.actors.entry(actor).or_default();
@@ -355,8 +426,12 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
                 Err(e) => return Err(e.into()),
             }
         }
-        while let Some(s) = traj_sub.receive().map_err(|e| WireError::transfer("trajectories", "receive", e))? {
-            q.latencies_us.push(wire::now_ns().saturating_sub(s.user_header().sent_ns) as f64 / 1e3);
+        while let Some(s) = traj_sub
+            .receive()
+            .map_err(|e| WireError::transfer("trajectories", "receive", e))?
+        {
+            q.latencies_us
+                .push(wire::now_ns().saturating_sub(s.user_header().sent_ns) as f64 / 1e3);
             if let Some(v) = q.actors.get_mut(&s.user_header().actor) {
                 v.heard = Instant::now();
             }
@@ -383,7 +458,10 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
                 _ => {} // stale duplicates
             }
         }
-        while let Some(s) = labels_sub.receive().map_err(|e| WireError::transfer("labels", "receive", e))? {
+        while let Some(s) = labels_sub
+            .receive()
+            .map_err(|e| WireError::transfer("labels", "receive", e))?
+        {
             let h = *s.user_header();
             match wire::read_labels(&h, s.payload()) {
                 Ok(a) if h.iteration >= min_k => {
@@ -416,11 +494,19 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
         let stalled: Vec<(u32, u64)> = q
             .actors
             .iter()
-            .filter(|(a, v)| v.heard.elapsed() > cfg.stall_timeout && q.outstanding.values().any(|o| o.0 == **a))
+            .filter(|(a, v)| {
+                v.heard.elapsed() > cfg.stall_timeout && q.outstanding.values().any(|o| o.0 == **a)
+            })
             .map(|(&a, v)| (a, v.heard.elapsed().as_secs()))
             .collect();
         for (a, secs) in stalled {
-            q.give_back(a, &format!("silent for {secs} s with work outstanding (stall timeout {:?})", cfg.stall_timeout));
+            q.give_back(
+                a,
+                &format!(
+                    "silent for {secs} s with work outstanding (stall timeout {:?})",
+                    cfg.stall_timeout
+                ),
+            );
             if let Some(v) = q.actors.get_mut(&a) {
                 v.want = 0;
             }
@@ -428,7 +514,9 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
         // Late policy subscribers get the history only on update_connections (notes §6).
         let subs = policy_ch.data().dynamic_config().number_of_subscribers();
         if subs != known_policy_subs {
-            policy_pub.update_connections().map_err(|e| ioerr("update_connections", &e))?;
+            policy_pub
+                .update_connections()
+                .map_err(|e| ioerr("update_connections", &e))?;
             policy_ev.notify().map_err(|e| ioerr("notify", &e))?;
             known_policy_subs = subs;
         }
@@ -438,14 +526,21 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
             while view.want > 0 && !q.pending.is_empty() {
                 let version = q.pending[0].0;
                 let mut items = vec![];
-                while items.len() < (view.want as usize).min(MAX_ASSIGN) && q.pending.front().is_some_and(|p| p.0 == version) {
+                while items.len() < (view.want as usize).min(MAX_ASSIGN)
+                    && q.pending.front().is_some_and(|p| p.0 == version)
+                {
                     let (_, item) = q.pending.pop_front().expect("checked");
-                    q.outstanding.insert(key(&item, version), (actor, version, item));
+                    q.outstanding
+                        .insert(key(&item, version), (actor, version, item));
                     items.push(item);
                 }
                 view.want -= items.len() as u32;
                 view.heard = Instant::now(); // the stall clock runs from the hand-out
-                work_pub.send(&Assign { actor, policy_version: version, items })?;
+                work_pub.send(&Assign {
+                    actor,
+                    policy_version: version,
+                    items,
+                })?;
                 sent = true;
             }
         }
@@ -472,11 +567,21 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
         let t0 = Instant::now();
         let mut logged = false;
         while labels.data().dynamic_config().number_of_publishers() == 0 {
-            if !pump(&mut q, &mut train, &mut eval, &mut got_labels, start as u32, u32::MAX)? {
+            if !pump(
+                &mut q,
+                &mut train,
+                &mut eval,
+                &mut got_labels,
+                start as u32,
+                u32::MAX,
+            )? {
                 return Ok(());
             }
             if !logged && t0.elapsed() > LABELS_PATIENCE {
-                tracing::info!("learner: waiting for the soil-inverse process of run {}", cfg.run);
+                tracing::info!(
+                    "learner: waiting for the soil-inverse process of run {}",
+                    cfg.run
+                );
                 logged = true;
             }
         }
@@ -484,7 +589,11 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
 
     let train_n = if rc.is_bc() { 0 } else { rc.trajectories };
     publish_policy(&learner, start as u32)?;
-    q.pending.extend(train_items(rc.seed, start, train_n).into_iter().map(|i| (start as u32, i)));
+    q.pending.extend(
+        train_items(rc.seed, start, train_n)
+            .into_iter()
+            .map(|i| (start as u32, i)),
+    );
     if rc.inverse_model() {
         announce(start as u32, train_n as u32)?;
     }
@@ -499,7 +608,7 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
         row.insert("iteration".into(), json!(k));
 
         train.retain(|&(i, _), _| i >= ku); // reruns of earlier iterations
-        // 1. Sample: episodes 0..N of iteration k, in j order.
+                                            // 1. Sample: episodes 0..N of iteration k, in j order.
         while !(0..train_n as u32).all(|j| train.contains_key(&(ku, j))) {
             if !pump(&mut q, &mut train, &mut eval, &mut got_labels, ku, u32::MAX)? {
                 return Ok(());
@@ -516,9 +625,15 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
                 }
             }
         }
-        row.insert("time_sampling".into(), json!(t_sampling.elapsed().as_secs_f64()));
+        row.insert(
+            "time_sampling".into(),
+            json!(t_sampling.elapsed().as_secs_f64()),
+        );
         row.insert("num_diverged".into(), json!(diverged));
-        row.insert("env_steps".into(), json!(batch.iter().map(Trajectory::len).sum::<usize>()));
+        row.insert(
+            "env_steps".into(),
+            json!(batch.iter().map(Trajectory::len).sum::<usize>()),
+        );
         let (lat_p50, lat_max) = median_and_max(&mut q.latencies_us);
         q.latencies_us.clear();
         row.insert("time_latency_p50_us".into(), json!(lat_p50));
@@ -543,21 +658,36 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
                         // function of the item and policy k, so the actors simply run them
                         // again (the learner drops the copies, the inverse trainer dedupes).
                         if q.pending.is_empty() && q.outstanding.is_empty() {
-                            q.pending.extend(train_items(rc.seed, k, train_n).into_iter().map(|i| (ku, i)));
+                            q.pending.extend(
+                                train_items(rc.seed, k, train_n)
+                                    .into_iter()
+                                    .map(|i| (ku, i)),
+                            );
                         }
                         announce(ku, train_n as u32)?;
                         last_log = Instant::now();
                     }
                 }
                 let (h, actions) = got_labels.remove(&ku).expect("checked");
-                q.pending.retain(|(_, i)| !(i.mode == Mode::Train && i.iteration <= ku)); // unneeded reruns
+                q.pending
+                    .retain(|(_, i)| !(i.mode == Mode::Train && i.iteration <= ku)); // unneeded reruns
                 got_labels.retain(|&i, _| i > ku);
                 merge_into(&mut row, inverse_stats_json(&h));
-                row.insert("time_wait_labels".into(), json!(t_labels.elapsed().as_secs_f64()));
+                row.insert(
+                    "time_wait_labels".into(),
+                    json!(t_labels.elapsed().as_secs_f64()),
+                );
                 if actions.len() / m.max(1) != states.len() / n.max(1) {
-                    bail!("labels of iteration {k}: {} pairs, the demos have {}", actions.len() / m.max(1), states.len() / n.max(1));
+                    bail!(
+                        "labels of iteration {k}: {} pairs, the demos have {}",
+                        actions.len() / m.max(1),
+                        states.len() / n.max(1)
+                    );
                 }
-                Some(DemoPairs { obs: states.clone(), actions })
+                Some(DemoPairs {
+                    obs: states.clone(),
+                    actions,
+                })
             }
             None => None,
         };
@@ -576,11 +706,18 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
         let v_next = ku + 1;
         publish_policy(&learner, v_next)?;
         // Consecutive values give the iteration period (sampling through the next policy).
-        row.insert("time_policy_published".into(), json!(t_run.elapsed().as_secs_f64()));
+        row.insert(
+            "time_policy_published".into(),
+            json!(t_run.elapsed().as_secs_f64()),
+        );
         let t_eval = Instant::now();
         q.pending.extend(evals.iter().map(|&i| (v_next, i)));
         if k + 1 < end {
-            q.pending.extend(train_items(rc.seed, k + 1, train_n).into_iter().map(|i| (v_next, i)));
+            q.pending.extend(
+                train_items(rc.seed, k + 1, train_n)
+                    .into_iter()
+                    .map(|i| (v_next, i)),
+            );
         }
         t_sampling = Instant::now();
 
@@ -595,7 +732,14 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
             });
             let pumped = (|| -> Result<bool> {
                 while eval.len() < evals.len() {
-                    if !pump(&mut q, &mut train, &mut eval, &mut got_labels, ku + 1, v_next)? {
+                    if !pump(
+                        &mut q,
+                        &mut train,
+                        &mut eval,
+                        &mut got_labels,
+                        ku + 1,
+                        v_next,
+                    )? {
                         return Ok(false);
                     }
                 }
@@ -627,9 +771,15 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
         row.insert("eval_score".into(), json!(score));
         row.insert("eval_success".into(), json!(success));
         row.insert("eval_diverged".into(), json!(eval_div));
-        row.insert("eval_env_steps".into(), json!(done.iter().map(Trajectory::len).sum::<usize>()));
+        row.insert(
+            "eval_env_steps".into(),
+            json!(done.iter().map(Trajectory::len).sum::<usize>()),
+        );
         row.insert("time_eval".into(), json!(t_eval.elapsed().as_secs_f64()));
-        row.insert("time_iteration".into(), json!(t_iter.elapsed().as_secs_f64()));
+        row.insert(
+            "time_iteration".into(),
+            json!(t_iter.elapsed().as_secs_f64()),
+        );
 
         if score > best_score && !done.is_empty() {
             best_score = score;
@@ -639,7 +789,12 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
         if let Err(e) = serde_json::to_string(&row)
             .map_err(anyhow::Error::from)
             .and_then(|j| Ok(metrics_pub.send(&j)?))
-            .and_then(|_| metrics_ev.notify().map(|_| ()).map_err(|e| ioerr("notify", &e)))
+            .and_then(|_| {
+                metrics_ev
+                    .notify()
+                    .map(|_| ())
+                    .map_err(|e| ioerr("notify", &e))
+            })
         {
             tracing::warn!("learner: metrics row {k} not published: {e}");
         }

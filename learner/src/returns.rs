@@ -14,7 +14,11 @@ pub fn discounted_returns(rewards: &[f64], gamma: f64) -> Vec<f64> {
 /// The value after the last step, `b_T` (§3.3): 0 for a terminal path, else mjrl repeats the
 /// last prediction (s_T is never evaluated). mjrl marks time-limit ends terminal (§2).
 pub fn terminal_value(values: &[f64], terminal: bool) -> f64 {
-    if terminal { 0.0 } else { values.last().copied().unwrap_or(0.0) }
+    if terminal {
+        0.0
+    } else {
+        values.last().copied().unwrap_or(0.0)
+    }
 }
 
 /// GAE (§3.4): `δ_t = r_t + γ b_{t+1} − b_t`, `A_t = Σ_l (γλ)^l δ_{t+l}` within the path.

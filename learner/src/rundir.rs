@@ -16,8 +16,11 @@ pub const CHECKPOINT: &str = "checkpoint.bin";
 
 impl RunDir {
     pub fn create(root: &Path) -> Result<RunDir> {
-        std::fs::create_dir_all(root).with_context(|| format!("creating run directory {}", root.display()))?;
-        Ok(RunDir { root: root.to_path_buf() })
+        std::fs::create_dir_all(root)
+            .with_context(|| format!("creating run directory {}", root.display()))?;
+        Ok(RunDir {
+            root: root.to_path_buf(),
+        })
     }
 
     pub fn path(&self, name: &str) -> PathBuf {
@@ -33,7 +36,8 @@ impl RunDir {
     }
 
     pub fn write(&self, name: &str, bytes: &[u8]) -> Result<()> {
-        write_atomic(&self.path(name), bytes).with_context(|| format!("writing {}", self.path(name).display()))
+        write_atomic(&self.path(name), bytes)
+            .with_context(|| format!("writing {}", self.path(name).display()))
     }
 
     /// The rows written so far (from `metrics.jsonl`).
@@ -42,10 +46,14 @@ impl RunDir {
         if !p.exists() {
             return Ok(Vec::new());
         }
-        let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+        let text =
+            std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
         text.lines()
             .enumerate()
-            .map(|(i, l)| serde_json::from_str(l).with_context(|| format!("{}: line {} is not JSON", p.display(), i + 1)))
+            .map(|(i, l)| {
+                serde_json::from_str(l)
+                    .with_context(|| format!("{}: line {} is not JSON", p.display(), i + 1))
+            })
             .collect()
     }
 
@@ -63,7 +71,11 @@ impl RunDir {
 
     /// Appends one row (rewrites the files: they are small, and a crash mid-append must not
     /// leave a torn line).
-    pub fn append_row(&self, rows: &mut Vec<Map<String, Value>>, row: Map<String, Value>) -> Result<()> {
+    pub fn append_row(
+        &self,
+        rows: &mut Vec<Map<String, Value>>,
+        row: Map<String, Value>,
+    ) -> Result<()> {
         if let Some(first) = rows.first() {
             if first.keys().ne(row.keys()) {
                 bail!("metric columns changed within a run");
@@ -75,7 +87,9 @@ impl RunDir {
 }
 
 fn to_csv(rows: &[Map<String, Value>]) -> String {
-    let Some(first) = rows.first() else { return String::new() };
+    let Some(first) = rows.first() else {
+        return String::new();
+    };
     let mut out = first.keys().cloned().collect::<Vec<_>>().join(",");
     out.push('\n');
     for r in rows {

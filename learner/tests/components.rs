@@ -9,7 +9,7 @@ use soil_learner::baseline::{features_into, path_features, BaselineConfig, MlpBa
 use soil_learner::bc::{bc_pretrain, column_mean_std, BcConfig};
 use soil_learner::ppo::{ppo_update, PpoConfig};
 use soil_learner::returns::{discounted_returns, gae};
-use soil_learner::{LearnerError, Samples, SampleBatch};
+use soil_learner::{LearnerError, SampleBatch, Samples};
 use soil_nn::Adam;
 use soil_protocol::demos::{DemoEpisode, DemoHeader, DemoSet};
 
@@ -34,9 +34,21 @@ fn batch_handles_time_limit_ends_as_terminal_or_bootstrap() {
             let rew: Vec<f64> = path.rewards.iter().map(|&x| x as f64).collect();
             let v = &values[r.clone()];
             // terminal: b_T = 0; otherwise mjrl repeats the last prediction b_{T−1} (§3.3)
-            let b_end = if time_limit_terminal || path.terminated { 0.0 } else { *v.last().unwrap() };
-            assert_eq!(&adv[r.clone()], &gae(&rew, v, b_end, g, l)[..], "path {p}, time_limit_terminal {time_limit_terminal}");
-            assert_eq!(&ret[r], &discounted_returns(&rew, g)[..], "MC returns never bootstrap");
+            let b_end = if time_limit_terminal || path.terminated {
+                0.0
+            } else {
+                *v.last().unwrap()
+            };
+            assert_eq!(
+                &adv[r.clone()],
+                &gae(&rew, v, b_end, g, l)[..],
+                "path {p}, time_limit_terminal {time_limit_terminal}"
+            );
+            assert_eq!(
+                &ret[r],
+                &discounted_returns(&rew, g)[..],
+                "MC returns never bootstrap"
+            );
         }
         if !time_limit_terminal {
             // path 0 bootstraps: its last advantage is r + γ b_{T−1} − b_{T−1}
@@ -54,9 +66,18 @@ fn batch_handles_time_limit_ends_as_terminal_or_bootstrap() {
     // malformed input is refused
     let mut bad = paths.clone();
     bad[0].rewards.pop();
-    assert!(matches!(b.fill(&bad, true, 2), Err(LearnerError::BadTrajectory(_))));
-    assert!(matches!(SampleBatch::new(4, 2).fill(&paths, true, 2), Err(LearnerError::Dims { .. })));
-    assert!(matches!(b.fill(&[], true, 2), Err(LearnerError::EmptyBatch)));
+    assert!(matches!(
+        b.fill(&bad, true, 2),
+        Err(LearnerError::BadTrajectory(_))
+    ));
+    assert!(matches!(
+        SampleBatch::new(4, 2).fill(&paths, true, 2),
+        Err(LearnerError::Dims { .. })
+    ));
+    assert!(matches!(
+        b.fill(&[], true, 2),
+        Err(LearnerError::EmptyBatch)
+    ));
 }
 
 #[test]
@@ -68,14 +89,23 @@ fn baseline_features_and_fit() {
     features_into(&b.obs, 5, &b.path_starts, &mut feats);
     let n = b.len();
     assert_eq!(feats.len(), n * 9);
-    assert_eq!(&feats[300 * 9..301 * 9], &path_features(&paths[1])[..9], "t restarts at 0 in every path");
+    assert_eq!(
+        &feats[300 * 9..301 * 9],
+        &path_features(&paths[1])[..9],
+        "t restarts at 0 in every path"
+    );
     let row = 310; // path 1, t = 10
     let t = 0.01;
-    assert_eq!(&feats[row * 9 + 5..row * 9 + 9], &[t, t * t, t * t * t, t * t * t * t]);
+    assert_eq!(
+        &feats[row * 9 + 5..row * 9 + 9],
+        &[t, t * t, t * t * t, t * t * t * t]
+    );
     assert_eq!(feats[row * 9], b.obs[row * 5].clamp(-10.0, 10.0) / 10.0);
 
     // a smooth target of the state and time
-    let target: Vec<f64> = (0..n).map(|i| 3.0 * feats[i * 9] - 2.0 * feats[i * 9 + 1] + 50.0 * feats[i * 9 + 5] + 1.0).collect();
+    let target: Vec<f64> = (0..n)
+        .map(|i| 3.0 * feats[i * 9] - 2.0 * feats[i * 9 + 1] + 50.0 * feats[i * 9 + 5] + 1.0)
+        .collect();
     let mut rng = Pcg64::seed_from_u64(3);
     let mut vf = MlpBaseline::new(5, &BaselineConfig::default(), &mut rng);
     assert_eq!(vf.steps_per_epoch(n), n / 64 - 1);
@@ -85,9 +115,17 @@ fn baseline_features_and_fit() {
         assert!(after < before, "fit {it}: {before} → {after}");
         first.get_or_insert(before);
         last = after;
-        assert_eq!(vf.optimizer().steps() as usize, (it + 1) * 2 * (n / 64 - 1), "2 epochs of floor(N/64) − 1 steps");
+        assert_eq!(
+            vf.optimizer().steps() as usize,
+            (it + 1) * 2 * (n / 64 - 1),
+            "2 epochs of floor(N/64) − 1 steps"
+        );
     }
-    assert!(first.unwrap() > 0.5 && last < 0.05, "VF error {} → {last}", first.unwrap());
+    assert!(
+        first.unwrap() > 0.5 && last < 0.05,
+        "VF error {} → {last}",
+        first.unwrap()
+    );
     // predictions of the network itself
     let v = vf.predict(&feats);
     assert!((soil_learner::baseline::vf_error(&target, &v) - last).abs() < 1e-12);
@@ -103,17 +141,35 @@ fn demo_set(n: usize, m: usize, has_actions: bool, seed: u64) -> (DemoSet, Vec<f
     let episodes = (0..6)
         .map(|_| {
             let t = 200;
-            let obs: Vec<f64> = (0..t * n).map(|i| rng.random_range(-1.0..1.0) * (1.0 + (i % n) as f64) + (i % n) as f64).collect();
+            let obs: Vec<f64> = (0..t * n)
+                .map(|i| rng.random_range(-1.0..1.0) * (1.0 + (i % n) as f64) + (i % n) as f64)
+                .collect();
             let mut act = Vec::new();
             for s in obs.chunks(n) {
                 for j in 0..m {
-                    act.push(c[j] + (0..n).map(|k| w[j * n + k] * s[k] / (1.0 + k as f64)).sum::<f64>() + 0.01 * rng.random_range(-1.0..1.0));
+                    act.push(
+                        c[j] + (0..n)
+                            .map(|k| w[j * n + k] * s[k] / (1.0 + k as f64))
+                            .sum::<f64>()
+                            + 0.01 * rng.random_range(-1.0..1.0),
+                    );
                 }
             }
-            DemoEpisode { observations: obs, actions: has_actions.then_some(act), rewards: vec![0.0; t], init_state: None }
+            DemoEpisode {
+                observations: obs,
+                actions: has_actions.then_some(act),
+                rewards: vec![0.0; t],
+                init_state: None,
+            }
         })
         .collect();
-    let header = DemoHeader { task: "toy".into(), obs_dim: n, act_dim: m, has_actions, source: "test".into() };
+    let header = DemoHeader {
+        task: "toy".into(),
+        obs_dim: n,
+        act_dim: m,
+        has_actions,
+        source: "test".into(),
+    };
     (DemoSet { header, episodes }, w)
 }
 
@@ -126,10 +182,23 @@ fn bc_sets_transforms_and_reduces_the_mse() {
     let stats = bc_pretrain(&mut p, &demos, &BcConfig::default(), &mut rng).unwrap();
     assert_eq!(stats.num_samples, 1200);
     assert_eq!(stats.steps, 5 * (1200 / 32));
-    assert!(stats.loss_after < 0.3 * stats.loss_before, "BC MSE {} → {}", stats.loss_before, stats.loss_after);
+    assert!(
+        stats.loss_after < 0.3 * stats.loss_before,
+        "BC MSE {} → {}",
+        stats.loss_before,
+        stats.loss_after
+    );
 
-    let obs: Vec<f64> = demos.episodes.iter().flat_map(|e| e.observations.clone()).collect();
-    let act: Vec<f64> = demos.episodes.iter().flat_map(|e| e.actions.clone().unwrap()).collect();
+    let obs: Vec<f64> = demos
+        .episodes
+        .iter()
+        .flat_map(|e| e.observations.clone())
+        .collect();
+    let act: Vec<f64> = demos
+        .episodes
+        .iter()
+        .flat_map(|e| e.actions.clone().unwrap())
+        .collect();
     let (om, os) = column_mean_std(&obs, n);
     let (am, as_) = column_mean_std(&act, m);
     assert_eq!(p.in_shift(), &om[..]);
@@ -153,14 +222,25 @@ fn bc_refuses_demos_without_actions() {
     let (demos, _) = demo_set(3, 2, false, 1);
     let mut p = small_policy(3, 2, &[8], 1);
     let before = p.params().to_vec();
-    let err = bc_pretrain(&mut p, &demos, &BcConfig::default(), &mut Pcg64::seed_from_u64(0)).unwrap_err();
+    let err = bc_pretrain(
+        &mut p,
+        &demos,
+        &BcConfig::default(),
+        &mut Pcg64::seed_from_u64(0),
+    )
+    .unwrap_err();
     assert!(matches!(err, LearnerError::DemosWithoutActions { .. }));
     assert!(err.to_string().contains("without actions"), "{err}");
     assert_eq!(p.params(), &before[..], "the policy is untouched");
     let mut wrong = small_policy(5, 2, &[8], 1);
     let (demos, _) = demo_set(3, 2, true, 1);
     assert!(matches!(
-        bc_pretrain(&mut wrong, &demos, &BcConfig::default(), &mut Pcg64::seed_from_u64(0)),
+        bc_pretrain(
+            &mut wrong,
+            &demos,
+            &BcConfig::default(),
+            &mut Pcg64::seed_from_u64(0)
+        ),
         Err(LearnerError::Dims { .. })
     ));
 }
@@ -173,20 +253,60 @@ fn ppo_improves_the_clipped_surrogate_and_keeps_kl_small() {
         let mut adam = Adam::new(p.num_params(), 3e-4);
         let mut rng = Pcg64::seed_from_u64(seed);
         let cfg = PpoConfig::default();
-        let s = ppo_update(&mut p, &mut adam, Samples::new(&obs, &act), &adv, None, &cfg, &mut rng);
+        let s = ppo_update(
+            &mut p,
+            &mut adam,
+            Samples::new(&obs, &act),
+            &adv,
+            None,
+            &cfg,
+            &mut rng,
+        );
         assert_eq!(s.steps, 10 * (3000 / 64));
-        assert_eq!(adam.steps() as usize, s.steps, "the optimiser persists and counted every step");
-        assert!(s.clipped_surr_improvement > 0.0, "clipped surrogate {}", s.clipped_surr_improvement);
+        assert_eq!(
+            adam.steps() as usize,
+            s.steps,
+            "the optimiser persists and counted every step"
+        );
+        assert!(
+            s.clipped_surr_improvement > 0.0,
+            "clipped surrogate {}",
+            s.clipped_surr_improvement
+        );
         assert!(s.surr_improvement > 0.0);
         // PPO bounds the ratio, not the KL: compare with the same optimisation unclipped
         let mut q = small_policy(4, 2, &[16, 16], seed);
-        let unclipped = PpoConfig { clip: 1e9, ..PpoConfig::default() };
+        let unclipped = PpoConfig {
+            clip: 1e9,
+            ..PpoConfig::default()
+        };
         let mut adam_q = Adam::new(q.num_params(), 3e-4);
-        let u = ppo_update(&mut q, &mut adam_q, Samples::new(&obs, &act), &adv, None, &unclipped, &mut Pcg64::seed_from_u64(seed));
+        let u = ppo_update(
+            &mut q,
+            &mut adam_q,
+            Samples::new(&obs, &act),
+            &adv,
+            None,
+            &unclipped,
+            &mut Pcg64::seed_from_u64(seed),
+        );
         assert!(s.kl_dist > 0.0 && s.kl_dist < 0.15, "KL {}", s.kl_dist);
-        assert!(s.kl_dist < 0.2 * u.kl_dist, "clipping keeps the KL small: {} vs unclipped {}", s.kl_dist, u.kl_dist);
+        assert!(
+            s.kl_dist < 0.2 * u.kl_dist,
+            "clipping keeps the KL small: {} vs unclipped {}",
+            s.kl_dist,
+            u.kl_dist
+        );
         // a second update continues from the same Adam state
-        let s2 = ppo_update(&mut p, &mut adam, Samples::new(&obs, &act), &adv, None, &cfg, &mut rng);
+        let s2 = ppo_update(
+            &mut p,
+            &mut adam,
+            Samples::new(&obs, &act),
+            &adv,
+            None,
+            &cfg,
+            &mut rng,
+        );
         assert_eq!(adam.steps() as usize, 2 * s.steps);
         assert!(s2.kl_dist < 0.15);
     }
@@ -201,10 +321,26 @@ fn ppo_demo_term_pulls_the_mean_toward_demo_actions() {
     let dact = vec![0.8; 300];
     let mut p = p0.clone();
     let mut adam = Adam::new(p.num_params(), 3e-4);
-    let demo = soil_learner::ppo::PpoDemo { samples: Samples::new(&dobs, &dact), weight: 1.0 };
-    ppo_update(&mut p, &mut adam, Samples::new(&obs, &act), &adv, Some(demo), &PpoConfig::default(), &mut Pcg64::seed_from_u64(2));
+    let demo = soil_learner::ppo::PpoDemo {
+        samples: Samples::new(&dobs, &dact),
+        weight: 1.0,
+    };
+    ppo_update(
+        &mut p,
+        &mut adam,
+        Samples::new(&obs, &act),
+        &adv,
+        Some(demo),
+        &PpoConfig::default(),
+        &mut Pcg64::seed_from_u64(2),
+    );
     let (mut before, mut after) = ([0.0], [0.0]);
     p0.mean(&dobs[..3], &mut before);
     p.mean(&dobs[..3], &mut after);
-    assert!((after[0] - 0.8).abs() < (before[0] - 0.8).abs() - 0.05, "mean {} → {}", before[0], after[0]);
+    assert!(
+        (after[0] - 0.8).abs() < (before[0] - 0.8).abs() - 0.05,
+        "mean {} → {}",
+        before[0],
+        after[0]
+    );
 }

@@ -21,9 +21,20 @@ fn one_npg_step_realizes_kl_of_half_delta() {
         let cfg = NpgConfig::default();
         let s = npg_step(&mut p, Samples::new(&obs, &act), &adv, &w, demo, &cfg);
         assert!(s.cg_iters <= 10);
-        eprintln!("seed {seed} demos {with_demos}: KL {:.5} α {:.4} cg {}", s.kl_dist, s.alpha, s.cg_iters);
-        assert!((s.kl_dist - 0.025).abs() < 0.2 * 0.025, "seed {seed}: KL {} should be ≈ δ/2 = 0.025", s.kl_dist);
-        assert!(s.surr_improvement > 0.0, "the step improves the surrogate: {}", s.surr_improvement);
+        eprintln!(
+            "seed {seed} demos {with_demos}: KL {:.5} α {:.4} cg {}",
+            s.kl_dist, s.alpha, s.cg_iters
+        );
+        assert!(
+            (s.kl_dist - 0.025).abs() < 0.2 * 0.025,
+            "seed {seed}: KL {} should be ≈ δ/2 = 0.025",
+            s.kl_dist
+        );
+        assert!(
+            s.surr_improvement > 0.0,
+            "the step improves the surrogate: {}",
+            s.surr_improvement
+        );
         // the logged KL is the policy's own KL(old‖new)
         assert!(s.alpha > 0.0 && s.alpha.is_finite());
     }
@@ -83,9 +94,20 @@ fn explicit_fisher(p: &GaussianPolicy, obs: &[f64], beta: f64) -> nalgebra::DMat
 fn tiny_policy() -> GaussianPolicy {
     let mut p = small_policy(3, 2, &[3], 5);
     // non-trivial transforms and σ, and a last layer that is not ≈ 0
-    p.set_transforms(&[0.1, -0.2, 0.3], &[0.5, 2.0, 1.5], &[0.2, -0.1], &[1.7, 0.6]).unwrap();
+    p.set_transforms(
+        &[0.1, -0.2, 0.3],
+        &[0.5, 2.0, 1.5],
+        &[0.2, -0.1],
+        &[1.7, 0.6],
+    )
+    .unwrap();
     p.set_log_std(&[-0.5, 0.3]);
-    let th: Vec<f64> = p.params().iter().enumerate().map(|(i, x)| x + 0.3 * ((i as f64) * 0.7).sin()).collect();
+    let th: Vec<f64> = p
+        .params()
+        .iter()
+        .enumerate()
+        .map(|(i, x)| x + 0.3 * ((i as f64) * 0.7).sin())
+        .collect();
     p.set_params(&th);
     p
 }
@@ -95,7 +117,9 @@ fn fvp_used_by_npg_matches_explicit_fisher_with_damping() {
     let p = tiny_policy();
     let (obs, _, _) = policy_batch(&p, 50, 9);
     let dt = p.num_params();
-    let v: Vec<f64> = (0..dt).map(|i| ((i * 37 % 11) as f64 - 5.0) / 5.0).collect();
+    let v: Vec<f64> = (0..dt)
+        .map(|i| ((i * 37 % 11) as f64 - 5.0) / 5.0)
+        .collect();
     for beta in [1e-4, 0.37] {
         let f = explicit_fisher(&p, &obs, beta);
         let want = &f * nalgebra::DVector::from_column_slice(&v);
@@ -104,7 +128,12 @@ fn fvp_used_by_npg_matches_explicit_fisher_with_damping() {
         damped_fvp(&mut fisher, beta, &v, &mut got);
         let scale = want.amax();
         for i in 0..dt {
-            assert!((got[i] - want[i]).abs() < 1e-7 * scale, "β {beta}, component {i}: {} vs {}", got[i], want[i]);
+            assert!(
+                (got[i] - want[i]).abs() < 1e-7 * scale,
+                "β {beta}, component {i}: {} vs {}",
+                got[i],
+                want[i]
+            );
         }
     }
     // the damping is applied: the difference between two dampings is (β₁ − β₂) v
@@ -126,12 +155,25 @@ fn natural_direction_matches_a_dense_solve_when_cg_runs_to_convergence() {
     let g = vanilla_gradient(&p, Samples::new(&obs, &act), &w, None);
     let beta = 0.05; // well conditioned enough for CG in ≈ d iterations
     let f = explicit_fisher(&p, &obs, beta);
-    let dense = f.lu().solve(&nalgebra::DVector::from_column_slice(&g)).unwrap();
-    let cfg = NpgConfig { damping: beta, cg_iters: 500, cg_tol: 1e-30, ..NpgConfig::default() };
+    let dense = f
+        .lu()
+        .solve(&nalgebra::DVector::from_column_slice(&g))
+        .unwrap();
+    let cfg = NpgConfig {
+        damping: beta,
+        cg_iters: 500,
+        cg_tol: 1e-30,
+        ..NpgConfig::default()
+    };
     let (x, _) = natural_direction(&p, &obs, &g, &cfg);
     let scale = dense.amax();
     for i in 0..g.len() {
-        assert!((x[i] - dense[i]).abs() < 1e-6 * scale, "{i}: {} vs {}", x[i], dense[i]);
+        assert!(
+            (x[i] - dense[i]).abs() < 1e-6 * scale,
+            "{i}: {} vs {}",
+            x[i],
+            dense[i]
+        );
     }
 }
 
@@ -153,7 +195,12 @@ fn dapg_weights_give_the_concatenated_gradient_normalised_by_n() {
     for (wi, ai) in w.policy.iter().zip(&adv) {
         assert!((wi - 0.01 * ai / (std + 1e-8)).abs() < 1e-15);
     }
-    let g = vanilla_gradient(&p, Samples::new(&obs, &act), &w, Some(Samples::new(&dobs, &dact)));
+    let g = vanilla_gradient(
+        &p,
+        Samples::new(&obs, &act),
+        &w,
+        Some(Samples::new(&dobs, &dact)),
+    );
 
     // by hand: per-sample ∇ log π, then (1/N)[Σ_pol w_i ∇_i + Σ_demo w_j ∇_j]
     let grad_of = |o: &[f64], a: &[f64]| p.grad_log_likelihood(o, a, &[1.0]);
@@ -180,7 +227,12 @@ fn dapg_weights_give_the_concatenated_gradient_normalised_by_n() {
     soil_learner::returns::normalize(&mut adv_n);
     let mut k = 2;
     let w = gradient_weights(&adv_n, Some(3), lam0, lam1, &mut k);
-    let g = vanilla_gradient(&p, Samples::new(&obs, &act), &w, Some(Samples::new(&dobs, &dact)));
+    let g = vanilla_gradient(
+        &p,
+        Samples::new(&obs, &act),
+        &w,
+        Some(Samples::new(&dobs, &dact)),
+    );
     let mut paper = vec![0.0; p.num_params()];
     for i in 0..5 {
         let gi = grad_of(&obs[i * 3..i * 3 + 3], &act[i * 2..i * 2 + 2]);
@@ -205,9 +257,16 @@ fn plain_branch_without_demos_or_with_zero_lambda() {
     let adv = vec![0.5, -1.5, 1.0];
     let mut k = 4;
     let w = gradient_weights(&adv, None, 0.01, 0.95, &mut k);
-    assert_eq!((k, w.policy.clone(), w.demo, w.sample_coef, w.demo_weight), (4, adv.clone(), None, 1.0, 0.0));
+    assert_eq!(
+        (k, w.policy.clone(), w.demo, w.sample_coef, w.demo_weight),
+        (4, adv.clone(), None, 1.0, 0.0)
+    );
     let w = gradient_weights(&adv, Some(10), 0.0, 0.95, &mut k);
-    assert_eq!((k, w.demo), (4, None), "λ0 = 0 takes the plain branch and leaves k alone");
+    assert_eq!(
+        (k, w.demo),
+        (4, None),
+        "λ0 = 0 takes the plain branch and leaves k alone"
+    );
     let w = gradient_weights(&adv, Some(10), 0.01, 0.95, &mut k);
     assert_eq!((k, w.k), (5, 4));
 }
@@ -233,11 +292,22 @@ fn the_shared_forward_pass_changes_no_bit() {
         let gx: f64 = g.iter().zip(&x).map(|(a, b)| a * b).sum();
         let alpha = (cfg.delta / (gx + 1e-20)).abs().sqrt();
         let mut q = p0.clone();
-        let theta: Vec<f64> = p0.params().iter().zip(&x).map(|(t, xi)| t + alpha * xi).collect();
+        let theta: Vec<f64> = p0
+            .params()
+            .iter()
+            .zip(&x)
+            .map(|(t, xi)| t + alpha * xi)
+            .collect();
         q.set_params(&theta);
         assert_eq!(s.cg_iters, iters);
         assert_eq!(s.alpha.to_bits(), alpha.to_bits(), "demos {with_demos}");
-        assert!(p.params().iter().zip(q.params()).all(|(a, b)| a.to_bits() == b.to_bits()), "demos {with_demos}: θ differs");
+        assert!(
+            p.params()
+                .iter()
+                .zip(q.params())
+                .all(|(a, b)| a.to_bits() == b.to_bits()),
+            "demos {with_demos}: θ differs"
+        );
         assert!((s.kl_dist - q.mean_kl(&p0, &obs)).abs() < 1e-12);
     }
 }

@@ -9,7 +9,8 @@ mod state_reward {
     use soil_learner::state_reward::chamfer::{chamfer_costs, chamfer_distance, nearest_costs};
     use soil_learner::state_reward::dtw::{dtw_cost, dtw_costs};
     use soil_learner::state_reward::{
-        hand_object_dims, write_rewards, DensityReward, Features, RewardKind, StateReward, StateRewardConfig,
+        hand_object_dims, write_rewards, DensityReward, Features, RewardKind, StateReward,
+        StateRewardConfig,
     };
     use soil_learner::LearnerError;
     use soil_protocol::{Mode, Trajectory, WorkItem};
@@ -25,7 +26,12 @@ mod state_reward {
         let mut obs: Vec<f32> = states.iter().map(|&x| x as f32).collect();
         obs.extend_from_within((t - 1) * dim..t * dim);
         Trajectory {
-            item: WorkItem { iteration: 0, episode: 0, seed: 0, mode: Mode::Train },
+            item: WorkItem {
+                iteration: 0,
+                episode: 0,
+                seed: 0,
+                mode: Mode::Train,
+            },
             policy_version: 0,
             obs_dim: dim,
             act_dim: 1,
@@ -45,7 +51,11 @@ mod state_reward {
     }
 
     fn cfg(kind: RewardKind) -> StateRewardConfig {
-        StateRewardConfig { kind, threads: 1, ..StateRewardConfig::default() }
+        StateRewardConfig {
+            kind,
+            threads: 1,
+            ..StateRewardConfig::default()
+        }
     }
 
     /// 1-D, τ = (0, 1, 5), d0 = (0, 2), d1 = (4, 5, 6).
@@ -114,26 +124,41 @@ mod state_reward {
     fn sum_of_step_costs_is_the_distance_to_the_closest_demo() {
         let mut rng = Pcg64::seed_from_u64(7);
         let dim = 5;
-        let demos: Vec<Vec<f64>> = (0..6).map(|i| gaussian(&mut rng, 20 + 7 * i, dim, i as f64 * 0.3, 1.0)).collect();
+        let demos: Vec<Vec<f64>> = (0..6)
+            .map(|i| gaussian(&mut rng, 20 + 7 * i, dim, i as f64 * 0.3, 1.0))
+            .collect();
         let refs: Vec<&[f64]> = demos.iter().map(|d| d.as_slice()).collect();
         for trial in 0..5 {
             let tau = gaussian(&mut rng, 30, dim, trial as f64 * 0.4, 1.0);
             let mut c = vec![0.0; 30];
 
             let best = chamfer_costs(&tau, &refs, dim, &mut c);
-            let cds: Vec<f64> = refs.iter().map(|d| chamfer_distance(&tau, d, dim)).collect();
-            let argmin = (0..cds.len()).min_by(|&a, &b| cds[a].total_cmp(&cds[b])).unwrap();
+            let cds: Vec<f64> = refs
+                .iter()
+                .map(|d| chamfer_distance(&tau, d, dim))
+                .collect();
+            let argmin = (0..cds.len())
+                .min_by(|&a, &b| cds[a].total_cmp(&cds[b]))
+                .unwrap();
             assert_eq!(best.demo, argmin);
             assert!(close(best.distance, cds[argmin], 1e-12));
             assert!(close(c.iter().sum::<f64>(), cds[argmin], 1e-12));
 
             let best = dtw_costs(&tau, &refs, dim, &mut c);
             let (mut p, mut q) = (Vec::new(), Vec::new());
-            let costs: Vec<f64> = refs.iter().map(|d| dtw_cost(&tau, d, dim, &mut p, &mut q)).collect();
-            let argmin = (0..costs.len()).min_by(|&a, &b| costs[a].total_cmp(&costs[b])).unwrap();
+            let costs: Vec<f64> = refs
+                .iter()
+                .map(|d| dtw_cost(&tau, d, dim, &mut p, &mut q))
+                .collect();
+            let argmin = (0..costs.len())
+                .min_by(|&a, &b| costs[a].total_cmp(&costs[b]))
+                .unwrap();
             assert_eq!(best.demo, argmin);
             assert!(close(c.iter().sum::<f64>(), costs[argmin] / 30.0, 1e-12));
-            assert!(c.iter().all(|&x| x > 0.0), "every policy step lies on the path");
+            assert!(
+                c.iter().all(|&x| x > 0.0),
+                "every policy step lies on the path"
+            );
         }
     }
 
@@ -144,7 +169,11 @@ mod state_reward {
     #[test]
     fn shape_standardises_and_anneals() {
         let (d0, d1) = ([0.0, 2.0], [4.0, 5.0, 6.0]);
-        let c = StateRewardConfig { beta_0: 2.0, lam_1: 0.5, ..cfg(RewardKind::Chamfer) };
+        let c = StateRewardConfig {
+            beta_0: 2.0,
+            lam_1: 0.5,
+            ..cfg(RewardKind::Chamfer)
+        };
         let mut sr = StateReward::new(c, &[&d0, &d1], 1, "toy", 0).unwrap();
         let (mean, std) = sr.standardisation();
         assert!(close(mean[0], 3.4, 1e-15) && close(std[0] * std[0], 4.64, 1e-14));
@@ -156,11 +185,28 @@ mod state_reward {
             assert!(close(*a, b, 1e-12), "{a} vs {b}");
         }
         assert_eq!(stats.closest_demo, vec![0]);
-        assert!(close(stats.mean_distance.unwrap(), 23.0 / 6.0 / 4.64, 1e-12));
+        assert!(close(
+            stats.mean_distance.unwrap(),
+            23.0 / 6.0 / 4.64,
+            1e-12
+        ));
         assert!(close(stats.mean_shaping, -(23.0 / 6.0 / 4.64) / 3.0, 1e-12));
-        assert!(close(stats.mean_shaped_return, 6.0 - 23.0 / 6.0 / 4.64, 1e-12));
+        assert!(close(
+            stats.mean_shaped_return,
+            6.0 - 23.0 / 6.0 / 4.64,
+            1e-12
+        ));
         let keys: Vec<&str> = stats.metrics().iter().map(|(k, _)| *k).collect();
-        assert_eq!(keys, ["sr_beta", "sr_shaping", "sr_shaped_return", "sr_distance", "sr_distinct_closest"]);
+        assert_eq!(
+            keys,
+            [
+                "sr_beta",
+                "sr_shaping",
+                "sr_shaped_return",
+                "sr_distance",
+                "sr_distinct_closest"
+            ]
+        );
 
         // kind = none leaves the rewards alone.
         let mut none = StateReward::new(cfg(RewardKind::None), &[&d0], 1, "toy", 0).unwrap();
@@ -177,15 +223,32 @@ mod state_reward {
     fn matching_is_independent_of_thread_count() {
         let mut rng = Pcg64::seed_from_u64(11);
         let dim = 4;
-        let demos: Vec<Vec<f64>> = (0..4).map(|_| gaussian(&mut rng, 25, dim, 0.0, 1.0)).collect();
+        let demos: Vec<Vec<f64>> = (0..4)
+            .map(|_| gaussian(&mut rng, 25, dim, 0.0, 1.0))
+            .collect();
         let refs: Vec<&[f64]> = demos.iter().map(|d| d.as_slice()).collect();
         let trajs: Vec<Trajectory> = (0..7)
-            .map(|j| traj(&gaussian(&mut rng, 10 + j, dim, 0.5, 1.0), dim, &vec![0.0; 10 + j]))
+            .map(|j| {
+                traj(
+                    &gaussian(&mut rng, 10 + j, dim, 0.5, 1.0),
+                    dim,
+                    &vec![0.0; 10 + j],
+                )
+            })
             .collect();
         for kind in [RewardKind::Chamfer, RewardKind::Nearest, RewardKind::Dtw] {
-            let one = StateReward::new(cfg(kind), &refs, dim, "toy", 0).unwrap().shape(3, &trajs).unwrap();
-            let c = StateRewardConfig { threads: 3, ..cfg(kind) };
-            let three = StateReward::new(c, &refs, dim, "toy", 0).unwrap().shape(3, &trajs).unwrap();
+            let one = StateReward::new(cfg(kind), &refs, dim, "toy", 0)
+                .unwrap()
+                .shape(3, &trajs)
+                .unwrap();
+            let c = StateRewardConfig {
+                threads: 3,
+                ..cfg(kind)
+            };
+            let three = StateReward::new(c, &refs, dim, "toy", 0)
+                .unwrap()
+                .shape(3, &trajs)
+                .unwrap();
             assert_eq!(one, three, "{kind:?}");
         }
     }
@@ -194,13 +257,19 @@ mod state_reward {
     #[test]
     fn hand_object_features_drop_goal_dims() {
         assert_eq!(hand_object_dims("relocate", 39).unwrap().len(), 33);
-        assert_eq!(hand_object_dims("pen", 45).unwrap(), (0..36).chain(39..42).collect::<Vec<_>>());
+        assert_eq!(
+            hand_object_dims("pen", 45).unwrap(),
+            (0..36).chain(39..42).collect::<Vec<_>>()
+        );
         assert_eq!(hand_object_dims("door", 39).unwrap().len(), 39);
         assert!(hand_object_dims("relocate", 45).is_none());
         let mut rng = Pcg64::seed_from_u64(3);
         let demo = gaussian(&mut rng, 12, 39, 0.0, 1.0);
         let mut a = gaussian(&mut rng, 8, 39, 0.2, 1.0);
-        let c = StateRewardConfig { features: Features::HandObject, ..cfg(RewardKind::Chamfer) };
+        let c = StateRewardConfig {
+            features: Features::HandObject,
+            ..cfg(RewardKind::Chamfer)
+        };
         let mut sr = StateReward::new(c, &[&demo], 39, "relocate", 0).unwrap();
         assert_eq!(sr.feature_dims().len(), 33);
         let (r1, _) = sr.shape(0, &[traj(&a, 39, &[0.0; 8])]).unwrap();
@@ -214,13 +283,16 @@ mod state_reward {
     fn density_setup(reward: DensityReward) -> (StateReward, Vec<Trajectory>) {
         let mut rng = Pcg64::seed_from_u64(5);
         let dim = 3;
-        let demos: Vec<Vec<f64>> = (0..4).map(|_| gaussian(&mut rng, 100, dim, 2.0, 0.5)).collect();
+        let demos: Vec<Vec<f64>> = (0..4)
+            .map(|_| gaussian(&mut rng, 100, dim, 2.0, 0.5))
+            .collect();
         let refs: Vec<&[f64]> = demos.iter().map(|d| d.as_slice()).collect();
         let mut c = cfg(RewardKind::Density);
         c.density.reward = reward;
         let sr = StateReward::new(c, &refs, dim, "toy", 42).unwrap();
-        let trajs: Vec<Trajectory> =
-            (0..4).map(|_| traj(&gaussian(&mut rng, 50, dim, -2.0, 0.5), dim, &[0.0; 50])).collect();
+        let trajs: Vec<Trajectory> = (0..4)
+            .map(|_| traj(&gaussian(&mut rng, 50, dim, -2.0, 0.5), dim, &[0.0; 50]))
+            .collect();
         (sr, trajs)
     }
 
@@ -237,7 +309,11 @@ mod state_reward {
                 last = Some(stats);
             }
             let stats = last.unwrap();
-            assert!(stats.disc_acc.unwrap() > 0.95, "{form:?}: accuracy {:?}", stats.disc_acc);
+            assert!(
+                stats.disc_acc.unwrap() > 0.95,
+                "{form:?}: accuracy {:?}",
+                stats.disc_acc
+            );
             assert!(stats.disc_d_demo.unwrap() > stats.disc_d_policy.unwrap());
             assert!(stats.disc_loss.unwrap() < 0.6, "loss {:?}", stats.disc_loss);
             assert!(close(stats.beta, 0.99f64.powi(9), 1e-12));
@@ -247,7 +323,12 @@ mod state_reward {
             let demo_like = traj(&gaussian(&mut rng, 40, 3, 2.0, 0.5), 3, &[0.0; 40]);
             let u = sr.terms(&[demo_like, trajs[0].clone()]).unwrap();
             let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-            assert!(mean(&u[0]) > mean(&u[1]) + 0.5, "{form:?}: {} vs {}", mean(&u[0]), mean(&u[1]));
+            assert!(
+                mean(&u[0]) > mean(&u[1]) + 0.5,
+                "{form:?}: {} vs {}",
+                mean(&u[0]),
+                mean(&u[1])
+            );
             if form == DensityReward::NegLogOneMinusD {
                 assert!(u.iter().flatten().all(|&x| (0.0..=18.5).contains(&x)));
             }
@@ -267,7 +348,8 @@ mod state_reward {
             let a = sr.shape(k, &trajs).unwrap();
             let b = restored.shape(k, &trajs).unwrap();
             assert_eq!(a, b);
-            let bits = |v: &Vec<Vec<f64>>| v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
+            let bits =
+                |v: &Vec<Vec<f64>>| v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&a.0), bits(&b.0));
         }
         assert_eq!(sr.to_bytes(), restored.to_bytes());
@@ -280,10 +362,16 @@ mod state_reward {
         assert_eq!(m.shape(5, &t).unwrap(), m2.shape(5, &t).unwrap());
 
         // Garbage is refused.
-        assert!(matches!(StateReward::from_bytes(b"nope"), Err(LearnerError::Checkpoint(_))));
+        assert!(matches!(
+            StateReward::from_bytes(b"nope"),
+            Err(LearnerError::Checkpoint(_))
+        ));
         let mut cut = bytes.clone();
         cut.truncate(bytes.len() / 2);
-        assert!(matches!(StateReward::from_bytes(&cut), Err(LearnerError::Checkpoint(_))));
+        assert!(matches!(
+            StateReward::from_bytes(&cut),
+            Err(LearnerError::Checkpoint(_))
+        ));
         let mut extra = bytes;
         extra.push(0);
         assert!(StateReward::from_bytes(&extra).is_err());
@@ -298,10 +386,26 @@ mod state_reward {
             other => panic!("expected a config error, got {other:?}"),
         };
         let base = cfg(RewardKind::Chamfer);
-        assert!(msg(StateRewardConfig { beta_0: -1.0, ..base.clone() }).contains("beta_0"));
-        assert!(msg(StateRewardConfig { beta_0: f64::NAN, ..base.clone() }).contains("beta_0"));
-        assert!(msg(StateRewardConfig { lam_1: 1.5, ..base.clone() }).contains("lam_1"));
-        assert!(msg(StateRewardConfig { std_floor: 0.0, ..base.clone() }).contains("std_floor"));
+        assert!(msg(StateRewardConfig {
+            beta_0: -1.0,
+            ..base.clone()
+        })
+        .contains("beta_0"));
+        assert!(msg(StateRewardConfig {
+            beta_0: f64::NAN,
+            ..base.clone()
+        })
+        .contains("beta_0"));
+        assert!(msg(StateRewardConfig {
+            lam_1: 1.5,
+            ..base.clone()
+        })
+        .contains("lam_1"));
+        assert!(msg(StateRewardConfig {
+            std_floor: 0.0,
+            ..base.clone()
+        })
+        .contains("std_floor"));
         let mut c = base.clone();
         c.density.batch_size = 255;
         assert!(msg(c).contains("batch_size"));
@@ -311,12 +415,16 @@ mod state_reward {
         let mut c = base.clone();
         c.density.lr = 0.0;
         assert!(msg(c).contains("lr"));
-        let c = StateRewardConfig { features: Features::HandObject, ..base.clone() };
+        let c = StateRewardConfig {
+            features: Features::HandObject,
+            ..base.clone()
+        };
         assert!(msg(c).contains("hand_object"));
         assert!(StateRewardConfig::default().validate().is_ok());
 
         // TOML: the defaults are filled in, unknown keys are refused.
-        let c: StateRewardConfig = toml::from_str("kind = \"dtw\"\n[density]\nreward = \"logit\"\n").unwrap();
+        let c: StateRewardConfig =
+            toml::from_str("kind = \"dtw\"\n[density]\nreward = \"logit\"\n").unwrap();
         assert_eq!(c.kind, RewardKind::Dtw);
         assert_eq!(c.density.reward, DensityReward::Logit);
         assert_eq!(c.density.steps, 50);
@@ -325,14 +433,29 @@ mod state_reward {
         assert!(toml::from_str::<StateRewardConfig>("[density]\nstep = 3\n").is_err());
 
         // Inputs.
-        assert!(matches!(StateReward::new(base.clone(), &[], 1, "toy", 0), Err(LearnerError::BadDemos(_))));
-        assert!(matches!(StateReward::new(base.clone(), &[&[1.0, f64::NAN]], 1, "toy", 0), Err(LearnerError::BadDemos(_))));
-        assert!(matches!(StateReward::new(base.clone(), &[&[1.0, 2.0, 3.0]], 2, "toy", 0), Err(LearnerError::BadDemos(_))));
+        assert!(matches!(
+            StateReward::new(base.clone(), &[], 1, "toy", 0),
+            Err(LearnerError::BadDemos(_))
+        ));
+        assert!(matches!(
+            StateReward::new(base.clone(), &[&[1.0, f64::NAN]], 1, "toy", 0),
+            Err(LearnerError::BadDemos(_))
+        ));
+        assert!(matches!(
+            StateReward::new(base.clone(), &[&[1.0, 2.0, 3.0]], 2, "toy", 0),
+            Err(LearnerError::BadDemos(_))
+        ));
         let mut sr = StateReward::new(base, &[&demo], 1, "toy", 0).unwrap();
         let wrong_dim = traj(&[0.0, 1.0], 2, &[0.0]);
-        assert!(matches!(sr.shape(0, &[wrong_dim]), Err(LearnerError::BadTrajectory(_))));
+        assert!(matches!(
+            sr.shape(0, &[wrong_dim]),
+            Err(LearnerError::BadTrajectory(_))
+        ));
         let nan = traj(&[0.0, f64::NAN], 1, &[0.0, 0.0]);
-        assert!(matches!(sr.shape(0, &[nan]), Err(LearnerError::BadTrajectory(_))));
+        assert!(matches!(
+            sr.shape(0, &[nan]),
+            Err(LearnerError::BadTrajectory(_))
+        ));
     }
 
     /// Door-sized timing (not a check): 200 trajectories × 200 steps against 25 demos of
@@ -342,17 +465,32 @@ mod state_reward {
     fn door_sized_timing() {
         let mut rng = Pcg64::seed_from_u64(1);
         let dim = 39;
-        let demos: Vec<Vec<f64>> = (0..25).map(|_| gaussian(&mut rng, 270, dim, 0.0, 1.0)).collect();
+        let demos: Vec<Vec<f64>> = (0..25)
+            .map(|_| gaussian(&mut rng, 270, dim, 0.0, 1.0))
+            .collect();
         let refs: Vec<&[f64]> = demos.iter().map(|d| d.as_slice()).collect();
-        let trajs: Vec<Trajectory> =
-            (0..200).map(|_| traj(&gaussian(&mut rng, 200, dim, 0.3, 1.0), dim, &[0.0; 200])).collect();
-        for kind in [RewardKind::Chamfer, RewardKind::Nearest, RewardKind::Dtw, RewardKind::Density] {
+        let trajs: Vec<Trajectory> = (0..200)
+            .map(|_| traj(&gaussian(&mut rng, 200, dim, 0.3, 1.0), dim, &[0.0; 200]))
+            .collect();
+        for kind in [
+            RewardKind::Chamfer,
+            RewardKind::Nearest,
+            RewardKind::Dtw,
+            RewardKind::Density,
+        ] {
             for threads in [1, 2] {
-                let c = StateRewardConfig { threads, ..cfg(kind) };
+                let c = StateRewardConfig {
+                    threads,
+                    ..cfg(kind)
+                };
                 let mut sr = StateReward::new(c, &refs, dim, "door", 0).unwrap();
                 let t0 = std::time::Instant::now();
                 let (_, stats) = sr.shape(0, &trajs).unwrap();
-                println!("{kind:?} threads {threads}: {:.3} s  {:?}", t0.elapsed().as_secs_f64(), stats.metrics());
+                println!(
+                    "{kind:?} threads {threads}: {:.3} s  {:?}",
+                    t0.elapsed().as_secs_f64(),
+                    stats.metrics()
+                );
             }
         }
     }

@@ -26,7 +26,11 @@ pub enum MjError {
     #[error("MuJoCo could not load {path}: {message}")]
     Load { path: String, message: String },
     #[error("{kind} '{name}' not found in model {model}")]
-    UnknownName { kind: ObjKind, name: String, model: String },
+    UnknownName {
+        kind: ObjKind,
+        name: String,
+        model: String,
+    },
     #[error("libmujoco reports version {found}, but soil is built for MuJoCo 2.2.2 (apt install libmujoco-dev)")]
     Version { found: i32 },
     #[error("{0}")]

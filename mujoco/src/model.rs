@@ -63,10 +63,15 @@ impl Model {
         let path = path.as_ref();
         let origin = path.display().to_string();
         if !path.is_file() {
-            return Err(MjError::Load { path: origin, message: "no such file".into() });
+            return Err(MjError::Load {
+                path: origin,
+                message: "no such file".into(),
+            });
         }
-        let c_path = CString::new(origin.as_bytes())
-            .map_err(|_| MjError::Load { path: origin.clone(), message: "path contains NUL".into() })?;
+        let c_path = CString::new(origin.as_bytes()).map_err(|_| MjError::Load {
+            path: origin.clone(),
+            message: "path contains NUL".into(),
+        })?;
         Self::load(&c_path, std::ptr::null(), origin)
     }
 
@@ -78,8 +83,10 @@ impl Model {
         let dir = dir.as_ref();
         let origin = format!("<string in {}>", dir.display());
         let name = format!("{}/__soil_inline__.xml", dir.display());
-        let vfs = Vfs::with_file(&name, xml.as_bytes())
-            .map_err(|message| MjError::Load { path: origin.clone(), message })?;
+        let vfs = Vfs::with_file(&name, xml.as_bytes()).map_err(|message| MjError::Load {
+            path: origin.clone(),
+            message,
+        })?;
         let c_name = CString::new(name).map_err(|_| MjError::Load {
             path: origin.clone(),
             message: "path contains NUL".into(),
@@ -91,7 +98,9 @@ impl Model {
         let mut err = vec![0 as std::os::raw::c_char; ERR_LEN];
         // SAFETY: valid C string, VFS pointer null or live for the call, error buffer of ERR_LEN.
         let raw = unsafe { ffi::mj_loadXML(path.as_ptr(), vfs, err.as_mut_ptr(), ERR_LEN as i32) };
-        let message = unsafe { CStr::from_ptr(err.as_ptr()) }.to_string_lossy().into_owned();
+        let message = unsafe { CStr::from_ptr(err.as_ptr()) }
+            .to_string_lossy()
+            .into_owned();
         match NonNull::new(raw) {
             Some(ptr) => {
                 if !message.is_empty() {
@@ -101,7 +110,11 @@ impl Model {
             }
             None => Err(MjError::Load {
                 path: origin,
-                message: if message.is_empty() { "unknown error".into() } else { message },
+                message: if message.is_empty() {
+                    "unknown error".into()
+                } else {
+                    message
+                },
             }),
         }
     }
@@ -125,7 +138,11 @@ impl Model {
 
     /// Id of the named object, or an error naming the object, its kind and the model.
     pub fn id(&self, kind: ObjKind, name: &str) -> Result<usize, MjError> {
-        let unknown = || MjError::UnknownName { kind, name: name.into(), model: self.origin.clone() };
+        let unknown = || MjError::UnknownName {
+            kind,
+            name: name.into(),
+            model: self.origin.clone(),
+        };
         let c_name = CString::new(name).map_err(|_| unknown())?;
         // SAFETY: valid model and C string.
         let id = unsafe { ffi::mj_name2id(self.raw(), kind.raw() as i32, c_name.as_ptr()) };
@@ -257,11 +274,19 @@ impl fmt::Debug for Model {
 }
 
 pub(crate) unsafe fn slice_or_empty<'a, T>(p: *const T, n: usize) -> &'a [T] {
-    if n == 0 || p.is_null() { &[] } else { unsafe { std::slice::from_raw_parts(p, n) } }
+    if n == 0 || p.is_null() {
+        &[]
+    } else {
+        unsafe { std::slice::from_raw_parts(p, n) }
+    }
 }
 
 pub(crate) unsafe fn slice_or_empty_mut<'a, T>(p: *mut T, n: usize) -> &'a mut [T] {
-    if n == 0 || p.is_null() { &mut [] } else { unsafe { std::slice::from_raw_parts_mut(p, n) } }
+    if n == 0 || p.is_null() {
+        &mut []
+    } else {
+        unsafe { std::slice::from_raw_parts_mut(p, n) }
+    }
 }
 
 /// MuJoCo's virtual file system (a 2 MB struct of fixed arrays, so it lives on the heap).
@@ -272,7 +297,8 @@ impl Vfs {
         let mut vfs = Vfs(Box::new_uninit());
         unsafe { ffi::mj_defaultVFS(vfs.0.as_mut_ptr()) };
         let c_name = CString::new(name).map_err(|_| "file name contains NUL".to_string())?;
-        let size = i32::try_from(contents.len()).map_err(|_| "XML larger than 2 GiB".to_string())?;
+        let size =
+            i32::try_from(contents.len()).map_err(|_| "XML larger than 2 GiB".to_string())?;
         // SAFETY: the VFS is initialized; makeEmptyFile allocates `size` bytes we then fill.
         match unsafe { ffi::mj_makeEmptyFileVFS(vfs.0.as_mut_ptr(), c_name.as_ptr(), size) } {
             0 => {}
@@ -282,7 +308,11 @@ impl Vfs {
         let v = unsafe { vfs.0.assume_init_mut() };
         let i = (v.nfile - 1) as usize;
         unsafe {
-            std::ptr::copy_nonoverlapping(contents.as_ptr(), v.filedata[i] as *mut u8, contents.len());
+            std::ptr::copy_nonoverlapping(
+                contents.as_ptr(),
+                v.filedata[i] as *mut u8,
+                contents.len(),
+            );
         }
         Ok(vfs)
     }

@@ -11,7 +11,14 @@ pub struct Warnings(pub u8);
 
 impl Warnings {
     const NAMES: [&'static str; ffi::mjtWarning__mjNWARNING as usize] = [
-        "INERTIA", "CONTACTFULL", "CNSTRFULL", "VGEOMFULL", "BADQPOS", "BADQVEL", "BADQACC", "BADCTRL",
+        "INERTIA",
+        "CONTACTFULL",
+        "CNSTRFULL",
+        "VGEOMFULL",
+        "BADQPOS",
+        "BADQVEL",
+        "BADQACC",
+        "BADCTRL",
     ];
 
     pub fn is_empty(self) -> bool {
@@ -28,7 +35,9 @@ impl Warnings {
     }
 
     pub fn names(self) -> impl Iterator<Item = &'static str> {
-        (0..Self::NAMES.len()).filter(move |i| self.0 & (1 << i) != 0).map(|i| Self::NAMES[i])
+        (0..Self::NAMES.len())
+            .filter(move |i| self.0 & (1 << i) != 0)
+            .map(|i| Self::NAMES[i])
     }
 }
 
@@ -41,7 +50,11 @@ impl std::ops::BitOrAssign for Warnings {
 impl fmt::Display for Warnings {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let names: Vec<_> = self.names().collect();
-        if names.is_empty() { f.write_str("none") } else { f.write_str(&names.join("|")) }
+        if names.is_empty() {
+            f.write_str("none")
+        } else {
+            f.write_str(&names.join("|"))
+        }
     }
 }
 

@@ -3,7 +3,10 @@ use std::path::PathBuf;
 
 fn assets() -> PathBuf {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/adroit_hand");
-    assert!(dir.join("adroit_door.xml").exists(), "ADROIT assets missing: run assets/fetch.sh");
+    assert!(
+        dir.join("adroit_door.xml").exists(),
+        "ADROIT assets missing: run assets/fetch.sh"
+    );
     dir
 }
 
@@ -44,11 +47,20 @@ fn corrupt_xml_gives_mujoco_message() {
     assert!(text.contains("XML") || text.contains("Error"), "{text}");
     let tmp = tempfile::tempdir().unwrap();
     let bad = tmp.path().join("bad.xml");
-    std::fs::write(&bad, "<mujoco><worldbody><geom type='sphere' size='-1'/></worldbody></mujoco>x").unwrap();
+    std::fs::write(
+        &bad,
+        "<mujoco><worldbody><geom type='sphere' size='-1'/></worldbody></mujoco>x",
+    )
+    .unwrap();
     let err = Model::from_xml_path(&bad).unwrap_err().to_string();
     assert!(err.contains("bad.xml"), "{err}");
-    let err = Model::from_xml_path(tmp.path().join("missing.xml")).unwrap_err().to_string();
-    assert!(err.contains("missing.xml") && err.contains("no such file"), "{err}");
+    let err = Model::from_xml_path(tmp.path().join("missing.xml"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("missing.xml") && err.contains("no such file"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -56,7 +68,10 @@ fn unknown_name_fails_loudly() {
     let m = Model::from_xml_path(assets().join("adroit_door.xml")).unwrap();
     assert!(m.id(ObjKind::Site, "S_grasp").is_ok());
     let err = m.id(ObjKind::Body, "no_such_body").unwrap_err().to_string();
-    assert!(err.contains("body 'no_such_body' not found") && err.contains("adroit_door.xml"), "{err}");
+    assert!(
+        err.contains("body 'no_such_body' not found") && err.contains("adroit_door.xml"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -68,7 +83,10 @@ fn step_reports_divergence() {
     sim.qvel_mut()[0] = f64::NAN;
     let w = sim.step(1);
     assert!(w.diverged(), "{w}");
-    assert!(w.to_string().contains("BADQVEL") || w.to_string().contains("BADQACC"), "{w}");
+    assert!(
+        w.to_string().contains("BADQVEL") || w.to_string().contains("BADQACC"),
+        "{w}"
+    );
 }
 
 #[test]

@@ -82,6 +82,10 @@ mod tests {
         v.resize(10);
         assert_eq!(v.len(), 10);
         v.resize(14);
-        assert_eq!((v[12], v[13]), (0.0, 0.0), "resize zeroes what it adds back");
+        assert_eq!(
+            (v[12], v[13]),
+            (0.0, 0.0),
+            "resize zeroes what it adds back"
+        );
     }
 }

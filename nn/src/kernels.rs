@@ -63,8 +63,8 @@ macro_rules! simd_dispatch {
     };
 }
 
-use crate::cpu::{has_avx2_fma, has_avx512};
 use crate::aligned::AlignedVec;
+use crate::cpu::{has_avx2_fma, has_avx512};
 use crate::simd_dispatch as dispatch;
 
 /// `a*b + c`, fused when the surrounding code was compiled with FMA.
@@ -357,7 +357,19 @@ pub(crate) fn mm_atb(
         for (dst, src) in scratch.chunks_exact_mut(ps).zip(h.chunks_exact(k)) {
             dst[..k].copy_from_slice(src);
         }
-        blocked(n, m, k, d, (1, n), &scratch[..m * ps], ps, g, k, init, Post::None);
+        blocked(
+            n,
+            m,
+            k,
+            d,
+            (1, n),
+            &scratch[..m * ps],
+            ps,
+            g,
+            k,
+            init,
+            Post::None,
+        );
     }
 }
 
@@ -394,7 +406,19 @@ pub(crate) fn mm_ab(
         for (dst, src) in scratch.chunks_exact_mut(ps).zip(w.chunks_exact(k)) {
             dst[..k].copy_from_slice(src);
         }
-        blocked(m, n, k, d, (n, 1), &scratch[..n * ps], ps, o, k, Init::Overwrite, post);
+        blocked(
+            m,
+            n,
+            k,
+            d,
+            (n, 1),
+            &scratch[..n * ps],
+            ps,
+            o,
+            k,
+            Init::Overwrite,
+            post,
+        );
     }
 }
 
@@ -663,27 +687,51 @@ mod avx512 {
         let ps = super::alias_free_stride(n);
         let (nf, kf) = (n - n % B, k - k % B);
         let (wp, dp) = (w.as_ptr(), dst.as_mut_ptr());
-        let (lo4, hi4) = (_mm512_setr_epi64(0, 1, 8, 9, 4, 5, 12, 13), _mm512_setr_epi64(2, 3, 10, 11, 6, 7, 14, 15));
-        let (lo8, hi8) = (_mm512_setr_epi64(0, 1, 2, 3, 8, 9, 10, 11), _mm512_setr_epi64(4, 5, 6, 7, 12, 13, 14, 15));
+        let (lo4, hi4) = (
+            _mm512_setr_epi64(0, 1, 8, 9, 4, 5, 12, 13),
+            _mm512_setr_epi64(2, 3, 10, 11, 6, 7, 14, 15),
+        );
+        let (lo8, hi8) = (
+            _mm512_setr_epi64(0, 1, 2, 3, 8, 9, 10, 11),
+            _mm512_setr_epi64(4, 5, 6, 7, 12, 13, 14, 15),
+        );
         for j0 in (0..nf).step_by(B) {
             for p0 in (0..kf).step_by(B) {
-                let a: [__m512d; B] = std::array::from_fn(|r| _mm512_loadu_pd(wp.add((j0 + r) * k + p0)));
+                let a: [__m512d; B] =
+                    std::array::from_fn(|r| _mm512_loadu_pd(wp.add((j0 + r) * k + p0)));
                 // b: pairs of rows interleaved (even / odd columns)
                 let b = [
-                    _mm512_unpacklo_pd(a[0], a[1]), _mm512_unpackhi_pd(a[0], a[1]),
-                    _mm512_unpacklo_pd(a[2], a[3]), _mm512_unpackhi_pd(a[2], a[3]),
-                    _mm512_unpacklo_pd(a[4], a[5]), _mm512_unpackhi_pd(a[4], a[5]),
-                    _mm512_unpacklo_pd(a[6], a[7]), _mm512_unpackhi_pd(a[6], a[7]),
+                    _mm512_unpacklo_pd(a[0], a[1]),
+                    _mm512_unpackhi_pd(a[0], a[1]),
+                    _mm512_unpacklo_pd(a[2], a[3]),
+                    _mm512_unpackhi_pd(a[2], a[3]),
+                    _mm512_unpacklo_pd(a[4], a[5]),
+                    _mm512_unpackhi_pd(a[4], a[5]),
+                    _mm512_unpacklo_pd(a[6], a[7]),
+                    _mm512_unpackhi_pd(a[6], a[7]),
                 ];
                 // c[q]: columns {q', q'+4} of rows 0–3 (q < 4) or 4–7, q' = [0, 2, 1, 3][q % 4]
                 let c = [
-                    _mm512_permutex2var_pd(b[0], lo4, b[2]), _mm512_permutex2var_pd(b[0], hi4, b[2]),
-                    _mm512_permutex2var_pd(b[1], lo4, b[3]), _mm512_permutex2var_pd(b[1], hi4, b[3]),
-                    _mm512_permutex2var_pd(b[4], lo4, b[6]), _mm512_permutex2var_pd(b[4], hi4, b[6]),
-                    _mm512_permutex2var_pd(b[5], lo4, b[7]), _mm512_permutex2var_pd(b[5], hi4, b[7]),
+                    _mm512_permutex2var_pd(b[0], lo4, b[2]),
+                    _mm512_permutex2var_pd(b[0], hi4, b[2]),
+                    _mm512_permutex2var_pd(b[1], lo4, b[3]),
+                    _mm512_permutex2var_pd(b[1], hi4, b[3]),
+                    _mm512_permutex2var_pd(b[4], lo4, b[6]),
+                    _mm512_permutex2var_pd(b[4], hi4, b[6]),
+                    _mm512_permutex2var_pd(b[5], lo4, b[7]),
+                    _mm512_permutex2var_pd(b[5], hi4, b[7]),
                 ];
                 // (column, c index of rows 0–3, low or high half)
-                for (col, q, hi) in [(0, 0, false), (4, 0, true), (2, 1, false), (6, 1, true), (1, 2, false), (5, 2, true), (3, 3, false), (7, 3, true)] {
+                for (col, q, hi) in [
+                    (0, 0, false),
+                    (4, 0, true),
+                    (2, 1, false),
+                    (6, 1, true),
+                    (1, 2, false),
+                    (5, 2, true),
+                    (3, 3, false),
+                    (7, 3, true),
+                ] {
                     let v = _mm512_permutex2var_pd(c[q], if hi { hi8 } else { lo8 }, c[q + 4]);
                     _mm512_storeu_pd(dp.add((p0 + col) * ps + j0), v);
                 }
@@ -699,23 +747,54 @@ mod avx512 {
 
     /// See [`super::adam_update`]; `grad`, `m`, `v` are at least as long as `params`.
     #[target_feature(enable = "avx512f,avx2,fma")]
-    pub(super) unsafe fn adam_update(params: &mut [f64], grad: &[f64], m: &mut [f64], v: &mut [f64], hyper: [f64; 6]) {
+    pub(super) unsafe fn adam_update(
+        params: &mut [f64],
+        grad: &[f64],
+        m: &mut [f64],
+        v: &mut [f64],
+        hyper: [f64; 6],
+    ) {
         use std::arch::x86_64::*;
         let [b1, b2, wd, eps, step, inv_bc2_sqrt] = hyper;
         let n = params.len();
-        let (vb1, vb2, vwd, veps, vstep, vc) =
-            (_mm512_set1_pd(b1), _mm512_set1_pd(b2), _mm512_set1_pd(wd), _mm512_set1_pd(eps), _mm512_set1_pd(step), _mm512_set1_pd(inv_bc2_sqrt));
+        let (vb1, vb2, vwd, veps, vstep, vc) = (
+            _mm512_set1_pd(b1),
+            _mm512_set1_pd(b2),
+            _mm512_set1_pd(wd),
+            _mm512_set1_pd(eps),
+            _mm512_set1_pd(step),
+            _mm512_set1_pd(inv_bc2_sqrt),
+        );
         let (vb1c, vb2c) = (_mm512_set1_pd(1.0 - b1), _mm512_set1_pd(1.0 - b2));
-        let (one, half, three_halves) = (_mm512_set1_pd(1.0), _mm512_set1_pd(0.5), _mm512_set1_pd(1.5));
+        let (one, half, three_halves) = (
+            _mm512_set1_pd(1.0),
+            _mm512_set1_pd(0.5),
+            _mm512_set1_pd(1.5),
+        );
         let tiny = _mm512_set1_pd(f64::MIN_POSITIVE);
-        let (pp, gp, mp, vp) = (params.as_mut_ptr(), grad.as_ptr(), m.as_mut_ptr(), v.as_mut_ptr());
+        let (pp, gp, mp, vp) = (
+            params.as_mut_ptr(),
+            grad.as_ptr(),
+            m.as_mut_ptr(),
+            v.as_mut_ptr(),
+        );
         let mut i = 0;
         while i < n {
-            let k: __mmask8 = if n - i >= LANES { 0xFF } else { ((1u32 << (n - i)) - 1) as __mmask8 };
+            let k: __mmask8 = if n - i >= LANES {
+                0xFF
+            } else {
+                ((1u32 << (n - i)) - 1) as __mmask8
+            };
             let p = _mm512_maskz_loadu_pd(k, pp.add(i));
             let g = _mm512_add_pd(_mm512_maskz_loadu_pd(k, gp.add(i)), _mm512_mul_pd(vwd, p));
-            let mi = _mm512_add_pd(_mm512_mul_pd(vb1, _mm512_maskz_loadu_pd(k, mp.add(i))), _mm512_mul_pd(vb1c, g));
-            let vi = _mm512_add_pd(_mm512_mul_pd(vb2, _mm512_maskz_loadu_pd(k, vp.add(i))), _mm512_mul_pd(_mm512_mul_pd(vb2c, g), g));
+            let mi = _mm512_add_pd(
+                _mm512_mul_pd(vb1, _mm512_maskz_loadu_pd(k, mp.add(i))),
+                _mm512_mul_pd(vb1c, g),
+            );
+            let vi = _mm512_add_pd(
+                _mm512_mul_pd(vb2, _mm512_maskz_loadu_pd(k, vp.add(i))),
+                _mm512_mul_pd(_mm512_mul_pd(vb2c, g), g),
+            );
             // √v: r ≈ v^(−1/2), r ← r(3/2 − (v/2)r²) twice; √v = v·r. Zero and subnormal v
             // (no useful estimate) take the exact instruction.
             let sq = if _mm512_mask_cmp_pd_mask::<_CMP_LT_OQ>(k, vi, tiny) != 0 {
@@ -906,7 +985,13 @@ dispatch! {
 /// come from the 14-bit hardware estimates refined by two Newton steps each (≤ 2 ulp from the
 /// correctly rounded `sqrt` and `/`, measured in the tests): those two instructions were a
 /// fifth of the value fit, and Adam's step needs no last-bit agreement with PyTorch.
-pub(crate) fn adam_update(params: &mut [f64], grad: &[f64], m: &mut [f64], v: &mut [f64], hyper: [f64; 6]) {
+pub(crate) fn adam_update(
+    params: &mut [f64],
+    grad: &[f64],
+    m: &mut [f64],
+    v: &mut [f64],
+    hyper: [f64; 6],
+) {
     #[cfg(target_arch = "x86_64")]
     if has_avx512() {
         assert!(grad.len() >= params.len() && m.len() >= params.len() && v.len() >= params.len());
@@ -1060,7 +1145,16 @@ mod tests {
     /// with the dispatched one for every store mode.
     #[test]
     fn the_register_transpose_matches_the_element_copy() {
-        for (n, k) in [(8, 8), (128, 43), (43, 128), (128, 128), (1, 128), (28, 32), (13, 5), (64, 24)] {
+        for (n, k) in [
+            (8, 8),
+            (128, 43),
+            (43, 128),
+            (128, 128),
+            (1, 128),
+            (28, 32),
+            (13, 5),
+            (64, 24),
+        ] {
             let w: Vec<f64> = (0..n * k).map(|i| i as f64 + 0.25).collect();
             let len = transposed_len(n, k);
             let (mut a, mut b) = (vec![-1.0; len], vec![-1.0; len]);
@@ -1068,7 +1162,10 @@ mod tests {
             transpose_into_tiles(&w, n, k, &mut b);
             assert_eq!(a, b, "{n}×{k}");
             let ps = alias_free_stride(n);
-            assert!((0..n).all(|j| (0..k).all(|p| a[p * ps + j] == w[j * k + p])), "{n}×{k}");
+            assert!(
+                (0..n).all(|j| (0..k).all(|p| a[p * ps + j] == w[j * k + p])),
+                "{n}×{k}"
+            );
         }
     }
 
@@ -1077,17 +1174,42 @@ mod tests {
         use rand::{Rng, SeedableRng};
         let mut r = rand_pcg::Pcg64::seed_from_u64(5);
         let n = 1003; // a masked tail
-        let g: Vec<f64> = (0..n).map(|i| match i {
-            0 => 0.0,     // v = 0: the exact-sqrt branch
-            9 => 1e-160,  // v subnormal
-            _ => r.random_range(-1.0..1.0) * 10f64.powi(r.random_range(-12..3)),
-        }).collect();
-        let m0: Vec<f64> = (0..n).map(|i| if i == 0 || i == 9 { 0.0 } else { r.random_range(-0.1..0.1) }).collect();
-        let v0: Vec<f64> = (0..n).map(|i| if i == 0 || i == 9 { 0.0 } else { r.random_range(0.0..0.01) }).collect();
+        let g: Vec<f64> = (0..n)
+            .map(|i| match i {
+                0 => 0.0,    // v = 0: the exact-sqrt branch
+                9 => 1e-160, // v subnormal
+                _ => r.random_range(-1.0..1.0) * 10f64.powi(r.random_range(-12..3)),
+            })
+            .collect();
+        let m0: Vec<f64> = (0..n)
+            .map(|i| {
+                if i == 0 || i == 9 {
+                    0.0
+                } else {
+                    r.random_range(-0.1..0.1)
+                }
+            })
+            .collect();
+        let v0: Vec<f64> = (0..n)
+            .map(|i| {
+                if i == 0 || i == 9 {
+                    0.0
+                } else {
+                    r.random_range(0.0..0.01)
+                }
+            })
+            .collect();
         let theta: Vec<f64> = (0..n).map(|_| r.random_range(-2.0..2.0)).collect();
         for t in [1, 2, 50, 5000] {
             for (p0, wd) in [(vec![0.0; n], 0.0), (theta.clone(), 1e-3)] {
-                let hyper = [0.9, 0.999, wd, 1e-8, 1e-3 / (1.0 - 0.9f64.powi(t)), 1.0 / (1.0 - 0.999f64.powi(t)).sqrt()];
+                let hyper = [
+                    0.9,
+                    0.999,
+                    wd,
+                    1e-8,
+                    1e-3 / (1.0 - 0.9f64.powi(t)),
+                    1.0 / (1.0 - 0.999f64.powi(t)).sqrt(),
+                ];
                 let (mut pa, mut ma, mut va) = (p0.clone(), m0.clone(), v0.clone());
                 let (mut pb, mut mb, mut vb) = (p0.clone(), m0.clone(), v0.clone());
                 adam_update(&mut pa, &g, &mut ma, &mut va, hyper);
@@ -1099,12 +1221,23 @@ mod tests {
                 for i in 0..n {
                     if wd == 0.0 {
                         // θ = 0: the new θ is minus the step itself
-                        let ulps = (pa[i] - pb[i]).abs() / (pb[i].abs() * f64::EPSILON).max(f64::MIN_POSITIVE);
-                        assert!(ulps <= 3.0, "t {t} i {i}: step {:e} vs {:e} ({ulps} ulp)", pa[i], pb[i]);
+                        let ulps = (pa[i] - pb[i]).abs()
+                            / (pb[i].abs() * f64::EPSILON).max(f64::MIN_POSITIVE);
+                        assert!(
+                            ulps <= 3.0,
+                            "t {t} i {i}: step {:e} vs {:e} ({ulps} ulp)",
+                            pa[i],
+                            pb[i]
+                        );
                     } else {
                         // one rounding of θ plus the step's own error
                         let tol = f64::EPSILON * (pb[i].abs() + 3.0 * (p0[i] - pb[i]).abs());
-                        assert!((pa[i] - pb[i]).abs() <= tol, "t {t} i {i}: θ {:e} vs {:e}", pa[i], pb[i]);
+                        assert!(
+                            (pa[i] - pb[i]).abs() <= tol,
+                            "t {t} i {i}: θ {:e} vs {:e}",
+                            pa[i],
+                            pb[i]
+                        );
                     }
                 }
             }
@@ -1235,9 +1368,29 @@ mod tests {
                 }
                 // Aᵀ (k×m) · C (m×n) accumulated onto 1
                 let mut g0 = vec![f64::NAN; k * n];
-                mm_atb(path, m, k, n, &a, &c, &mut g0, false, &mut AlignedVec::default());
+                mm_atb(
+                    path,
+                    m,
+                    k,
+                    n,
+                    &a,
+                    &c,
+                    &mut g0,
+                    false,
+                    &mut AlignedVec::default(),
+                );
                 let mut g = vec![1.0; k * n];
-                mm_atb(path, m, k, n, &a, &c, &mut g, true, &mut AlignedVec::default());
+                mm_atb(
+                    path,
+                    m,
+                    k,
+                    n,
+                    &a,
+                    &c,
+                    &mut g,
+                    true,
+                    &mut AlignedVec::default(),
+                );
                 for (x, y) in g.iter().zip(&g0) {
                     assert!(
                         (x - 1.0 - y).abs() < 1e-9 * y.abs().max(1.0),
@@ -1255,7 +1408,17 @@ mod tests {
                 }
                 // C (m×n) · Wn (n×k), overwriting
                 let mut o = vec![7.0; m * k];
-                mm_ab(path, m, n, k, &c, &w, &mut o, Post::None, &mut AlignedVec::default());
+                mm_ab(
+                    path,
+                    m,
+                    n,
+                    k,
+                    &c,
+                    &w,
+                    &mut o,
+                    Post::None,
+                    &mut AlignedVec::default(),
+                );
                 for i in 0..m {
                     for q in 0..k {
                         let e: f64 = (0..n).map(|j| c[i * n + j] * w[j * k + q]).sum();

@@ -743,7 +743,14 @@ impl GaussianPolicy {
 
     /// With the forward pass of `bsz` samples in `ws`: ADDS Σ_i w_i ∇θ log π(a_i|s_i) into
     /// `grad` (the activations in `ws` are left as they were).
-    fn score_backward(&self, ws: &mut PolicyWorkspace, bsz: usize, act: &[f64], weights: &[f64], grad: &mut [f64]) {
+    fn score_backward(
+        &self,
+        ws: &mut PolicyWorkspace,
+        bsz: usize,
+        act: &[f64],
+        weights: &[f64],
+        grad: &mut [f64],
+    ) {
         let (m, net) = (self.act_dim(), self.num_net_params());
         assert_eq!(act.len(), bsz * m, "action batch length");
         assert_eq!(weights.len(), bsz, "weights length");
@@ -760,7 +767,13 @@ impl GaussianPolicy {
             &mut ws.buf[..bsz * m],
             &mut ws.small,
         );
-        self.layout.backward(self.net_params(), &mut ws.mlp, &ws.buf[..bsz * m], &mut grad[..net], None);
+        self.layout.backward(
+            self.net_params(),
+            &mut ws.mlp,
+            &ws.buf[..bsz * m],
+            &mut grad[..net],
+            None,
+        );
         for (g, s) in grad[net..].iter_mut().zip(&ws.small) {
             *g += s;
         }
@@ -877,7 +890,12 @@ impl FisherOperator<'_> {
     /// As [`GaussianPolicy::accumulate_grad_log_likelihood`] on the operator's samples, from its
     /// cached forward pass (the same numbers, one forward pass fewer): ADDS
     /// Σ_i w_i ∇θ log π(a_i|s_i) into `grad`. The cached activations are left as they were.
-    pub fn accumulate_grad_log_likelihood(&mut self, act: &[f64], weights: &[f64], grad: &mut [f64]) {
+    pub fn accumulate_grad_log_likelihood(
+        &mut self,
+        act: &[f64],
+        weights: &[f64],
+        grad: &mut [f64],
+    ) {
         assert_eq!(grad.len(), self.policy.num_params(), "gradient length");
         let ws = self.ws.as_mut().expect("workspace present until drop");
         self.policy.score_backward(ws, self.n, act, weights, grad);

@@ -55,15 +55,24 @@ pub struct DemoSet {
 #[derive(Debug, thiserror::Error)]
 pub enum DemoError {
     #[error("{path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("{path}: not a soil demonstration file (no SOILDEMO header); hand_dapg pickles are read with `soil demos import`")]
     NotDemoFile { path: String },
-    #[error("{path}: demonstration format version {found}, this soil reads version {FORMAT_VERSION}")]
+    #[error(
+        "{path}: demonstration format version {found}, this soil reads version {FORMAT_VERSION}"
+    )]
     Version { path: String, found: u32 },
     #[error("{path}: corrupt demonstration file: {reason}")]
     Corrupt { path: String, reason: String },
     #[error("{path}: episode {episode}: {reason}")]
-    Episode { path: String, episode: usize, reason: String },
+    Episode {
+        path: String,
+        episode: usize,
+        reason: String,
+    },
 }
 
 impl DemoSet {
@@ -76,7 +85,13 @@ impl DemoSet {
     pub fn validate(&self) -> Result<(), (usize, String)> {
         let h = &self.header;
         if h.obs_dim == 0 || h.act_dim == 0 {
-            return Err((0, format!("header dims obs {} act {} must be positive", h.obs_dim, h.act_dim)));
+            return Err((
+                0,
+                format!(
+                    "header dims obs {} act {} must be positive",
+                    h.obs_dim, h.act_dim
+                ),
+            ));
         }
         for (i, ep) in self.episodes.iter().enumerate() {
             let t = ep.rewards.len();
@@ -84,24 +99,43 @@ impl DemoSet {
                 return Err((i, "episode has no steps".into()));
             }
             if ep.observations.len() != t * h.obs_dim {
-                return Err((i, format!(
-                    "{} observation values, expected {} steps × {} = {}",
-                    ep.observations.len(), t, h.obs_dim, t * h.obs_dim
-                )));
+                return Err((
+                    i,
+                    format!(
+                        "{} observation values, expected {} steps × {} = {}",
+                        ep.observations.len(),
+                        t,
+                        h.obs_dim,
+                        t * h.obs_dim
+                    ),
+                ));
             }
             match (&ep.actions, h.has_actions) {
                 (Some(a), true) if a.len() != t * h.act_dim => {
-                    return Err((i, format!(
-                        "{} action values, expected {} steps × {} = {}",
-                        a.len(), t, h.act_dim, t * h.act_dim
-                    )));
+                    return Err((
+                        i,
+                        format!(
+                            "{} action values, expected {} steps × {} = {}",
+                            a.len(),
+                            t,
+                            h.act_dim,
+                            t * h.act_dim
+                        ),
+                    ));
                 }
-                (Some(_), false) => return Err((i, "has actions but the header says state-only".into())),
-                (None, true) => return Err((i, "has no actions but the header says it has".into())),
+                (Some(_), false) => {
+                    return Err((i, "has actions but the header says state-only".into()))
+                }
+                (None, true) => {
+                    return Err((i, "has no actions but the header says it has".into()))
+                }
                 _ => {}
             }
             let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
-            if !finite(&ep.observations) || !finite(&ep.rewards) || !ep.actions.as_deref().is_none_or(finite) {
+            if !finite(&ep.observations)
+                || !finite(&ep.rewards)
+                || !ep.actions.as_deref().is_none_or(finite)
+            {
                 return Err((i, "holds a NaN or infinite value".into()));
             }
         }
@@ -111,7 +145,9 @@ impl DemoSet {
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut out = MAGIC.to_vec();
         out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-        out.extend(postcard::to_allocvec(self).expect("postcard encoding of plain data cannot fail"));
+        out.extend(
+            postcard::to_allocvec(self).expect("postcard encoding of plain data cannot fail"),
+        );
         out
     }
 
@@ -121,21 +157,37 @@ impl DemoSet {
         }
         let found = u32::from_le_bytes(bytes[8..12].try_into().unwrap());
         if found != FORMAT_VERSION {
-            return Err(DemoError::Version { path: path.into(), found });
+            return Err(DemoError::Version {
+                path: path.into(),
+                found,
+            });
         }
-        let (set, rest): (DemoSet, _) = postcard::take_from_bytes(&bytes[12..])
-            .map_err(|e| DemoError::Corrupt { path: path.into(), reason: e.to_string() })?;
+        let (set, rest): (DemoSet, _) =
+            postcard::take_from_bytes(&bytes[12..]).map_err(|e| DemoError::Corrupt {
+                path: path.into(),
+                reason: e.to_string(),
+            })?;
         if !rest.is_empty() {
-            return Err(DemoError::Corrupt { path: path.into(), reason: format!("{} trailing bytes", rest.len()) });
+            return Err(DemoError::Corrupt {
+                path: path.into(),
+                reason: format!("{} trailing bytes", rest.len()),
+            });
         }
         set.validate()
-            .map_err(|(episode, reason)| DemoError::Episode { path: path.into(), episode, reason })?;
+            .map_err(|(episode, reason)| DemoError::Episode {
+                path: path.into(),
+                episode,
+                reason,
+            })?;
         Ok(set)
     }
 
     pub fn read(path: &Path) -> Result<DemoSet, DemoError> {
         let name = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|source| DemoError::Io { path: name.clone(), source })?;
+        let bytes = std::fs::read(path).map_err(|source| DemoError::Io {
+            path: name.clone(),
+            source,
+        })?;
         DemoSet::from_bytes(&bytes, &name)
     }
 
@@ -143,7 +195,11 @@ impl DemoSet {
     pub fn write(&self, path: &Path) -> Result<(), DemoError> {
         let name = path.display().to_string();
         if let Err((episode, reason)) = self.validate() {
-            return Err(DemoError::Episode { path: name, episode, reason });
+            return Err(DemoError::Episode {
+                path: name,
+                episode,
+                reason,
+            });
         }
         write_atomic(path, &self.to_bytes()).map_err(|source| DemoError::Io { path: name, source })
     }
@@ -152,9 +208,15 @@ impl DemoSet {
 /// Writes `bytes` to a temporary sibling of `path`, syncs it, and renames it over `path`.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     use std::io::Write;
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir)?;
-    let file_name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let file_name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let tmp = dir.join(format!(".{file_name}.tmp{}", std::process::id()));
     let result = (|| {
         let mut f = std::fs::File::create(&tmp)?;
@@ -176,7 +238,13 @@ mod tests {
         let mut init = EnvState::default();
         init.insert("qpos", vec![0.0; 3]);
         DemoSet {
-            header: DemoHeader { task: "door".into(), obs_dim: 2, act_dim: 1, has_actions: true, source: "test".into() },
+            header: DemoHeader {
+                task: "door".into(),
+                obs_dim: 2,
+                act_dim: 1,
+                has_actions: true,
+                source: "test".into(),
+            },
             episodes: vec![DemoEpisode {
                 observations: vec![0.0, 1.0, 2.0, 3.0],
                 actions: Some(vec![0.5, -0.5]),
@@ -192,19 +260,34 @@ mod tests {
         let path = dir.path().join("d.demos");
         sample().write(&path).unwrap();
         assert_eq!(DemoSet::read(&path).unwrap(), sample());
-        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "no temporary file left behind");
+        assert_eq!(
+            std::fs::read_dir(dir.path()).unwrap().count(),
+            1,
+            "no temporary file left behind"
+        );
     }
 
     #[test]
     fn rejects_garbage_with_the_file_name() {
-        let e = DemoSet::from_bytes(b"hello world, not demos", "x.demos").unwrap_err().to_string();
-        assert!(e.contains("x.demos") && e.contains("not a soil demonstration file"), "{e}");
+        let e = DemoSet::from_bytes(b"hello world, not demos", "x.demos")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("x.demos") && e.contains("not a soil demonstration file"),
+            "{e}"
+        );
         let mut bytes = sample().to_bytes();
         bytes[8] = 9;
-        assert!(DemoSet::from_bytes(&bytes, "v").unwrap_err().to_string().contains("version 9"));
+        assert!(DemoSet::from_bytes(&bytes, "v")
+            .unwrap_err()
+            .to_string()
+            .contains("version 9"));
         let bytes = sample().to_bytes();
         for cut in 12..bytes.len() {
-            assert!(DemoSet::from_bytes(&bytes[..cut], "t").is_err(), "cut at {cut} accepted");
+            assert!(
+                DemoSet::from_bytes(&bytes[..cut], "t").is_err(),
+                "cut at {cut} accepted"
+            );
         }
     }
 
@@ -212,11 +295,20 @@ mod tests {
     fn rejects_inconsistent_episodes() {
         let mut s = sample();
         s.episodes[0].observations.pop();
-        let e = DemoSet::from_bytes(&s.to_bytes(), "f").unwrap_err().to_string();
-        assert!(e.contains("episode 0") && e.contains("3 observation values"), "{e}");
+        let e = DemoSet::from_bytes(&s.to_bytes(), "f")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("episode 0") && e.contains("3 observation values"),
+            "{e}"
+        );
         let mut s = sample();
         s.episodes[0].rewards[1] = f64::NAN;
-        assert!(s.write(Path::new("/nonexistent/never")).unwrap_err().to_string().contains("NaN"));
+        assert!(s
+            .write(Path::new("/nonexistent/never"))
+            .unwrap_err()
+            .to_string()
+            .contains("NaN"));
     }
 
     proptest::proptest! {

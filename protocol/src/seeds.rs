@@ -36,14 +36,24 @@ pub fn derive(run_seed: u64, purpose: Purpose, k: u64, j: u64) -> u64 {
 /// (the serial trainer and the distributed learner both use these).
 pub fn train_items(seed: u64, k: usize, n: usize) -> Vec<WorkItem> {
     (0..n as u32)
-        .map(|j| WorkItem { iteration: k as u32, episode: j, seed: derive(seed, Purpose::Train, k as u64, j as u64), mode: Mode::Train })
+        .map(|j| WorkItem {
+            iteration: k as u32,
+            episode: j,
+            seed: derive(seed, Purpose::Train, k as u64, j as u64),
+            mode: Mode::Train,
+        })
         .collect()
 }
 
 /// The fixed evaluation items (the same every iteration; `iteration` is 0).
 pub fn eval_items(seed: u64, episodes: usize, mode: Mode) -> Vec<WorkItem> {
     (0..episodes as u32)
-        .map(|j| WorkItem { iteration: 0, episode: j, seed: derive(seed, Purpose::Eval, 0, j as u64), mode })
+        .map(|j| WorkItem {
+            iteration: 0,
+            episode: j,
+            seed: derive(seed, Purpose::Eval, 0, j as u64),
+            mode,
+        })
         .collect()
 }
 
@@ -58,7 +68,13 @@ mod tests {
         assert_ne!(base, derive(123, Purpose::Eval, 4, 7));
         assert_ne!(base, derive(123, Purpose::Train, 5, 7));
         assert_ne!(base, derive(123, Purpose::Train, 4, 8));
-        assert_ne!(derive(1, Purpose::Train, 0, 1), derive(1, Purpose::Train, 1, 0));
-        assert_eq!(derive(9, Purpose::Eval, 3, 2), derive(9, Purpose::Eval, 0, 2));
+        assert_ne!(
+            derive(1, Purpose::Train, 0, 1),
+            derive(1, Purpose::Train, 1, 0)
+        );
+        assert_eq!(
+            derive(9, Purpose::Eval, 3, 2),
+            derive(9, Purpose::Eval, 0, 2)
+        );
     }
 }

@@ -13,7 +13,11 @@ pub enum StateError {
     #[error("state has no '{0}' (it has: {1})")]
     Missing(String, String),
     #[error("state '{key}' has {found} values, expected {expected}")]
-    Length { key: String, found: usize, expected: usize },
+    Length {
+        key: String,
+        found: usize,
+        expected: usize,
+    },
     #[error("state '{0}' holds a non-finite value")]
     NonFinite(String),
 }
@@ -26,10 +30,17 @@ impl EnvState {
     /// The vector stored under `key`, checked to hold exactly `len` finite values.
     pub fn get(&self, key: &str, len: usize) -> Result<&[f64], StateError> {
         let v = self.0.get(key).ok_or_else(|| {
-            StateError::Missing(key.into(), self.0.keys().cloned().collect::<Vec<_>>().join(", "))
+            StateError::Missing(
+                key.into(),
+                self.0.keys().cloned().collect::<Vec<_>>().join(", "),
+            )
         })?;
         if v.len() != len {
-            return Err(StateError::Length { key: key.into(), found: v.len(), expected: len });
+            return Err(StateError::Length {
+                key: key.into(),
+                found: v.len(),
+                expected: len,
+            });
         }
         if v.iter().any(|x| !x.is_finite()) {
             return Err(StateError::NonFinite(key.into()));

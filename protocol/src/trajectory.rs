@@ -80,13 +80,22 @@ impl Trajectory {
         if self.observations.len() != (t + 1) * self.obs_dim {
             return Err(format!(
                 "trajectory {}/{}: {} observation values for {} steps of dim {}",
-                self.item.iteration, self.item.episode, self.observations.len(), t, self.obs_dim
+                self.item.iteration,
+                self.item.episode,
+                self.observations.len(),
+                t,
+                self.obs_dim
             ));
         }
         if self.actions.len() != t * self.act_dim || self.goal_achieved.len() != t {
             return Err(format!(
                 "trajectory {}/{}: {} action values and {} goal flags for {} steps of dim {}",
-                self.item.iteration, self.item.episode, self.actions.len(), self.goal_achieved.len(), t, self.act_dim
+                self.item.iteration,
+                self.item.episode,
+                self.actions.len(),
+                self.goal_achieved.len(),
+                t,
+                self.act_dim
             ));
         }
         Ok(())

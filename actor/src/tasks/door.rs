@@ -60,7 +60,10 @@ impl Task for Door {
 
     fn evaluate(&self, sim: &Sim) -> Outcome {
         let h = sim.qpos()[self.hinge];
-        let reach = dist(sim.site_pos_world(self.grasp), sim.site_pos_world(self.handle));
+        let reach = dist(
+            sim.site_pos_world(self.grasp),
+            sim.site_pos_world(self.handle),
+        );
         let qvel_sq: f64 = sim.qvel().iter().map(|v| v * v).sum();
         let mut r = -0.1 * reach - 0.1 * (h - 1.57) * (h - 1.57) - 1e-5 * qvel_sq;
         if h > 0.2 {
@@ -72,14 +75,21 @@ impl Task for Door {
         if h > 1.35 {
             r += 10.0;
         }
-        Outcome { reward: r, goal_achieved: h >= 1.35, done: false }
+        Outcome {
+            reward: r,
+            goal_achieved: h >= 1.35,
+            done: false,
+        }
     }
 
     fn get_state(&self, sim: &Sim) -> EnvState {
         let mut s = EnvState::default();
         s.insert("qpos", sim.qpos());
         s.insert("qvel", sim.qvel());
-        s.insert("door_body_pos", &sim.model().body_pos()[3 * self.frame..3 * self.frame + 3]);
+        s.insert(
+            "door_body_pos",
+            &sim.model().body_pos()[3 * self.frame..3 * self.frame + 3],
+        );
         s
     }
 

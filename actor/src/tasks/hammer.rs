@@ -77,14 +77,21 @@ impl Task for Hammer {
         if g < 0.01 {
             r += 75.0;
         }
-        Outcome { reward: r, goal_achieved: g < 0.01, done: false }
+        Outcome {
+            reward: r,
+            goal_achieved: g < 0.01,
+            done: false,
+        }
     }
 
     fn get_state(&self, sim: &Sim) -> EnvState {
         let mut s = EnvState::default();
         s.insert("qpos", sim.qpos());
         s.insert("qvel", sim.qvel());
-        s.insert("board_pos", &sim.model().body_pos()[3 * self.board..3 * self.board + 3]);
+        s.insert(
+            "board_pos",
+            &sim.model().body_pos()[3 * self.board..3 * self.board + 3],
+        );
         s.insert("target_pos", sim.site_pos_world(self.nail_head)); // informational, never read
         s
     }

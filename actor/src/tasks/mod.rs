@@ -37,7 +37,9 @@ pub trait Task: Send {
     fn set_model_state(&self, model: &mut Model, state: &EnvState) -> Result<(), StateError>;
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum TaskId {
     Relocate,
@@ -133,7 +135,10 @@ impl FromStr for TaskId {
     fn from_str(s: &str) -> Result<TaskId, UnknownTask> {
         let base = s.trim().to_ascii_lowercase();
         let base = base.strip_suffix("-v0").unwrap_or(&base);
-        TaskId::ALL.into_iter().find(|t| t.name() == base).ok_or_else(|| UnknownTask(s.to_string()))
+        TaskId::ALL
+            .into_iter()
+            .find(|t| t.name() == base)
+            .ok_or_else(|| UnknownTask(s.to_string()))
     }
 }
 
@@ -180,6 +185,10 @@ impl<'a> ObsWriter<'a> {
         self
     }
     pub fn done(&self) {
-        debug_assert_eq!(self.at, self.out.len(), "observation layout does not fill obs_dim");
+        debug_assert_eq!(
+            self.at,
+            self.out.len(),
+            "observation layout does not fill obs_dim"
+        );
     }
 }

@@ -7,12 +7,12 @@ use soil_mujoco::{MjError, Model, ObjKind, Sim};
 use soil_protocol::{EnvState, StateError};
 
 pub struct Pen {
-    object: usize,        // body Object (the pen)
-    target: usize,        // body target (its orientation is randomized)
-    eps_ball: usize,      // site marking the desired position
-    top: usize,           // sites object_top / object_bottom
+    object: usize,   // body Object (the pen)
+    target: usize,   // body target (its orientation is randomized)
+    eps_ball: usize, // site marking the desired position
+    top: usize,      // sites object_top / object_bottom
     bottom: usize,
-    target_top: usize,    // sites target_top / target_bottom
+    target_top: usize, // sites target_top / target_bottom
     target_bottom: usize,
     /// Lengths measured once after loading, as v0 does (both 0.13).
     pen_length: f64,
@@ -37,8 +37,14 @@ impl Pen {
     /// Unit axes u (pen) and v (target).
     fn axes(&self, sim: &Sim) -> ([f64; 3], [f64; 3]) {
         let scale = |v: [f64; 3], l: f64| [v[0] / l, v[1] / l, v[2] / l];
-        let u = sub(sim.site_pos_world(self.top), sim.site_pos_world(self.bottom));
-        let v = sub(sim.site_pos_world(self.target_top), sim.site_pos_world(self.target_bottom));
+        let u = sub(
+            sim.site_pos_world(self.top),
+            sim.site_pos_world(self.bottom),
+        );
+        let v = sub(
+            sim.site_pos_world(self.target_top),
+            sim.site_pos_world(self.target_bottom),
+        );
         (scale(u, self.pen_length), scale(v, self.target_length))
     }
 }
@@ -57,15 +63,21 @@ impl Task for Pen {
     }
 
     fn init(&mut self, sim: &mut Sim) {
-        self.pen_length = norm(sub(sim.site_pos_world(self.top), sim.site_pos_world(self.bottom)));
-        self.target_length =
-            norm(sub(sim.site_pos_world(self.target_top), sim.site_pos_world(self.target_bottom)));
+        self.pen_length = norm(sub(
+            sim.site_pos_world(self.top),
+            sim.site_pos_world(self.bottom),
+        ));
+        self.target_length = norm(sub(
+            sim.site_pos_world(self.target_top),
+            sim.site_pos_world(self.target_bottom),
+        ));
     }
 
     fn randomize(&self, m: &mut Model, rng: &mut dyn RngCore) {
         let a = uniform(rng, -1.0, 1.0);
         let b = uniform(rng, -1.0, 1.0);
-        m.body_quat_mut()[4 * self.target..4 * self.target + 4].copy_from_slice(&euler2quat([a, b, 0.0]));
+        m.body_quat_mut()[4 * self.target..4 * self.target + 4]
+            .copy_from_slice(&euler2quat([a, b, 0.0]));
     }
 
     fn observe(&self, sim: &Sim, out: &mut [f64]) {
@@ -99,14 +111,21 @@ impl Task for Pen {
         if dropped {
             r -= 5.0;
         }
-        Outcome { reward: r, goal_achieved: d < 0.075 && c > 0.95, done: dropped }
+        Outcome {
+            reward: r,
+            goal_achieved: d < 0.075 && c > 0.95,
+            done: dropped,
+        }
     }
 
     fn get_state(&self, sim: &Sim) -> EnvState {
         let mut s = EnvState::default();
         s.insert("qpos", sim.qpos());
         s.insert("qvel", sim.qvel());
-        s.insert("desired_orien", &sim.model().body_quat()[4 * self.target..4 * self.target + 4]);
+        s.insert(
+            "desired_orien",
+            &sim.model().body_quat()[4 * self.target..4 * self.target + 4],
+        );
         s
     }
 

@@ -22,7 +22,11 @@ impl Relocate {
 
     /// (P, O, T): palm, ball, target.
     fn points(&self, sim: &Sim) -> ([f64; 3], [f64; 3], [f64; 3]) {
-        (sim.site_pos_world(self.grasp), sim.body_xpos(self.object), sim.site_pos_world(self.target))
+        (
+            sim.site_pos_world(self.grasp),
+            sim.body_xpos(self.object),
+            sim.site_pos_world(self.target),
+        )
     }
 }
 
@@ -47,7 +51,12 @@ impl Task for Relocate {
 
     fn observe(&self, sim: &Sim, out: &mut [f64]) {
         let (p, o, t) = self.points(sim);
-        ObsWriter::new(out).put(&sim.qpos()[..30]).put(&sub(p, o)).put(&sub(p, t)).put(&sub(o, t)).done();
+        ObsWriter::new(out)
+            .put(&sim.qpos()[..30])
+            .put(&sub(p, o))
+            .put(&sub(p, t))
+            .put(&sub(o, t))
+            .done();
     }
 
     fn evaluate(&self, sim: &Sim) -> Outcome {
@@ -63,7 +72,11 @@ impl Task for Relocate {
         if d < 0.05 {
             r += 20.0;
         }
-        Outcome { reward: r, goal_achieved: d < 0.1, done: false }
+        Outcome {
+            reward: r,
+            goal_achieved: d < 0.1,
+            done: false,
+        }
     }
 
     fn get_state(&self, sim: &Sim) -> EnvState {

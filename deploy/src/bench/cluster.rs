@@ -105,7 +105,9 @@ fn f(row: &Map<String, Value>, key: &str) -> f64 {
 }
 
 fn rows(dir: &Path) -> Result<Vec<Map<String, Value>>> {
-    RunDir::create(dir)?.rows().with_context(|| format!("reading the metrics of {}", dir.display()))
+    RunDir::create(dir)?
+        .rows()
+        .with_context(|| format!("reading the metrics of {}", dir.display()))
 }
 
 pub fn run(opt: Options) -> Result<Report> {
@@ -121,32 +123,62 @@ pub fn run(opt: Options) -> Result<Report> {
     eprintln!("[1/4] mj_step and Env::step on {}", cfg.task);
     let sim = super::sim(&[cfg.task], 3000, 3, opt.assets)?.remove(0);
 
-    eprintln!("[2/4] serial trainer, 1 thread, {} iterations", cfg.iterations);
+    eprintln!(
+        "[2/4] serial trainer, 1 thread, {} iterations",
+        cfg.iterations
+    );
     let serial_dir = opt.out.join("serial");
     serial::run(
         cfg.clone(),
         &RunDir::create(&serial_dir)?,
-        serial::Options { assets: opt.assets, threads: 1, resume: false, quiet: true, stop_after: None },
+        serial::Options {
+            assets: opt.assets,
+            threads: 1,
+            resume: false,
+            quiet: true,
+            stop_after: None,
+        },
     )?;
     let sr = rows(&serial_dir)?;
-    let serial_rate = sr.iter().map(|r| f(r, "env_steps")).sum::<f64>() / sr.iter().map(|r| f(r, "time_sampling")).sum::<f64>();
-    let serial_iteration_s = sr.iter().map(|r| f(r, "time_iteration")).sum::<f64>() / sr.len() as f64;
+    let serial_rate = sr.iter().map(|r| f(r, "env_steps")).sum::<f64>()
+        / sr.iter().map(|r| f(r, "time_sampling")).sum::<f64>();
+    let serial_iteration_s =
+        sr.iter().map(|r| f(r, "time_iteration")).sum::<f64>() / sr.len() as f64;
 
     let mut clusters: Vec<ClusterResult> = vec![];
     for (i, &n) in opt.actors.iter().enumerate() {
-        eprintln!("[3/4] cluster with {n} actor(s) ({}/{})", i + 1, opt.actors.len());
+        eprintln!(
+            "[3/4] cluster with {n} actor(s) ({}/{})",
+            i + 1,
+            opt.actors.len()
+        );
         let dir = opt.out.join(format!("cluster-{n}"));
         let sampler = Sampler::start(Duration::from_millis(100));
-        cluster::run(cfg.clone(), cluster::Options { out: &dir, resume: false, actors: n, envs: 1, quiet: true })?;
+        cluster::run(
+            cfg.clone(),
+            cluster::Options {
+                out: &dir,
+                resume: false,
+                actors: n,
+                envs: 1,
+                quiet: true,
+            },
+        )?;
         let processes = sampler.finish();
         clusters.push(summarize_cluster(n, &rows(&dir)?, serial_rate, processes)?);
     }
-    let one = clusters.iter().find(|c| c.actors == 1).map(|c| c.sampling_steps_per_s);
+    let one = clusters
+        .iter()
+        .find(|c| c.actors == 1)
+        .map(|c| c.sampling_steps_per_s);
     for c in &mut clusters {
         c.speedup_vs_one_actor = one.map(|o| c.sampling_steps_per_s / o);
     }
 
-    eprintln!("[4/4] idle CPU of waiting processes ({:.0} s each)", opt.idle_seconds);
+    eprintln!(
+        "[4/4] idle CPU of waiting processes ({:.0} s each)",
+        opt.idle_seconds
+    );
     let idle = idle_cpu(cfg, &serial_dir, opt.out, opt.idle_seconds)?;
 
     let report = Report {
@@ -163,13 +195,22 @@ pub fn run(opt: Options) -> Result<Report> {
         idle,
     };
     let path = opt.out.join("report.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&report)?).with_context(|| format!("writing {}", path.display()))?;
+    std::fs::write(&path, serde_json::to_string_pretty(&report)?)
+        .with_context(|| format!("writing {}", path.display()))?;
     Ok(report)
 }
 
-fn summarize_cluster(actors: usize, rows: &[Map<String, Value>], serial_rate: f64, processes: Vec<Peak>) -> Result<ClusterResult> {
+fn summarize_cluster(
+    actors: usize,
+    rows: &[Map<String, Value>],
+    serial_rate: f64,
+    processes: Vec<Peak>,
+) -> Result<ClusterResult> {
     if rows.len() < 2 {
-        bail!("the {actors}-actor cluster wrote {} metrics rows; at least 2 expected", rows.len());
+        bail!(
+            "the {actors}-actor cluster wrote {} metrics rows; at least 2 expected",
+            rows.len()
+        );
     }
     let measured = rows.len() - 1;
     let (mut steps, mut t_sampling, mut period, mut pure) = (0.0, 0.0, 0.0, 0.0);
@@ -196,7 +237,12 @@ fn summarize_cluster(actors: usize, rows: &[Map<String, Value>], serial_rate: f6
         lat_max = lat_max.max(f(r, "time_latency_max_us"));
     }
     let m = measured as f64;
-    for v in [&mut split.sampling, &mut split.inverse_training, &mut split.learner_update, &mut split.other] {
+    for v in [
+        &mut split.sampling,
+        &mut split.inverse_training,
+        &mut split.learner_update,
+        &mut split.other,
+    ] {
         *v /= m;
     }
     p50s.sort_by(f64::total_cmp);
@@ -220,7 +266,10 @@ fn summarize_cluster(actors: usize, rows: &[Map<String, Value>], serial_rate: f6
 fn idle_cpu(cfg: &RunConfig, serial_dir: &Path, out: &Path, seconds: f64) -> Result<Vec<IdleCpu>> {
     let bins = cluster::bin_dir()?;
     let tag = wire::now_ns() % 1_000_000_000;
-    let (task, dims) = (cfg.task, format!("{},{}", cfg.task.obs_dim(), cfg.task.act_dim()));
+    let (task, dims) = (
+        cfg.task,
+        format!("{},{}", cfg.task.obs_dim(), cfg.task.act_dim()),
+    );
     // A learner needs a run directory of its own (it writes metrics there).
     let learner_dir = out.join("idle-learner");
     std::fs::create_dir_all(&learner_dir)?;
@@ -237,27 +286,48 @@ fn idle_cpu(cfg: &RunConfig, serial_dir: &Path, out: &Path, seconds: f64) -> Res
         "soil-actor".into(),
         "a learner (none running)".into(),
         cluster::binary(&bins, "soil-actor")?,
-        vec!["--run".into(), format!("bench-idle-actor-{tag}"), "--task".into(), task.name().into(), "--actor-id".into(), "0".into()],
+        vec![
+            "--run".into(),
+            format!("bench-idle-actor-{tag}"),
+            "--task".into(),
+            task.name().into(),
+            "--actor-id".into(),
+            "0".into(),
+        ],
     )];
     cases.push((
         "soil-learner".into(),
         "actors (none running)".into(),
         cluster::binary(&bins, "soil-learner")?,
         vec![
-            "--run".into(), format!("bench-idle-learner-{tag}"), "--task-dims".into(), dims.clone(),
-            "--success-threshold".into(), task.success_threshold().to_string(),
-            "--config".into(), learner_dir.join(CONFIG).display().to_string(),
+            "--run".into(),
+            format!("bench-idle-learner-{tag}"),
+            "--task-dims".into(),
+            dims.clone(),
+            "--success-threshold".into(),
+            task.success_threshold().to_string(),
+            "--config".into(),
+            learner_dir.join(CONFIG).display().to_string(),
         ],
     ));
     if cfg.method.inverse_model() {
         let mut a = vec![
-            "--run".into(), format!("bench-idle-inverse-{tag}"), "--task-dims".into(), dims,
-            "--config".into(), inverse_dir.join(CONFIG).display().to_string(),
+            "--run".into(),
+            format!("bench-idle-inverse-{tag}"),
+            "--task-dims".into(),
+            dims,
+            "--config".into(),
+            inverse_dir.join(CONFIG).display().to_string(),
         ];
         if let Some(d) = cluster::demos_for_processes(cfg, &inverse_dir.join(cluster::DEMOS))? {
             a.extend(["--demos".into(), d.display().to_string()]);
         }
-        cases.push(("soil-inverse".into(), "trajectories (no learner, no actors)".into(), cluster::binary(&bins, "soil-inverse")?, a));
+        cases.push((
+            "soil-inverse".into(),
+            "trajectories (no learner, no actors)".into(),
+            cluster::binary(&bins, "soil-inverse")?,
+            a,
+        ));
     }
     let mut children = vec![];
     for (name, why, program, args) in cases {
@@ -271,7 +341,10 @@ fn idle_cpu(cfg: &RunConfig, serial_dir: &Path, out: &Path, seconds: f64) -> Res
         children.push((name, why, child));
     }
     std::thread::sleep(Duration::from_secs(1));
-    let before: Vec<Option<f64>> = children.iter().map(|(_, _, c)| procfs::read(c.id()).map(|r| r.cpu_s)).collect();
+    let before: Vec<Option<f64>> = children
+        .iter()
+        .map(|(_, _, c)| procfs::read(c.id()).map(|r| r.cpu_s))
+        .collect();
     let t0 = Instant::now();
     std::thread::sleep(Duration::from_secs_f64(seconds));
     let mut result = vec![];
@@ -284,10 +357,16 @@ fn idle_cpu(cfg: &RunConfig, serial_dir: &Path, out: &Path, seconds: f64) -> Res
             let status = child.wait()?;
             bail!("{name} exited while it should have been waiting ({status})");
         };
-        result.push(IdleCpu { process: name.clone(), waiting_for: why.clone(), cpu_percent: 100.0 * (a - b) / el });
+        result.push(IdleCpu {
+            process: name.clone(),
+            waiting_for: why.clone(),
+            cpu_percent: 100.0 * (a - b) / el,
+        });
     }
     for (name, _, child) in &mut children {
-        let status = child.wait().with_context(|| format!("waiting for {name}"))?;
+        let status = child
+            .wait()
+            .with_context(|| format!("waiting for {name}"))?;
         if !status.success() {
             tracing::warn!("{name} exited with {status} on SIGTERM");
         }
@@ -304,8 +383,15 @@ pub fn markdown(r: &Report) -> String {
         r.task, r.method, r.iterations, r.trajectories, r.eval_episodes
     );
     s += "| | env steps/s | vs mj_step |\n|---|---:|---:|\n";
-    s += &format!("| bare mj_step | {:.0} | 1.00 |\n", r.raw_mj_step_steps_per_s);
-    s += &format!("| Env::step (random actions) | {:.0} | {:.2} |\n", r.env_step_steps_per_s, r.env_step_steps_per_s / r.raw_mj_step_steps_per_s);
+    s += &format!(
+        "| bare mj_step | {:.0} | 1.00 |\n",
+        r.raw_mj_step_steps_per_s
+    );
+    s += &format!(
+        "| Env::step (random actions) | {:.0} | {:.2} |\n",
+        r.env_step_steps_per_s,
+        r.env_step_steps_per_s / r.raw_mj_step_steps_per_s
+    );
     s += &format!(
         "| serial trainer sampling, 1 thread | {:.0} | {:.2} |\n",
         r.serial_sampling_steps_per_s,
@@ -326,19 +412,38 @@ pub fn markdown(r: &Report) -> String {
     for c in &r.clusters {
         s += &format!(
             "| {} | {:.2} | {:.2} | {:.3} | {:.2} | {:.2} | {:.3} | {:.3} | {:.0} / {:.0} |\n",
-            c.actors, c.iteration_s, c.pure_simulation_s, c.overhead_ratio, c.split.sampling, c.split.inverse_training,
-            c.split.learner_update, c.split.other, c.latency_p50_us, c.latency_max_us
+            c.actors,
+            c.iteration_s,
+            c.pure_simulation_s,
+            c.overhead_ratio,
+            c.split.sampling,
+            c.split.inverse_training,
+            c.split.learner_update,
+            c.split.other,
+            c.latency_p50_us,
+            c.latency_max_us
         );
     }
-    s += "\n| actors | process | peak RSS MB | shm mapped MB | CPU s |\n|---:|---|---:|---:|---:|\n";
+    s +=
+        "\n| actors | process | peak RSS MB | shm mapped MB | CPU s |\n|---:|---|---:|---:|---:|\n";
     for c in &r.clusters {
         for p in &c.processes {
-            s += &format!("| {} | {} | {:.1} | {:.1} | {:.1} |\n", c.actors, p.name, mb(p.peak_rss_bytes), mb(p.peak_shm_mapped_bytes), p.cpu_s);
+            s += &format!(
+                "| {} | {} | {:.1} | {:.1} | {:.1} |\n",
+                c.actors,
+                p.name,
+                mb(p.peak_rss_bytes),
+                mb(p.peak_shm_mapped_bytes),
+                p.cpu_s
+            );
         }
     }
     s += "\n| waiting process | waits for | CPU % |\n|---|---|---:|\n";
     for i in &r.idle {
-        s += &format!("| {} | {} | {:.3} |\n", i.process, i.waiting_for, i.cpu_percent);
+        s += &format!(
+            "| {} | {} | {:.3} |\n",
+            i.process, i.waiting_for, i.cpu_percent
+        );
     }
     s
 }

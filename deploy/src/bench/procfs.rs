@@ -24,7 +24,11 @@ pub struct Reading {
 fn ticks_per_s() -> f64 {
     // SAFETY: sysconf has no preconditions.
     let t = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
-    if t > 0 { t as f64 } else { 100.0 }
+    if t > 0 {
+        t as f64
+    } else {
+        100.0
+    }
 }
 
 /// Reads `/proc/<pid>`; None when the process is gone (or not readable).
@@ -52,12 +56,19 @@ pub fn read(pid: u32) -> Option<Reading> {
             Some(u64::from_str_radix(hi, 16).ok()? - u64::from_str_radix(lo, 16).ok()?)
         })
         .sum();
-    Some(Reading { name, cpu_s: (utime + stime) / ticks_per_s(), peak_rss, shm_mapped })
+    Some(Reading {
+        name,
+        cpu_s: (utime + stime) / ticks_per_s(),
+        peak_rss,
+        shm_mapped,
+    })
 }
 
 /// The pids of the direct children of `parent`.
 pub fn children(parent: u32) -> Vec<u32> {
-    let Ok(dir) = std::fs::read_dir("/proc") else { return vec![] };
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return vec![];
+    };
     dir.filter_map(|e| e.ok()?.file_name().to_str()?.parse::<u32>().ok())
         .filter(|&pid| read_ppid(pid) == Some(parent))
         .collect()
@@ -65,7 +76,12 @@ pub fn children(parent: u32) -> Vec<u32> {
 
 fn read_ppid(pid: u32) -> Option<u32> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    stat.rsplit_once(')')?.1.split_whitespace().nth(1)?.parse().ok()
+    stat.rsplit_once(')')?
+        .1
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()
 }
 
 /// The largest values seen of one process over its life.
@@ -96,7 +112,10 @@ impl Sampler {
                 for pid in children(me) {
                     if let Some(r) = read(pid) {
                         let mut map = p.lock().expect("sampler lock");
-                        let e = map.entry(pid).or_insert_with(|| Peak { pid, ..Peak::default() });
+                        let e = map.entry(pid).or_insert_with(|| Peak {
+                            pid,
+                            ..Peak::default()
+                        });
                         // The latest name: between fork and exec a child still has its parent's.
                         e.name = r.name;
                         e.peak_rss_bytes = e.peak_rss_bytes.max(r.peak_rss);
@@ -107,7 +126,11 @@ impl Sampler {
                 std::thread::sleep(period);
             }
         });
-        Sampler { stop, peaks, handle: Some(handle) }
+        Sampler {
+            stop,
+            peaks,
+            handle: Some(handle),
+        }
     }
 
     /// Stops polling; every child seen, by pid.
@@ -116,7 +139,12 @@ impl Sampler {
         if let Some(h) = self.handle.take() {
             let _ = h.join();
         }
-        self.peaks.lock().expect("sampler lock").values().cloned().collect()
+        self.peaks
+            .lock()
+            .expect("sampler lock")
+            .values()
+            .cloned()
+            .collect()
     }
 }
 
@@ -133,19 +161,32 @@ mod tests {
     #[test]
     fn reads_this_process() {
         let r = read(std::process::id()).expect("own /proc entry");
-        assert!(r.peak_rss > 1 << 20, "peak RSS {} of a test binary", r.peak_rss);
+        assert!(
+            r.peak_rss > 1 << 20,
+            "peak RSS {} of a test binary",
+            r.peak_rss
+        );
         assert!(r.cpu_s >= 0.0);
-        assert_eq!(read_ppid(std::process::id()), Some(std::os::unix::process::parent_id()));
+        assert_eq!(
+            read_ppid(std::process::id()),
+            Some(std::os::unix::process::parent_id())
+        );
     }
 
     #[test]
     fn sees_a_child_and_its_cpu() {
         let sampler = Sampler::start(Duration::from_millis(20));
-        let mut child = std::process::Command::new("sh").args(["-c", "i=0; while [ $i -lt 200000 ]; do i=$((i+1)); done"]).spawn().unwrap();
+        let mut child = std::process::Command::new("sh")
+            .args(["-c", "i=0; while [ $i -lt 200000 ]; do i=$((i+1)); done"])
+            .spawn()
+            .unwrap();
         let pid = child.id();
         child.wait().unwrap();
         let peaks = sampler.finish();
-        let p = peaks.iter().find(|p| p.pid == pid).expect("the child was sampled");
+        let p = peaks
+            .iter()
+            .find(|p| p.pid == pid)
+            .expect("the child was sampled");
         assert_eq!(p.name, "sh");
         assert!(p.peak_rss_bytes > 0);
     }

@@ -28,11 +28,21 @@ pub fn sim(tasks: &[TaskId], steps: usize, rounds: usize, assets: &Path) -> Resu
         let mut sim = Sim::new(Model::from_xml_path(assets.join(task.xml_file()))?);
         let nu = env.act_dim();
         let mut rng = Pcg64::seed_from_u64(0);
-        let actions: Vec<f64> = (0..steps * nu).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let actions: Vec<f64> = (0..steps * nu)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         let range = sim.model().actuator_ctrlrange().to_vec();
         let ctrls: Vec<f64> = actions
             .chunks(nu)
-            .flat_map(|a| a.iter().enumerate().map(|(i, x)| 0.5 * (range[2 * i] + range[2 * i + 1]) + x * 0.5 * (range[2 * i + 1] - range[2 * i])).collect::<Vec<_>>())
+            .flat_map(|a| {
+                a.iter()
+                    .enumerate()
+                    .map(|(i, x)| {
+                        0.5 * (range[2 * i] + range[2 * i + 1])
+                            + x * 0.5 * (range[2 * i + 1] - range[2 * i])
+                    })
+                    .collect::<Vec<_>>()
+            })
             .collect();
         let horizon = task.horizon();
         // Interleave the two loops so that frequency drift and the other core's load hit both.
@@ -68,7 +78,13 @@ pub fn sim(tasks: &[TaskId], steps: usize, rounds: usize, assets: &Path) -> Resu
         }
         let raw = steps as f64 / raw_best;
         let envr = steps as f64 / env_best;
-        out.push(SimBench { task: task.to_string(), steps, raw_steps_per_s: raw, env_steps_per_s: envr, ratio: envr / raw });
+        out.push(SimBench {
+            task: task.to_string(),
+            steps,
+            raw_steps_per_s: raw,
+            env_steps_per_s: envr,
+            ratio: envr / raw,
+        });
     }
     Ok(out)
 }

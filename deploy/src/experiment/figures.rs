@@ -8,11 +8,15 @@ use anyhow::Result;
 use std::path::{Path, PathBuf};
 
 fn selected<'g>(grid: &'g Grid, f: &Figure, task: &str) -> Vec<&'g PlannedRun> {
-    let keep = |list: &Option<Vec<String>>, v: &str| list.as_ref().is_none_or(|l| l.iter().any(|x| x == v));
+    let keep = |list: &Option<Vec<String>>, v: &str| {
+        list.as_ref().is_none_or(|l| l.iter().any(|x| x == v))
+    };
     grid.runs
         .iter()
         .filter(|r| r.task.name() == task && keep(&f.methods, r.method.name()))
-        .filter(|r| f.variants.is_none() || r.variant.as_deref().is_some_and(|v| keep(&f.variants, v)))
+        .filter(|r| {
+            f.variants.is_none() || r.variant.as_deref().is_some_and(|v| keep(&f.variants, v))
+        })
         .filter(|r| has_rows(&r.dir))
         .collect()
 }
@@ -35,7 +39,10 @@ pub fn figures(path: &Path) -> Result<(Vec<PathBuf>, Vec<String>)> {
         }
     }
     for f in &grid.figures {
-        for &task in tasks.iter().filter(|t| f.tasks.as_ref().is_none_or(|l| l.iter().any(|x| x == *t))) {
+        for &task in tasks
+            .iter()
+            .filter(|t| f.tasks.as_ref().is_none_or(|l| l.iter().any(|x| x == *t)))
+        {
             let runs = selected(&grid, f, task);
             let name = format!("{}-{task}", f.name);
             if runs.is_empty() {

@@ -41,12 +41,28 @@ use std::path::{Path, PathBuf};
 
 /// Keys of the grid file itself; any other top-level key must be a `RunConfig` key.
 const GRID_KEYS: [&str; 14] = [
-    "name", "out", "tasks", "methods", "seeds", "set", "overrides", "parallel", "backend", "actors", "envs", "demos", "variants",
+    "name",
+    "out",
+    "tasks",
+    "methods",
+    "seeds",
+    "set",
+    "overrides",
+    "parallel",
+    "backend",
+    "actors",
+    "envs",
+    "demos",
+    "variants",
     "figures",
 ];
 /// `RunConfig` keys the grid's axes own.
-const AXIS_KEYS: [(&str, &str); 4] =
-    [("task", "tasks = [...]"), ("method", "methods = [...]"), ("seed", "seeds = [...]"), ("demos", "a [demos] table")];
+const AXIS_KEYS: [(&str, &str); 4] = [
+    ("task", "tasks = [...]"),
+    ("method", "methods = [...]"),
+    ("seed", "seeds = [...]"),
+    ("demos", "a [demos] table"),
+];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
@@ -129,31 +145,49 @@ pub enum FigureX {
 
 /// The iterations a config runs: the trainers run BC's single pass regardless of `iterations`.
 pub fn planned_iterations(cfg: &RunConfig) -> usize {
-    if cfg.method == Method::Bc { 1 } else { cfg.iterations }
+    if cfg.method == Method::Bc {
+        1
+    } else {
+        cfg.iterations
+    }
 }
 
 /// Reads, validates and expands a grid file.
 pub fn load(path: &Path) -> Result<Grid> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading grid file {file}"))?;
-    let mut table: toml::Table = text.parse().with_context(|| format!("{file}: invalid TOML"))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading grid file {file}"))?;
+    let mut table: toml::Table = text
+        .parse()
+        .with_context(|| format!("{file}: invalid TOML"))?;
     let err = |msg: String| anyhow::anyhow!("{file}: {msg}");
 
     let name: String = match take(&mut table, "name", &file)? {
         Some(n) => n,
-        None => path.file_stem().map(|s| s.to_string_lossy().into_owned()).ok_or_else(|| err("no name".into()))?,
+        None => path
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .ok_or_else(|| err("no name".into()))?,
     };
     check_name(&name).map_err(|m| err(format!("name {name:?}: {m}")))?;
-    let out: PathBuf = take(&mut table, "out", &file)?.unwrap_or_else(|| PathBuf::from("runs/experiments"));
+    let out: PathBuf =
+        take(&mut table, "out", &file)?.unwrap_or_else(|| PathBuf::from("runs/experiments"));
 
-    let task_names: Vec<String> = take(&mut table, "tasks", &file)?.ok_or_else(|| err("missing `tasks = [...]`".into()))?;
+    let task_names: Vec<String> =
+        take(&mut table, "tasks", &file)?.ok_or_else(|| err("missing `tasks = [...]`".into()))?;
     let tasks = task_names
         .iter()
-        .map(|t| t.parse::<TaskId>().map_err(|e| err(format!("tasks: unknown task {t:?} ({e})"))))
+        .map(|t| {
+            t.parse::<TaskId>()
+                .map_err(|e| err(format!("tasks: unknown task {t:?} ({e})")))
+        })
         .collect::<Result<Vec<_>>>()?;
-    let method_names: Vec<String> =
-        take(&mut table, "methods", &file)?.ok_or_else(|| err("missing `methods = [...]`".into()))?;
-    let methods = method_names.iter().map(|m| parse_method(m).map_err(err)).collect::<Result<Vec<_>>>()?;
+    let method_names: Vec<String> = take(&mut table, "methods", &file)?
+        .ok_or_else(|| err("missing `methods = [...]`".into()))?;
+    let methods = method_names
+        .iter()
+        .map(|m| parse_method(m).map_err(err))
+        .collect::<Result<Vec<_>>>()?;
     let seeds: Vec<u64> = take(&mut table, "seeds", &file)?.unwrap_or_else(|| vec![123]);
     let names = |v: Vec<&str>| v.into_iter().map(str::to_string).collect::<Vec<String>>();
     let axes = [
@@ -189,7 +223,9 @@ pub fn load(path: &Path) -> Result<Grid> {
     }
     // `parallel = "auto"` fills the cores with runs of `actors` each; a fixed `parallel`
     // shares the cores among its runs.
-    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
     let (parallel, actors) = match parallel {
         None => {
             let a = actors.unwrap_or(1);
@@ -198,10 +234,13 @@ pub fn load(path: &Path) -> Result<Grid> {
         Some(p) => (p, actors.unwrap_or((cores / p).max(1))),
     };
 
-    let demos_table: BTreeMap<String, PathBuf> = take(&mut table, "demos", &file)?.unwrap_or_default();
+    let demos_table: BTreeMap<String, PathBuf> =
+        take(&mut table, "demos", &file)?.unwrap_or_default();
     let mut demos = BTreeMap::new();
     for (task, p) in demos_table {
-        let t: TaskId = task.parse().map_err(|e| err(format!("[demos]: unknown task {task:?} ({e})")))?;
+        let t: TaskId = task
+            .parse()
+            .map_err(|e| err(format!("[demos]: unknown task {task:?} ({e})")))?;
         // As written, like `soil train --demos`: a relative path is relative to the directory
         // the grid runs from, and the saved configs carry no machine paths, so a run made by
         // hand with the same options has the same config.
@@ -219,12 +258,18 @@ pub fn load(path: &Path) -> Result<Grid> {
             None => tasks.clone(),
             Some(v) => v
                 .iter()
-                .map(|t| t.parse::<TaskId>().map_err(|e| err(format!("{what}: unknown task {t:?} ({e})"))))
+                .map(|t| {
+                    t.parse::<TaskId>()
+                        .map_err(|e| err(format!("{what}: unknown task {t:?} ({e})")))
+                })
                 .collect::<Result<Vec<_>>>()?,
         };
         let ms = match &o.methods {
             None => methods.clone(),
-            Some(v) => v.iter().map(|m| parse_method(m).map_err(|e| err(format!("{what}: {e}")))).collect::<Result<Vec<_>>>()?,
+            Some(v) => v
+                .iter()
+                .map(|m| parse_method(m).map_err(|e| err(format!("{what}: {e}"))))
+                .collect::<Result<Vec<_>>>()?,
         };
         // An entry that selects no run of the grid is a typo or a leftover, not a no-op.
         if !ts.iter().any(|t| tasks.contains(t)) || !ms.iter().any(|m| methods.contains(m)) {
@@ -248,9 +293,15 @@ pub fn load(path: &Path) -> Result<Grid> {
             parse_method(m).map_err(|e| err(format!("figure {}: {e}", f.name)))?;
         }
         for t in f.tasks.iter().flatten() {
-            t.parse::<TaskId>().map_err(|e| err(format!("figure {}: unknown task {t:?} ({e})", f.name)))?;
+            t.parse::<TaskId>()
+                .map_err(|e| err(format!("figure {}: unknown task {t:?} ({e})", f.name)))?;
         }
-        if let Some(v) = f.variants.iter().flatten().find(|v| !variants.iter().any(|w| &w.name == *v)) {
+        if let Some(v) = f
+            .variants
+            .iter()
+            .flatten()
+            .find(|v| !variants.iter().any(|w| &w.name == *v))
+        {
             bail!("{file}: figure {}: no variant named {v:?}", f.name);
         }
     }
@@ -276,7 +327,11 @@ pub fn load(path: &Path) -> Result<Grid> {
     }
 
     let root = out.join(&name);
-    let variant_axis: Vec<Option<&Variant>> = if variants.is_empty() { vec![None] } else { variants.iter().map(Some).collect() };
+    let variant_axis: Vec<Option<&Variant>> = if variants.is_empty() {
+        vec![None]
+    } else {
+        variants.iter().map(Some).collect()
+    };
     let mut runs = Vec::new();
     for &seed in &seeds {
         for &task in &tasks {
@@ -303,7 +358,10 @@ pub fn load(path: &Path) -> Result<Grid> {
                         let Some(d) = demos.get(&task) else {
                             bail!("{file}: method {} needs demonstrations for {task}: add `{task} = \"FILE\"` under [demos]", method.name());
                         };
-                        overrides.push(format!("demos={}", toml::Value::String(d.display().to_string())));
+                        overrides.push(format!(
+                            "demos={}",
+                            toml::Value::String(d.display().to_string())
+                        ));
                     }
                     overrides.push(format!("seed={seed}"));
                     let cfg = RunConfig::resolve(None, Some(task), Some(method), &overrides)
@@ -322,7 +380,17 @@ pub fn load(path: &Path) -> Result<Grid> {
             }
         }
     }
-    Ok(Grid { file: path.to_path_buf(), name, root, backend, parallel, actors, envs, runs, figures })
+    Ok(Grid {
+        file: path.to_path_buf(),
+        name,
+        root,
+        backend,
+        parallel,
+        actors,
+        envs,
+        runs,
+        figures,
+    })
 }
 
 #[derive(serde::Deserialize)]
@@ -345,16 +413,27 @@ struct Variant {
 fn take<T: DeserializeOwned>(table: &mut toml::Table, key: &str, file: &str) -> Result<Option<T>> {
     match table.remove(key) {
         None => Ok(None),
-        Some(v) => v.try_into().map(Some).map_err(|e| anyhow::anyhow!("{file}: `{key}`: {e}")),
+        Some(v) => v
+            .try_into()
+            .map(Some)
+            .map_err(|e| anyhow::anyhow!("{file}: `{key}`: {e}")),
     }
 }
 
 /// A method by its serde name; the error lists the methods this build knows.
 fn parse_method(name: &str) -> Result<Method, String> {
-    toml::Value::String(name.to_string()).try_into().map_err(|_| {
-        let known: Vec<&str> = <Method as clap::ValueEnum>::value_variants().iter().map(|m| m.name()).collect();
-        format!("methods: unknown method {name:?} (known: {})", known.join(", "))
-    })
+    toml::Value::String(name.to_string())
+        .try_into()
+        .map_err(|_| {
+            let known: Vec<&str> = <Method as clap::ValueEnum>::value_variants()
+                .iter()
+                .map(|m| m.name())
+                .collect();
+            format!(
+                "methods: unknown method {name:?} (known: {})",
+                known.join(", ")
+            )
+        })
 }
 
 /// The top-level keys of a resolved config, taken from the type itself so new keys work.
@@ -380,7 +459,10 @@ fn check_name(name: &str) -> Result<(), String> {
     if name.is_empty() || name.starts_with('.') {
         return Err("must be non-empty and not start with '.'".into());
     }
-    if !name.chars().all(|c| c.is_ascii_alphanumeric() || "._-".contains(c)) {
+    if !name
+        .chars()
+        .all(|c| c.is_ascii_alphanumeric() || "._-".contains(c))
+    {
         return Err("use letters, digits, '.', '_' and '-' only".into());
     }
     Ok(())

@@ -38,8 +38,12 @@ pub struct Probe {
 /// Inspects `run`'s directory; never writes.
 pub fn probe(run: &PlannedRun) -> Result<Probe> {
     let rows = read_rows(&run.dir)?;
-    let times: Vec<f64> = rows.iter().filter_map(|r| r.get("time_iteration").and_then(Value::as_f64)).collect();
-    let seconds_per_iteration = (!times.is_empty()).then(|| times.iter().sum::<f64>() / times.len() as f64);
+    let times: Vec<f64> = rows
+        .iter()
+        .filter_map(|r| r.get("time_iteration").and_then(Value::as_f64))
+        .collect();
+    let seconds_per_iteration =
+        (!times.is_empty()).then(|| times.iter().sum::<f64>() / times.len() as f64);
     let n = rows.len();
     let has_checkpoint = run.dir.join(CHECKPOINT).is_file();
     let pid = PidFile::new(run.dir.join(RUN_PID)).holder();
@@ -48,14 +52,21 @@ pub fn probe(run: &PlannedRun) -> Result<Probe> {
     } else if (has_checkpoint || n > 0) && saved_config_differs(run)? {
         // Without a checkpoint or rows nothing is lost by starting over with the new config.
         RunState::Conflict
-    } else if n == run.iterations && checkpoint_iterations(&run.dir.join(CHECKPOINT))? == Some(run.iterations) {
+    } else if n == run.iterations
+        && checkpoint_iterations(&run.dir.join(CHECKPOINT))? == Some(run.iterations)
+    {
         RunState::Done
     } else if has_checkpoint || n > 0 {
         RunState::Partial
     } else {
         RunState::Left
     };
-    Ok(Probe { state, rows: n, seconds_per_iteration, pid })
+    Ok(Probe {
+        state,
+        rows: n,
+        seconds_per_iteration,
+        pid,
+    })
 }
 
 /// The metrics rows of a run directory (none when it does not exist); unlike
@@ -69,7 +80,10 @@ pub fn read_rows(dir: &Path) -> Result<Vec<serde_json::Map<String, Value>>> {
     };
     text.lines()
         .enumerate()
-        .map(|(i, l)| serde_json::from_str(l).with_context(|| format!("{}: line {} is not JSON", p.display(), i + 1)))
+        .map(|(i, l)| {
+            serde_json::from_str(l)
+                .with_context(|| format!("{}: line {} is not JSON", p.display(), i + 1))
+        })
         .collect()
 }
 
@@ -91,7 +105,10 @@ pub fn config_diff(saved: &str, wanted: &str) -> String {
     let (a, b): (Vec<&str>, Vec<&str>) = (saved.lines().collect(), wanted.lines().collect());
     let mut out = Vec::new();
     for i in 0..a.len().max(b.len()) {
-        let (x, y) = (a.get(i).copied().unwrap_or(""), b.get(i).copied().unwrap_or(""));
+        let (x, y) = (
+            a.get(i).copied().unwrap_or(""),
+            b.get(i).copied().unwrap_or(""),
+        );
         if x != y {
             out.push(format!("    saved: {x}\n    grid:  {y}"));
             if out.len() == 3 {
@@ -110,7 +127,10 @@ pub fn checkpoint_iterations(path: &Path) -> Result<Option<usize>> {
     use std::io::Read;
     let mut head = Vec::with_capacity(32);
     match std::fs::File::open(path) {
-        Ok(f) => f.take(32).read_to_end(&mut head).with_context(|| format!("reading {}", path.display()))?,
+        Ok(f) => f
+            .take(32)
+            .read_to_end(&mut head)
+            .with_context(|| format!("reading {}", path.display()))?,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
         Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
     };
@@ -121,7 +141,9 @@ pub fn checkpoint_iterations(path: &Path) -> Result<Option<usize>> {
         }
     }
     let bytes = std::fs::read(path).with_context(|| format!("reading {name}"))?;
-    Ok(Some(crate::train::checkpoint::Checkpoint::from_bytes(&bytes, &name)?.iterations_done))
+    Ok(Some(
+        crate::train::checkpoint::Checkpoint::from_bytes(&bytes, &name)?.iterations_done,
+    ))
 }
 
 /// A pid file `"<pid> <start time>"`: the start time (from /proc) guards against a reused pid.
@@ -148,7 +170,11 @@ impl PidFile {
     pub fn acquire(&self, pid: u32) -> Result<(), u32> {
         use std::io::Write;
         for _ in 0..3 {
-            match std::fs::OpenOptions::new().write(true).create_new(true).open(&self.path) {
+            match std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&self.path)
+            {
                 Ok(mut f) => {
                     let _ = writeln!(f, "{pid} {}", start_time(pid).unwrap_or(0));
                     return Ok(());
@@ -167,13 +193,17 @@ impl PidFile {
     /// Hands the file to another live process (a child that now runs the run).
     pub fn hand_to(&self, pid: u32) -> Result<()> {
         let text = format!("{pid} {}\n", start_time(pid).unwrap_or(0));
-        soil_protocol::demos::write_atomic(&self.path, text.as_bytes()).with_context(|| format!("writing {}", self.path.display()))
+        soil_protocol::demos::write_atomic(&self.path, text.as_bytes())
+            .with_context(|| format!("writing {}", self.path.display()))
     }
 
     /// Removes the file if it names one of `pids` (never another process's lock).
     pub fn release(&self, pids: &[u32]) {
         let text = std::fs::read_to_string(&self.path).unwrap_or_default();
-        let named = text.split_whitespace().next().and_then(|p| p.parse::<u32>().ok());
+        let named = text
+            .split_whitespace()
+            .next()
+            .and_then(|p| p.parse::<u32>().ok());
         if named.is_some_and(|p| pids.contains(&p)) {
             let _ = std::fs::remove_file(&self.path);
         }
@@ -206,7 +236,11 @@ pub fn refuse_conflicts(conflicts: &[&PlannedRun], grid_file: &Path) -> Result<(
     );
     for r in conflicts {
         let saved = saved_config(&r.dir)?.unwrap_or_default();
-        msg += &format!("\n  {} (its saved {CONFIG} differs)\n{}", r.dir.display(), config_diff(&saved, &r.cfg.to_toml()));
+        msg += &format!(
+            "\n  {} (its saved {CONFIG} differs)\n{}",
+            r.dir.display(),
+            config_diff(&saved, &r.cfg.to_toml())
+        );
     }
     bail!(msg)
 }

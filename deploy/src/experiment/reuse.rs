@@ -15,7 +15,9 @@ use std::path::{Path, PathBuf};
 /// A finished run under `<out>/<other grid>/<run>/` (`out` = the parent of `grid_root`) whose
 /// saved config is exactly `run`'s; the first in name order.
 pub fn find_twin(run: &PlannedRun, grid_root: &Path) -> Result<Option<PathBuf>> {
-    let Some(out) = grid_root.parent() else { return Ok(None) };
+    let Some(out) = grid_root.parent() else {
+        return Ok(None);
+    };
     let wanted = run.cfg.to_toml();
     let mut candidates = Vec::new();
     for grid_dir in sorted_dirs(out)? {
@@ -29,7 +31,10 @@ pub fn find_twin(run: &PlannedRun, grid_root: &Path) -> Result<Option<PathBuf>> 
         }
     }
     for dir in candidates {
-        let twin = PlannedRun { dir: dir.clone(), ..run.clone() };
+        let twin = PlannedRun {
+            dir: dir.clone(),
+            ..run.clone()
+        };
         // `Done` also means no live process holds it (that would read `Running`).
         if probe::probe(&twin)?.state == RunState::Done {
             return Ok(Some(dir));
@@ -58,8 +63,10 @@ pub fn copy_run(from: &Path, to: &Path) -> Result<()> {
     for src in files {
         let name = src.file_name().expect("a file name");
         let tmp = to.join(format!(".{}.copy", name.to_string_lossy()));
-        std::fs::copy(&src, &tmp).with_context(|| format!("copying {} to {}", src.display(), tmp.display()))?;
-        std::fs::rename(&tmp, to.join(name)).with_context(|| format!("renaming {}", tmp.display()))?;
+        std::fs::copy(&src, &tmp)
+            .with_context(|| format!("copying {} to {}", src.display(), tmp.display()))?;
+        std::fs::rename(&tmp, to.join(name))
+            .with_context(|| format!("renaming {}", tmp.display()))?;
     }
     Ok(())
 }

@@ -102,9 +102,18 @@ pub struct Report {
 
 impl Report {
     pub fn summary(&self) -> String {
-        let done = self.plan.iter().filter(|(_, s)| *s == RunState::Done).count();
+        let done = self
+            .plan
+            .iter()
+            .filter(|(_, s)| *s == RunState::Done)
+            .count();
         if self.dry_run {
-            let mut s = format!("experiment {} ({}): {} runs, {done} done\n", self.name, self.root.display(), self.plan.len());
+            let mut s = format!(
+                "experiment {} ({}): {} runs, {done} done\n",
+                self.name,
+                self.root.display(),
+                self.plan.len()
+            );
             for (id, st) in &self.plan {
                 let twin = self.reused.iter().find(|(r, _)| r == id).map(|(_, t)| t);
                 let what = match twin {
@@ -153,21 +162,46 @@ pub fn run_grid(path: &Path, opts: &RunOptions) -> Result<Report> {
     }
     let opts = &opts;
     if opts.stop_after.is_some() && grid.backend != Backend::Serial {
-        bail!("{}: stop_after needs backend = \"serial\" (stop a cluster grid with Ctrl-C)", path.display());
+        bail!(
+            "{}: stop_after needs backend = \"serial\" (stop a cluster grid with Ctrl-C)",
+            path.display()
+        );
     }
-    let probes = grid.runs.iter().map(probe::probe).collect::<Result<Vec<_>>>()?;
-    let conflicts: Vec<&PlannedRun> =
-        grid.runs.iter().zip(&probes).filter(|(_, p)| p.state == RunState::Conflict).map(|(r, _)| r).collect();
+    let probes = grid
+        .runs
+        .iter()
+        .map(probe::probe)
+        .collect::<Result<Vec<_>>>()?;
+    let conflicts: Vec<&PlannedRun> = grid
+        .runs
+        .iter()
+        .zip(&probes)
+        .filter(|(_, p)| p.state == RunState::Conflict)
+        .map(|(r, _)| r)
+        .collect();
     probe::refuse_conflicts(&conflicts, path)?;
-    if let Some(p) = opts.only.iter().find(|p| !grid.runs.iter().any(|r| wildcard_match(p, &r.id))) {
+    if let Some(p) = opts
+        .only
+        .iter()
+        .find(|p| !grid.runs.iter().any(|r| wildcard_match(p, &r.id)))
+    {
         let ids: Vec<&str> = grid.runs.iter().map(|r| r.id.as_str()).collect();
-        bail!("{}: --only {p:?} selects no run (the runs: {})", path.display(), ids.join(", "));
+        bail!(
+            "{}: --only {p:?} selects no run (the runs: {})",
+            path.display(),
+            ids.join(", ")
+        );
     }
     let mut report = Report {
         name: grid.name.clone(),
         root: grid.root.clone(),
         dry_run: opts.dry_run,
-        plan: grid.runs.iter().zip(&probes).map(|(r, p)| (r.id.clone(), p.state)).collect(),
+        plan: grid
+            .runs
+            .iter()
+            .zip(&probes)
+            .map(|(r, p)| (r.id.clone(), p.state))
+            .collect(),
         started: vec![],
         finished: vec![],
         stopped: vec![],
@@ -188,11 +222,16 @@ pub fn run_grid(path: &Path, opts: &RunOptions) -> Result<Report> {
         return Ok(report);
     }
 
-    std::fs::create_dir_all(&grid.root).with_context(|| format!("creating {}", grid.root.display()))?;
+    std::fs::create_dir_all(&grid.root)
+        .with_context(|| format!("creating {}", grid.root.display()))?;
     let me = std::process::id();
     let lock = PidFile::new(grid.root.join(RUNNER_PID));
     if let Err(pid) = lock.acquire(me) {
-        bail!("{}: another `soil experiment run` (pid {pid}) is executing this grid ({})", path.display(), grid.root.display());
+        bail!(
+            "{}: another `soil experiment run` (pid {pid}) is executing this grid ({})",
+            path.display(),
+            grid.root.display()
+        );
     }
     let signals = opts.handle_signals.then(Signals::install);
     let result = Runner::new(&grid, opts, &mut report).and_then(|mut r| r.run());
@@ -204,7 +243,10 @@ pub fn run_grid(path: &Path, opts: &RunOptions) -> Result<Report> {
 enum Exec {
     /// Taken when joined.
     Thread(Option<JoinHandle<Result<()>>>),
-    Child { child: Child, log: PathBuf },
+    Child {
+        child: Child,
+        log: PathBuf,
+    },
 }
 
 struct Active {
@@ -242,22 +284,40 @@ impl<'a> Runner<'a> {
             st.runs.insert(run.id.clone(), rec);
         }
         state::save(&grid.root, &mut st)?;
-        Ok(Runner { grid, opts, report, state: st, budget: opts.stop_after, failed: vec![] })
+        Ok(Runner {
+            grid,
+            opts,
+            report,
+            state: st,
+            budget: opts.stop_after,
+            failed: vec![],
+        })
     }
 
     fn run(&mut self) -> Result<()> {
         let grid = self.grid;
-        let mut pending: VecDeque<usize> =
-            (0..grid.runs.len()).filter(|&i| self.report.plan[i].1 != RunState::Done && self.opts.selects(&grid.runs[i].id)).collect();
+        let mut pending: VecDeque<usize> = (0..grid.runs.len())
+            .filter(|&i| {
+                self.report.plan[i].1 != RunState::Done && self.opts.selects(&grid.runs[i].id)
+            })
+            .collect();
         let total = pending.len();
         let mut active: Vec<Active> = vec![];
         let mut waiting_note = false;
         let mut stopping = false;
         let per_run = match grid.backend {
-            Backend::Cluster => format!("soil cluster with {} actor(s) × {} env(s)", grid.actors, grid.envs),
+            Backend::Cluster => format!(
+                "soil cluster with {} actor(s) × {} env(s)",
+                grid.actors, grid.envs
+            ),
             Backend::Serial => format!("serial, {} thread(s)", grid.actors),
         };
-        log(&format!("{}: {} runs, {total} to do, {} side by side ({per_run} each)", grid.name, grid.runs.len(), grid.parallel));
+        log(&format!(
+            "{}: {} runs, {total} to do, {} side by side ({per_run} each)",
+            grid.name,
+            grid.runs.len(),
+            grid.parallel
+        ));
         loop {
             if !stopping && self.opts.handle_signals && interrupted() {
                 stopping = true;
@@ -270,7 +330,11 @@ impl<'a> Runner<'a> {
             }
             // Fill the free slots in grid order, skipping runs another live process still holds.
             let mut i = 0;
-            while !stopping && active.len() < grid.parallel && i < pending.len() && self.budget != Some(0) {
+            while !stopping
+                && active.len() < grid.parallel
+                && i < pending.len()
+                && self.budget != Some(0)
+            {
                 let idx = pending[i];
                 let launched = match self.try_launch(idx) {
                     Ok(l) => l,
@@ -298,7 +362,10 @@ impl<'a> Runner<'a> {
                     }
                     Launch::Busy(pid) => {
                         if !waiting_note && active.is_empty() {
-                            log(&format!("{} is still held by pid {pid}; waiting for it", grid.runs[idx].id));
+                            log(&format!(
+                                "{} is still held by pid {pid}; waiting for it",
+                                grid.runs[idx].id
+                            ));
                             waiting_note = true;
                         }
                         i += 1;
@@ -321,8 +388,11 @@ impl<'a> Runner<'a> {
                             let grew = rows.len() > a.rows;
                             a.rows = rows.len();
                             // The serial trainer prints its own lines; a cluster run's go to its log.
-                            if let (true, Exec::Child { .. }, Some(r)) = (grew, &a.exec, rows.last()) {
-                                let f = |k: &str| r.get(k).and_then(|v| v.as_f64()).unwrap_or(f64::NAN);
+                            if let (true, Exec::Child { .. }, Some(r)) =
+                                (grew, &a.exec, rows.last())
+                            {
+                                let f =
+                                    |k: &str| r.get(k).and_then(|v| v.as_f64()).unwrap_or(f64::NAN);
                                 log(&format!(
                                     "{}: iteration {}/{}: eval success {:.1} %, eval score {:.2}, {:.1} s",
                                     run.id, rows.len(), run.iterations, f("eval_success"), f("eval_score"), f("time_iteration")
@@ -353,14 +423,26 @@ impl<'a> Runner<'a> {
             bail!("interrupted; run the same command again to continue");
         }
         if !self.failed.is_empty() {
-            let list: Vec<String> = self.failed.iter().map(|(id, e)| format!("  {id}: {e}")).collect();
-            bail!("{}: {} run(s) failed (the others ran; re-run to retry):\n{}", grid.file.display(), self.failed.len(), list.join("\n"));
+            let list: Vec<String> = self
+                .failed
+                .iter()
+                .map(|(id, e)| format!("  {id}: {e}"))
+                .collect();
+            bail!(
+                "{}: {} run(s) failed (the others ran; re-run to retry):\n{}",
+                grid.file.display(),
+                self.failed.len(),
+                list.join("\n")
+            );
         }
         Ok(())
     }
 
     fn record(&mut self, run: usize) -> &mut RunRecord {
-        self.state.runs.entry(self.grid.runs[run].id.clone()).or_default()
+        self.state
+            .runs
+            .entry(self.grid.runs[run].id.clone())
+            .or_default()
     }
 
     fn try_launch(&mut self, idx: usize) -> Result<Launch> {
@@ -375,7 +457,11 @@ impl<'a> Runner<'a> {
         if p.state == RunState::Left {
             if let Some(twin) = reuse::find_twin(run, &self.grid.root)? {
                 reuse::copy_run(&twin, &run.dir)?;
-                log(&format!("reused {} for {}: a finished run with the same config", twin.display(), run.id));
+                log(&format!(
+                    "reused {} for {}: a finished run with the same config",
+                    twin.display(),
+                    run.id
+                ));
                 self.report.reused.push((run.id.clone(), twin));
                 let iterations = run.iterations;
                 let rec = self.record(idx);
@@ -393,7 +479,9 @@ impl<'a> Runner<'a> {
             return Ok(Launch::Busy(pid));
         }
         // The trainers continue from the checkpoint (rows past it are dropped), else from 0.
-        let done = probe::checkpoint_iterations(&dir.path(CHECKPOINT))?.unwrap_or(0).min(run.iterations);
+        let done = probe::checkpoint_iterations(&dir.path(CHECKPOINT))?
+            .unwrap_or(0)
+            .min(run.iterations);
         let stop_after = self.budget.map(|b| b.min(run.iterations - done).max(1));
         if let (Some(b), Some(s)) = (self.budget.as_mut(), stop_after) {
             *b = b.saturating_sub(s);
@@ -410,8 +498,16 @@ impl<'a> Runner<'a> {
             // counts as running until the child has stopped too.
             pid_file.hand_to(child.id())?;
         }
-        let what = if done > 0 { format!("continuing at iteration {done} of {}", run.iterations) } else { format!("{} iterations", run.iterations) };
-        log(&format!("start {} ({what}) in {}", run.id, run.dir.display()));
+        let what = if done > 0 {
+            format!("continuing at iteration {done} of {}", run.iterations)
+        } else {
+            format!("{} iterations", run.iterations)
+        };
+        log(&format!(
+            "start {} ({what}) in {}",
+            run.id,
+            run.dir.display()
+        ));
         self.report.started.push(run.id.clone());
         let rec = self.record(idx);
         rec.status = "running".into();
@@ -419,7 +515,12 @@ impl<'a> Runner<'a> {
         rec.ended_unix = None;
         rec.error = None;
         state::save(&self.grid.root, &mut self.state)?;
-        Ok(Launch::Started(Active { run: idx, exec: started, pid_file, rows: p.rows }))
+        Ok(Launch::Started(Active {
+            run: idx,
+            exec: started,
+            pid_file,
+            rows: p.rows,
+        }))
     }
 
     fn start(&self, run: &PlannedRun, dir: &RunDir, stop_after: Option<usize>) -> Result<Exec> {
@@ -430,11 +531,28 @@ impl<'a> Runner<'a> {
         }
         match self.grid.backend {
             Backend::Serial => {
-                let (cfg, root, assets, threads) = (run.cfg.clone(), run.dir.clone(), self.opts.assets.clone(), self.grid.actors);
-                let t = std::thread::Builder::new().name(run.id.clone()).spawn(move || {
-                    let dir = RunDir::create(&root)?;
-                    serial::run(cfg, &dir, serial::Options { assets: &assets, threads, resume: true, quiet: true, stop_after })
-                });
+                let (cfg, root, assets, threads) = (
+                    run.cfg.clone(),
+                    run.dir.clone(),
+                    self.opts.assets.clone(),
+                    self.grid.actors,
+                );
+                let t = std::thread::Builder::new()
+                    .name(run.id.clone())
+                    .spawn(move || {
+                        let dir = RunDir::create(&root)?;
+                        serial::run(
+                            cfg,
+                            &dir,
+                            serial::Options {
+                                assets: &assets,
+                                threads,
+                                resume: true,
+                                quiet: true,
+                                stop_after,
+                            },
+                        )
+                    });
                 Ok(Exec::Thread(Some(t.context("starting a run thread")?)))
             }
             Backend::Cluster => {
@@ -444,14 +562,37 @@ impl<'a> Runner<'a> {
                 if again.to_toml() != toml {
                     bail!("{}: does not resolve back to the same config; cannot hand it to `soil cluster`", config.display());
                 }
-                let soil = self.opts.soil_exe.clone().expect("run_grid resolves the executable of a cluster grid");
+                let soil = self
+                    .opts
+                    .soil_exe
+                    .clone()
+                    .expect("run_grid resolves the executable of a cluster grid");
                 let log = dir.path(CLUSTER_LOG);
-                let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&log).with_context(|| format!("opening {}", log.display()))?;
+                let mut f = std::fs::OpenOptions::new()
+                    .create(true)
+                    .append(true)
+                    .open(&log)
+                    .with_context(|| format!("opening {}", log.display()))?;
                 use std::io::Write;
-                writeln!(f, "=== soil experiment: soil cluster started at unix time {:.0} ===", now_unix())?;
+                writeln!(
+                    f,
+                    "=== soil experiment: soil cluster started at unix time {:.0} ===",
+                    now_unix()
+                )?;
                 let mut cmd = Command::new(&soil);
-                cmd.arg("cluster").arg("--config").arg(&config).arg("--out").arg(&run.dir);
-                cmd.args(["--resume", "--quiet", "--actors", &self.grid.actors.to_string(), "--envs", &self.grid.envs.to_string()]);
+                cmd.arg("cluster")
+                    .arg("--config")
+                    .arg(&config)
+                    .arg("--out")
+                    .arg(&run.dir);
+                cmd.args([
+                    "--resume",
+                    "--quiet",
+                    "--actors",
+                    &self.grid.actors.to_string(),
+                    "--envs",
+                    &self.grid.envs.to_string(),
+                ]);
                 cmd.stdin(Stdio::null()).stdout(f.try_clone()?).stderr(f);
                 use std::os::unix::process::CommandExt;
                 // SAFETY: prctl is async-signal-safe; it only sets this child's parent-death
@@ -462,7 +603,9 @@ impl<'a> Runner<'a> {
                         Ok(())
                     });
                 }
-                let child = cmd.spawn().with_context(|| format!("starting {} cluster", soil.display()))?;
+                let child = cmd
+                    .spawn()
+                    .with_context(|| format!("starting {} cluster", soil.display()))?;
                 Ok(Exec::Child { child, log })
             }
         }
@@ -470,23 +613,35 @@ impl<'a> Runner<'a> {
 
     fn finish(&mut self, a: Active, outcome: Result<()>) -> Result<()> {
         let run = &self.grid.runs[a.run];
-        a.pid_file.release(&[std::process::id(), child_pid(&a.exec)]);
+        a.pid_file
+            .release(&[std::process::id(), child_pid(&a.exec)]);
         let p = probe::probe(run)?;
         let now = now_unix();
         let (status, error) = match (&outcome, p.state) {
             (_, RunState::Done) => {
-                log(&format!("done  {} ({} iterations{})", run.id, p.rows, per_iteration(p.seconds_per_iteration)));
+                log(&format!(
+                    "done  {} ({} iterations{})",
+                    run.id,
+                    p.rows,
+                    per_iteration(p.seconds_per_iteration)
+                ));
                 self.report.finished.push(run.id.clone());
                 ("done", None)
             }
             (Ok(()), _) => {
-                log(&format!("stopped {} at iteration {} of {}", run.id, p.rows, run.iterations));
+                log(&format!(
+                    "stopped {} at iteration {} of {}",
+                    run.id, p.rows, run.iterations
+                ));
                 self.report.stopped.push(run.id.clone());
                 ("stopped", None)
             }
             (Err(e), _) => {
                 let msg = format!("{e:#}");
-                log(&format!("FAILED {} at iteration {} of {}: {msg}", run.id, p.rows, run.iterations));
+                log(&format!(
+                    "FAILED {} at iteration {} of {}: {msg}",
+                    run.id, p.rows, run.iterations
+                ));
                 self.failed.push((run.id.clone(), msg.clone()));
                 ("failed", Some(msg))
             }
@@ -520,12 +675,20 @@ fn poll(a: &mut Active) -> Result<Option<Result<()>>> {
     match &mut a.exec {
         Exec::Thread(slot) => match slot.take_if(|t| t.is_finished()) {
             None => Ok(None),
-            Some(t) => Ok(Some(t.join().unwrap_or_else(|_| Err(anyhow!("the run's thread panicked"))))),
+            Some(t) => {
+                Ok(Some(t.join().unwrap_or_else(|_| {
+                    Err(anyhow!("the run's thread panicked"))
+                })))
+            }
         },
         Exec::Child { child, log } => match child.try_wait().context("waiting for soil cluster")? {
             None => Ok(None),
             Some(s) if s.success() => Ok(Some(Ok(()))),
-            Some(s) => Ok(Some(Err(anyhow!("soil cluster exited with {s}; its log ({}) ends with:\n{}", log.display(), tail(log, 15))))),
+            Some(s) => Ok(Some(Err(anyhow!(
+                "soil cluster exited with {s}; its log ({}) ends with:\n{}",
+                log.display(),
+                tail(log, 15)
+            )))),
         },
     }
 }
@@ -567,7 +730,14 @@ impl Signals {
         let old = [libc::SIGINT, libc::SIGTERM]
             .into_iter()
             // SAFETY: the handler only stores to an atomic.
-            .map(|s| (s, unsafe { libc::signal(s, on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t) }))
+            .map(|s| {
+                (s, unsafe {
+                    libc::signal(
+                        s,
+                        on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t,
+                    )
+                })
+            })
             .collect();
         Signals { old }
     }
@@ -590,14 +760,20 @@ mod tests {
     #[test]
     fn only_patterns_match_whole_run_ids_with_stars_for_any_text() {
         assert!(wildcard_match("pen-dapg-s124", "pen-dapg-s124"));
-        assert!(!wildcard_match("pen-dapg", "pen-dapg-s124"), "a pattern without * matches the whole id");
+        assert!(
+            !wildcard_match("pen-dapg", "pen-dapg-s124"),
+            "a pattern without * matches the whole id"
+        );
         assert!(wildcard_match("pen-*", "pen-dapg-s124"));
         assert!(wildcard_match("*-s124", "pen-dapg-s124"));
         assert!(wildcard_match("pen-*-s124", "pen-npg-s124"));
         assert!(!wildcard_match("pen-*-s124", "door-npg-s124"));
         assert!(wildcard_match("*dapg*", "pen-dapg-s124"));
         assert!(wildcard_match("*", "anything"));
-        assert!(!wildcard_match("a*a", "a"), "first and last pieces may not overlap");
+        assert!(
+            !wildcard_match("a*a", "a"),
+            "first and last pieces may not overlap"
+        );
         assert!(wildcard_match("a*b*c", "axxbyyc"));
         assert!(!wildcard_match("a*c*b", "axxbyyc"));
     }

@@ -44,7 +44,10 @@ pub fn load(root: &Path) -> GridState {
     let p = path(root);
     match std::fs::read(&p) {
         Ok(bytes) => serde_json::from_slice(&bytes).unwrap_or_else(|e| {
-            tracing::warn!("{}: unreadable ({e}); rebuilding it from the run directories", p.display());
+            tracing::warn!(
+                "{}: unreadable ({e}); rebuilding it from the run directories",
+                p.display()
+            );
             GridState::default()
         }),
         Err(_) => GridState::default(),
@@ -56,9 +59,12 @@ pub fn save(root: &Path, state: &mut GridState) -> Result<()> {
     state.updated_unix = now_unix();
     let p = path(root);
     let bytes = serde_json::to_vec_pretty(state)?;
-    soil_protocol::demos::write_atomic(&p, &bytes).with_context(|| format!("writing {}", p.display()))
+    soil_protocol::demos::write_atomic(&p, &bytes)
+        .with_context(|| format!("writing {}", p.display()))
 }
 
 pub fn now_unix() -> f64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
 }

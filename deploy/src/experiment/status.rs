@@ -102,7 +102,13 @@ fn estimate(planned: &[PlannedRun], runs: &[RunStatus], parallel: usize) -> (usi
     for r in runs {
         if let Some(s) = r.seconds_per_iteration {
             let n = r.iterations_done.max(1);
-            for acc in [by_key.entry((r.task.clone(), r.method.clone())).or_default(), by_task.entry(r.task.clone()).or_default(), &mut all] {
+            for acc in [
+                by_key
+                    .entry((r.task.clone(), r.method.clone()))
+                    .or_default(),
+                by_task.entry(r.task.clone()).or_default(),
+                &mut all,
+            ] {
                 acc.0 += s * n as f64;
                 acc.1 += n;
             }
@@ -128,12 +134,20 @@ fn estimate(planned: &[PlannedRun], runs: &[RunStatus], parallel: usize) -> (usi
             None => known = false,
         }
     }
-    let eta = if left == 0 { Some(0.0) } else if known { Some(seconds / parallel.max(1) as f64) } else { None };
+    let eta = if left == 0 {
+        Some(0.0)
+    } else if known {
+        Some(seconds / parallel.max(1) as f64)
+    } else {
+        None
+    };
     (left, eta)
 }
 
 fn not_in_grid(root: &Path, runs: &[PlannedRun]) -> Vec<String> {
-    let Ok(entries) = std::fs::read_dir(root) else { return vec![] };
+    let Ok(entries) = std::fs::read_dir(root) else {
+        return vec![];
+    };
     let mut extra: Vec<String> = entries
         .filter_map(|e| e.ok())
         .filter(|e| e.path().join(crate::train::rundir::CONFIG).is_file())
@@ -146,15 +160,31 @@ fn not_in_grid(root: &Path, runs: &[PlannedRun]) -> Vec<String> {
 
 pub fn status_table(s: &Status) -> String {
     let width = s.runs.iter().map(|r| r.id.len()).max().unwrap_or(3).max(3);
-    let mut out = format!("experiment {} ({}) in {}", s.name, s.grid_file.display(), s.root.display());
+    let mut out = format!(
+        "experiment {} ({}) in {}",
+        s.name,
+        s.grid_file.display(),
+        s.root.display()
+    );
     match s.runner_pid {
         Some(pid) => out += &format!(" — runner pid {pid}\n"),
         None => out += " — no runner active\n",
     }
-    out += &format!("{:<width$}  {:<8}  {:>11}  {:>7}\n", "run", "state", "iterations", "s/iter");
+    out += &format!(
+        "{:<width$}  {:<8}  {:>11}  {:>7}\n",
+        "run", "state", "iterations", "s/iter"
+    );
     for r in &s.runs {
-        let spi = r.seconds_per_iteration.map_or("—".to_string(), |x| format!("{x:.1}"));
-        let mut line = format!("{:<width$}  {:<8}  {:>11}  {:>7}", r.id, state_name(r.state), format!("{}/{}", r.iterations_done, r.iterations), spi);
+        let spi = r
+            .seconds_per_iteration
+            .map_or("—".to_string(), |x| format!("{x:.1}"));
+        let mut line = format!(
+            "{:<width$}  {:<8}  {:>11}  {:>7}",
+            r.id,
+            state_name(r.state),
+            format!("{}/{}", r.iterations_done, r.iterations),
+            spi
+        );
         if let Some(pid) = r.pid {
             line += &format!("  pid {pid}");
         }
@@ -169,20 +199,29 @@ pub fn status_table(s: &Status) -> String {
     }
     out += &format!(
         "{} runs: {} done, {} running, {} partial, {} left",
-        s.runs.len(), s.done, s.running, s.partial, s.left
+        s.runs.len(),
+        s.done,
+        s.running,
+        s.partial,
+        s.left
     );
     if s.conflict > 0 {
         out += &format!(", {} conflicting", s.conflict);
     }
     out += &format!("; {} iterations left", s.iterations_left);
     match s.eta_seconds {
-        Some(t) if s.iterations_left > 0 => out += &format!(", about {} with {} side by side", duration(t), s.parallel),
+        Some(t) if s.iterations_left > 0 => {
+            out += &format!(", about {} with {} side by side", duration(t), s.parallel)
+        }
         None => out += ", no timing yet for an estimate",
         _ => {}
     }
     out += "\n";
     if !s.not_in_grid.is_empty() {
-        out += &format!("run directories not in the grid: {}\n", s.not_in_grid.join(", "));
+        out += &format!(
+            "run directories not in the grid: {}\n",
+            s.not_in_grid.join(", ")
+        );
     }
     out
 }

@@ -45,14 +45,20 @@ impl Method {
     }
     /// Needs the demonstrators' actions (refused on state-only demos).
     pub fn needs_demo_actions(self) -> bool {
-        matches!(self, Method::Bc | Method::Bcrl | Method::Dapg | Method::PpoDapg)
+        matches!(
+            self,
+            Method::Bc | Method::Bcrl | Method::Dapg | Method::PpoDapg
+        )
     }
     pub fn bc_pretrain(self) -> bool {
         self.needs_demo_actions()
     }
     /// Adds λ0·λ1^k Σ ∇log π(a|s) over demo pairs to the policy gradient.
     pub fn demo_term(self) -> bool {
-        matches!(self, Method::Dapg | Method::Soil | Method::PpoDapg | Method::PpoSoil)
+        matches!(
+            self,
+            Method::Dapg | Method::Soil | Method::PpoDapg | Method::PpoSoil
+        )
     }
     pub fn inverse_model(self) -> bool {
         matches!(self, Method::Soil | Method::PpoSoil)
@@ -119,7 +125,11 @@ impl RunConfig {
             Method::Soil | Method::PpoSoil => (0.01, 0.99),
             _ => (0.0, 0.0),
         };
-        learner.algorithm = if method.ppo() { soil_learner::Algorithm::Ppo } else { soil_learner::Algorithm::Npg };
+        learner.algorithm = if method.ppo() {
+            soil_learner::Algorithm::Ppo
+        } else {
+            soil_learner::Algorithm::Npg
+        };
         RunConfig {
             task,
             method,
@@ -131,7 +141,10 @@ impl RunConfig {
             checkpoint_every: 1,
             learner,
             inverse: InverseConfig::default(),
-            state_reward: method.state_reward().map(|kind| StateRewardConfig { kind, ..StateRewardConfig::default() }),
+            state_reward: method.state_reward().map(|kind| StateRewardConfig {
+                kind,
+                ..StateRewardConfig::default()
+            }),
         }
     }
 
@@ -146,25 +159,38 @@ impl RunConfig {
     ) -> Result<RunConfig> {
         let user: toml::Table = match file {
             Some(p) => {
-                let text = std::fs::read_to_string(p).with_context(|| format!("reading config {}", p.display()))?;
-                text.parse().with_context(|| format!("{}: invalid TOML", p.display()))?
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("reading config {}", p.display()))?;
+                text.parse()
+                    .with_context(|| format!("{}: invalid TOML", p.display()))?
             }
             None => toml::Table::new(),
         };
         let mut layered = user.clone();
         for o in overrides {
-            let (key, value) = o.split_once('=').with_context(|| format!("--set {o}: expected key=value"))?;
+            let (key, value) = o
+                .split_once('=')
+                .with_context(|| format!("--set {o}: expected key=value"))?;
             set_path(&mut layered, key.trim(), parse_value(value.trim()))?;
         }
-        let pick = |key: &str| layered.get(key).and_then(|v| v.as_str()).map(str::to_string);
+        let pick = |key: &str| {
+            layered
+                .get(key)
+                .and_then(|v| v.as_str())
+                .map(str::to_string)
+        };
         let task = match task {
             Some(t) => t,
-            None => pick("task").context("no task given (--task or task = \"...\" in the config)")?.parse()?,
+            None => pick("task")
+                .context("no task given (--task or task = \"...\" in the config)")?
+                .parse()?,
         };
         let method = match method {
             Some(m) => m,
             None => match pick("method") {
-                Some(m) => toml::Value::String(m).try_into().context("unknown method in config")?,
+                Some(m) => toml::Value::String(m)
+                    .try_into()
+                    .context("unknown method in config")?,
                 None => bail!("no method given (--method or method = \"...\" in the config)"),
             },
         };
@@ -172,22 +198,33 @@ impl RunConfig {
         merge(&mut base, layered);
         base.insert("task".into(), toml::Value::String(task.name().into()));
         base.insert("method".into(), toml::Value::String(method.name().into()));
-        let cfg: RunConfig = toml::Value::Table(base).try_into().context("invalid configuration")?;
+        let cfg: RunConfig = toml::Value::Table(base)
+            .try_into()
+            .context("invalid configuration")?;
         cfg.validate()?;
         Ok(cfg)
     }
 
     pub fn validate(&self) -> Result<()> {
         if self.method.uses_demos() && self.demos.is_none() {
-            bail!("method {} needs demonstrations: pass --demos FILE", self.method.name());
+            bail!(
+                "method {} needs demonstrations: pass --demos FILE",
+                self.method.name()
+            );
         }
         if self.trajectories == 0 || self.iterations == 0 {
             bail!("iterations and trajectories must be positive");
         }
         match (self.method.state_reward(), &self.state_reward) {
             (Some(kind), Some(sr)) if sr.kind == kind => sr.validate()?,
-            (Some(_), Some(sr)) => bail!("method {} cannot use state_reward.kind = {:?}", self.method.name(), sr.kind),
-            (None, Some(_)) => bail!("state_reward settings apply to the methods chamfer, nearest, dtw and density only"),
+            (Some(_), Some(sr)) => bail!(
+                "method {} cannot use state_reward.kind = {:?}",
+                self.method.name(),
+                sr.kind
+            ),
+            (None, Some(_)) => bail!(
+                "state_reward settings apply to the methods chamfer, nearest, dtw and density only"
+            ),
             _ => {}
         }
         Ok(())
@@ -209,7 +246,10 @@ fn parse_value(text: &str) -> toml::Value {
 
 fn set_path(table: &mut toml::Table, key: &str, value: toml::Value) -> Result<()> {
     let mut parts: Vec<&str> = key.split('.').collect();
-    let last = parts.pop().filter(|k| !k.is_empty()).with_context(|| format!("--set: empty key in {key}"))?;
+    let last = parts
+        .pop()
+        .filter(|k| !k.is_empty())
+        .with_context(|| format!("--set: empty key in {key}"))?;
     let mut t = table;
     for p in parts {
         t = t

@@ -26,7 +26,9 @@ pub fn train_items(seed: u64, k: usize, n: usize) -> Vec<WorkItem> {
 
 /// Loads the run's demonstrations and checks they fit the method.
 pub fn load_demos(cfg: &RunConfig) -> Result<Option<DemoSet>> {
-    let Some(path) = &cfg.demos else { return Ok(None) };
+    let Some(path) = &cfg.demos else {
+        return Ok(None);
+    };
     if !cfg.method.uses_demos() {
         return Ok(None);
     }
@@ -34,7 +36,9 @@ pub fn load_demos(cfg: &RunConfig) -> Result<Option<DemoSet>> {
     if cfg.method.needs_demo_actions() && !set.header.has_actions {
         bail!(
             "{}: method {} needs demonstrations with actions, but this file is state-only ({})",
-            path.display(), cfg.method.name(), set.header.source
+            path.display(),
+            cfg.method.name(),
+            set.header.source
         );
     }
     Ok(Some(set))
@@ -75,60 +79,112 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
     let (n, m) = (task.obs_dim(), task.act_dim());
 
     // Fresh start or resume.
-    let (mut learner, mut inverse, mut state_reward, start, mut best_score, mut best_policy) = if dir.has_checkpoint() {
-        if !opt.resume {
-            bail!("{} already holds a run; pass --resume to continue it, or choose another --out", dir.root().display());
-        }
-        let name = dir.path(CHECKPOINT).display().to_string();
-        let ck = Checkpoint::from_bytes(&std::fs::read(dir.path(CHECKPOINT))?, &name)?;
-        if ck.config_toml != config_toml {
-            bail!("{}: the resolved config differs from the run's saved {CONFIG}; resume with the same options", dir.root().display());
-        }
-        let learner = Learner::from_bytes(&ck.learner).with_context(|| format!("{name}: learner state"))?;
-        let inverse = match &ck.inverse {
-            Some(b) => Some(InverseTrainer::from_bytes(b).with_context(|| format!("{name}: inverse-model state"))?),
-            None => None,
+    let (mut learner, mut inverse, mut state_reward, start, mut best_score, mut best_policy) =
+        if dir.has_checkpoint() {
+            if !opt.resume {
+                bail!(
+                    "{} already holds a run; pass --resume to continue it, or choose another --out",
+                    dir.root().display()
+                );
+            }
+            let name = dir.path(CHECKPOINT).display().to_string();
+            let ck = Checkpoint::from_bytes(&std::fs::read(dir.path(CHECKPOINT))?, &name)?;
+            if ck.config_toml != config_toml {
+                bail!("{}: the resolved config differs from the run's saved {CONFIG}; resume with the same options", dir.root().display());
+            }
+            let learner = Learner::from_bytes(&ck.learner)
+                .with_context(|| format!("{name}: learner state"))?;
+            let inverse = match &ck.inverse {
+                Some(b) => Some(
+                    InverseTrainer::from_bytes(b)
+                        .with_context(|| format!("{name}: inverse-model state"))?,
+                ),
+                None => None,
+            };
+            let state_reward = match &ck.state_reward {
+                Some(b) => Some(
+                    StateReward::from_bytes(b)
+                        .with_context(|| format!("{name}: state-reward state"))?,
+                ),
+                None => None,
+            };
+            let mut rows = dir.rows()?;
+            if rows.len() < ck.iterations_done {
+                bail!(
+                    "{}: metrics hold {} rows but the checkpoint {} iterations",
+                    dir.root().display(),
+                    rows.len(),
+                    ck.iterations_done
+                );
+            }
+            rows.truncate(ck.iterations_done);
+            dir.write_rows(&rows)?;
+            tracing::info!(
+                "resuming {} at iteration {}",
+                dir.root().display(),
+                ck.iterations_done
+            );
+            (
+                learner,
+                inverse,
+                state_reward,
+                ck.iterations_done,
+                ck.best_eval_score,
+                ck.best_policy_json,
+            )
+        } else {
+            dir.write(CONFIG, config_toml.as_bytes())?;
+            dir.write_rows(&[])?;
+            let mut learner = Learner::new(
+                cfg.learner.clone(),
+                n,
+                m,
+                derive(cfg.seed, Purpose::Learner, 0, 0),
+            );
+            learner.set_success_threshold(task.success_threshold());
+            if cfg.method.bc_pretrain() {
+                let set = demos.as_ref().expect("validated");
+                let loss = learner.bc_pretrain(set)?;
+                tracing::info!(
+                    "BC pre-training on {} demo steps: final MSE {loss:.4}",
+                    set.total_steps()
+                );
+            } else if cfg.learner.input_transform == InputTransform::DemoStates {
+                let set = demos.as_ref().context(
+                    "learner.input_transform = \"demo_states\" needs demonstrations (--demos)",
+                )?;
+                learner.set_input_transform_from_demos(set)?;
+                tracing::info!(
+                    "policy input transform from {} demo states",
+                    set.total_steps()
+                );
+            }
+            let inverse = match cfg.method.inverse_model() {
+                true => Some(InverseTrainer::new(
+                    cfg.inverse.clone(),
+                    n,
+                    m,
+                    derive(cfg.seed, Purpose::Inverse, 0, 0),
+                )?),
+                false => None,
+            };
+            let state_reward = new_state_reward(&cfg, demos.as_ref())?;
+            (learner, inverse, state_reward, 0, f64::NEG_INFINITY, None)
         };
-        let state_reward = match &ck.state_reward {
-            Some(b) => Some(StateReward::from_bytes(b).with_context(|| format!("{name}: state-reward state"))?),
-            None => None,
-        };
-        let mut rows = dir.rows()?;
-        if rows.len() < ck.iterations_done {
-            bail!("{}: metrics hold {} rows but the checkpoint {} iterations", dir.root().display(), rows.len(), ck.iterations_done);
-        }
-        rows.truncate(ck.iterations_done);
-        dir.write_rows(&rows)?;
-        tracing::info!("resuming {} at iteration {}", dir.root().display(), ck.iterations_done);
-        (learner, inverse, state_reward, ck.iterations_done, ck.best_eval_score, ck.best_policy_json)
-    } else {
-        dir.write(CONFIG, config_toml.as_bytes())?;
-        dir.write_rows(&[])?;
-        let mut learner = Learner::new(cfg.learner.clone(), n, m, derive(cfg.seed, Purpose::Learner, 0, 0));
-        learner.set_success_threshold(task.success_threshold());
-        if cfg.method.bc_pretrain() {
-            let set = demos.as_ref().expect("validated");
-            let loss = learner.bc_pretrain(set)?;
-            tracing::info!("BC pre-training on {} demo steps: final MSE {loss:.4}", set.total_steps());
-        } else if cfg.learner.input_transform == InputTransform::DemoStates {
-            let set = demos.as_ref().context("learner.input_transform = \"demo_states\" needs demonstrations (--demos)")?;
-            learner.set_input_transform_from_demos(set)?;
-            tracing::info!("policy input transform from {} demo states", set.total_steps());
-        }
-        let inverse = match cfg.method.inverse_model() {
-            true => Some(InverseTrainer::new(cfg.inverse.clone(), n, m, derive(cfg.seed, Purpose::Inverse, 0, 0))?),
-            false => None,
-        };
-        let state_reward = new_state_reward(&cfg, demos.as_ref())?;
-        (learner, inverse, state_reward, 0, f64::NEG_INFINITY, None)
-    };
 
-    let dapg_pairs = match (&demos, cfg.method.demo_term() && !cfg.method.inverse_model()) {
+    let dapg_pairs = match (
+        &demos,
+        cfg.method.demo_term() && !cfg.method.inverse_model(),
+    ) {
         (Some(set), true) => Some(DemoPairs::from_demo_set(set)?), // every (s, a) of every demo (§6.1)
         _ => None,
     };
     let eval_items = crate::eval::eval_items(cfg.seed, cfg.eval_episodes, Mode::Eval);
-    let iterations = if cfg.method == Method::Bc { 1 } else { cfg.iterations };
+    let iterations = if cfg.method == Method::Bc {
+        1
+    } else {
+        cfg.iterations
+    };
     let mut rows = dir.rows()?;
     let pb = crate::progress::bar(iterations, "iterations");
     pb.set_position(start as u64);
@@ -136,7 +192,9 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
         pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
 
-    let end = opt.stop_after.map_or(iterations, |n| (start + n).min(iterations));
+    let end = opt
+        .stop_after
+        .map_or(iterations, |n| (start + n).min(iterations));
     for k in start..end {
         let t_iter = Instant::now();
         let mut row = Map::new();
@@ -154,14 +212,20 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
         let time_sampling = t0.elapsed().as_secs_f64();
         row.insert("time_sampling".into(), json!(time_sampling));
         row.insert("num_diverged".into(), json!(diverged));
-        row.insert("env_steps".into(), json!(batch.iter().map(Trajectory::len).sum::<usize>()));
+        row.insert(
+            "env_steps".into(),
+            json!(batch.iter().map(Trajectory::len).sum::<usize>()),
+        );
 
         // 2–4. Inverse model: buffer, N_inv updates, relabel all demos (§9.5).
         let soil_pairs = match (&mut inverse, &demos) {
             (Some(inv), Some(set)) => {
                 let (labels, stats) = inv.iteration(&batch, set)?;
                 merge_into(&mut row, serde_json::to_value(&stats)?);
-                Some(DemoPairs { obs: labels.obs, actions: labels.actions })
+                Some(DemoPairs {
+                    obs: labels.obs,
+                    actions: labels.actions,
+                })
             }
             _ => None,
         };
@@ -181,14 +245,21 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
 
         // 8. Evaluate on the fixed seeds (§7.1 step 7).
         let t0 = Instant::now();
-        let (eval, eval_div) = collect(runner.run(learner.policy(), k as u32 + 1, &eval_items, &|_| {}))?;
+        let (eval, eval_div) =
+            collect(runner.run(learner.policy(), k as u32 + 1, &eval_items, &|_| {}))?;
         let stats = EpisodeStats::of(task, &eval);
         row.insert("eval_score".into(), json!(stats.return_mean));
         row.insert("eval_success".into(), json!(stats.success_percent));
         row.insert("eval_diverged".into(), json!(eval_div));
-        row.insert("eval_env_steps".into(), json!(eval.iter().map(Trajectory::len).sum::<usize>()));
+        row.insert(
+            "eval_env_steps".into(),
+            json!(eval.iter().map(Trajectory::len).sum::<usize>()),
+        );
         row.insert("time_eval".into(), json!(t0.elapsed().as_secs_f64()));
-        row.insert("time_iteration".into(), json!(t_iter.elapsed().as_secs_f64()));
+        row.insert(
+            "time_iteration".into(),
+            json!(t_iter.elapsed().as_secs_f64()),
+        );
 
         if stats.return_mean > best_score && !eval.is_empty() {
             best_score = stats.return_mean;
@@ -226,9 +297,9 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
 /// The §11 baseline's reward model for a fresh run (None for the other methods).
 pub fn new_state_reward(cfg: &RunConfig, demos: Option<&DemoSet>) -> Result<Option<StateReward>> {
     match (&cfg.state_reward, demos) {
-        (Some(sc), Some(set)) if cfg.method.state_reward().is_some() => {
-            Ok(Some(StateReward::from_demo_set(sc.clone(), set, derive(cfg.seed, Purpose::Learner, 0, 2))?))
-        }
+        (Some(sc), Some(set)) if cfg.method.state_reward().is_some() => Ok(Some(
+            StateReward::from_demo_set(sc.clone(), set, derive(cfg.seed, Purpose::Learner, 0, 2))?,
+        )),
         _ => Ok(None),
     }
 }

@@ -8,7 +8,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "soil-inverse", version, about = "Trains the inverse model of a soil run and publishes the demo labels")]
+#[command(
+    name = "soil-inverse",
+    version,
+    about = "Trains the inverse model of a soil run and publishes the demo labels"
+)]
 struct Args {
     /// The run id (services soil/<run>/...).
     #[arg(long)]
@@ -27,15 +31,25 @@ struct Args {
 
 fn parse_dims(s: &str) -> Result<(usize, usize), String> {
     let (a, b) = s.split_once(',').ok_or("expected obs,act")?;
-    Ok((a.trim().parse().map_err(|e| format!("{e}"))?, b.trim().parse().map_err(|e| format!("{e}"))?))
+    Ok((
+        a.trim().parse().map_err(|e| format!("{e}"))?,
+        b.trim().parse().map_err(|e| format!("{e}"))?,
+    ))
 }
 
 fn main() -> ExitCode {
     wire::init_process_logging();
     let args = Args::parse();
     let result = RunConfigView::read(&args.config).and_then(|view| {
-        let demos = args.demos.or(view.demos).ok_or("no demonstrations (--demos or demos in the config)")?;
-        let run_dir = args.config.parent().map(PathBuf::from).unwrap_or_else(|| PathBuf::from("."));
+        let demos = args
+            .demos
+            .or(view.demos)
+            .ok_or("no demonstrations (--demos or demos in the config)")?;
+        let run_dir = args
+            .config
+            .parent()
+            .map(PathBuf::from)
+            .unwrap_or_else(|| PathBuf::from("."));
         process::run(&ProcessConfig {
             run: args.run,
             run_dir,

@@ -27,7 +27,13 @@ impl LinearSystem {
             }
         }
         let b = (0..n * m).map(|_| rng.random_range(-1.0..1.0)).collect();
-        Self { n, m, a, b, noise: 1e-4 }
+        Self {
+            n,
+            m,
+            a,
+            b,
+            noise: 1e-4,
+        }
     }
 
     pub fn step(&self, s: &[f64], act: &[f64], rng: &mut impl Rng) -> Vec<f64> {
@@ -59,14 +65,30 @@ impl LinearSystem {
         (obs, acts)
     }
 
-    pub fn trajectory(&self, iteration: u32, episode: u32, steps: usize, amax: f64, rng: &mut impl Rng) -> Trajectory {
+    pub fn trajectory(
+        &self,
+        iteration: u32,
+        episode: u32,
+        steps: usize,
+        amax: f64,
+        rng: &mut impl Rng,
+    ) -> Trajectory {
         let (obs, acts) = self.rollout(steps, amax, rng);
-        make_traj(iteration, episode, self.n, self.m, obs.iter().map(|&x| x as f32).collect(), acts.iter().map(|&x| x as f32).collect())
+        make_traj(
+            iteration,
+            episode,
+            self.n,
+            self.m,
+            obs.iter().map(|&x| x as f32).collect(),
+            acts.iter().map(|&x| x as f32).collect(),
+        )
     }
 
     pub fn batch(&self, iteration: u32, count: usize, steps: usize, seed: u64) -> Vec<Trajectory> {
         let mut rng = Pcg64::seed_from_u64(seed);
-        (0..count).map(|j| self.trajectory(iteration, j as u32, steps, 1.0, &mut rng)).collect()
+        (0..count)
+            .map(|j| self.trajectory(iteration, j as u32, steps, 1.0, &mut rng))
+            .collect()
     }
 
     /// Demos of the given lengths (T_d states each; action t leads from state t to t+1).
@@ -78,22 +100,48 @@ impl LinearSystem {
                 let (mut obs, mut acts) = self.rollout(t, 1.0, &mut rng);
                 obs.truncate(t * self.n);
                 acts.truncate(t * self.m);
-                DemoEpisode { observations: obs, actions: Some(acts), rewards: vec![0.0; t], init_state: None }
+                DemoEpisode {
+                    observations: obs,
+                    actions: Some(acts),
+                    rewards: vec![0.0; t],
+                    init_state: None,
+                }
             })
             .collect();
-        DemoSet { header: demo_header(self.n, self.m, true), episodes }
+        DemoSet {
+            header: demo_header(self.n, self.m, true),
+            episodes,
+        }
     }
 }
 
 pub fn demo_header(n: usize, m: usize, has_actions: bool) -> DemoHeader {
-    DemoHeader { task: "synthetic".into(), obs_dim: n, act_dim: m, has_actions, source: "test".into() }
+    DemoHeader {
+        task: "synthetic".into(),
+        obs_dim: n,
+        act_dim: m,
+        has_actions,
+        source: "test".into(),
+    }
 }
 
-pub fn make_traj(iteration: u32, episode: u32, n: usize, m: usize, observations: Vec<f32>, actions: Vec<f32>) -> Trajectory {
+pub fn make_traj(
+    iteration: u32,
+    episode: u32,
+    n: usize,
+    m: usize,
+    observations: Vec<f32>,
+    actions: Vec<f32>,
+) -> Trajectory {
     let t = actions.len() / m;
     assert_eq!(observations.len(), (t + 1) * n);
     Trajectory {
-        item: WorkItem { iteration, episode, seed: 0, mode: Mode::Train },
+        item: WorkItem {
+            iteration,
+            episode,
+            seed: 0,
+            mode: Mode::Train,
+        },
         policy_version: iteration,
         obs_dim: n,
         act_dim: m,
@@ -108,7 +156,11 @@ pub fn make_traj(iteration: u32, episode: u32, n: usize, m: usize, observations:
 /// A trajectory whose values encode (tag, t): obs row t = tag*1000 + t in every dim,
 /// action row t = tag*1000 + t + 0.5.
 pub fn tagged_traj(tag: u32, steps: usize, n: usize, m: usize) -> Trajectory {
-    let obs = (0..=steps).flat_map(|t| std::iter::repeat_n((tag * 1000 + t as u32) as f32, n)).collect();
-    let act = (0..steps).flat_map(|t| std::iter::repeat_n((tag * 1000 + t as u32) as f32 + 0.5, m)).collect();
+    let obs = (0..=steps)
+        .flat_map(|t| std::iter::repeat_n((tag * 1000 + t as u32) as f32, n))
+        .collect();
+    let act = (0..steps)
+        .flat_map(|t| std::iter::repeat_n((tag * 1000 + t as u32) as f32 + 0.5, m))
+        .collect();
     make_traj(0, tag, n, m, obs, act)
 }

@@ -8,7 +8,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "soil-learner", version, about = "The learner of a distributed soil run")]
+#[command(
+    name = "soil-learner",
+    version,
+    about = "The learner of a distributed soil run"
+)]
 struct Args {
     /// The run id (services soil/<run>/...).
     #[arg(long)]
@@ -35,7 +39,10 @@ struct Args {
 
 fn parse_dims(s: &str) -> Result<(usize, usize), String> {
     let (a, b) = s.split_once(',').ok_or("expected obs,act")?;
-    Ok((a.trim().parse().map_err(|e| format!("{e}"))?, b.trim().parse().map_err(|e| format!("{e}"))?))
+    Ok((
+        a.trim().parse().map_err(|e| format!("{e}"))?,
+        b.trim().parse().map_err(|e| format!("{e}"))?,
+    ))
 }
 
 fn main() -> ExitCode {

@@ -123,7 +123,14 @@ soil_nn::simd_dispatch! {
 
 /// The full squared-distance block: `out[i·m + j] = max(0, ‖x_i‖² + ‖y_j‖² − 2·x_i·y_j)`
 /// (row-major n × m, resized), with the norms of the rows passed in.
-pub fn sq_dist_block(x: &[f64], x_norms: &[f64], y: &[f64], y_norms: &[f64], dim: usize, out: &mut Vec<f64>) {
+pub fn sq_dist_block(
+    x: &[f64],
+    x_norms: &[f64],
+    y: &[f64],
+    y_norms: &[f64],
+    dim: usize,
+    out: &mut Vec<f64>,
+) {
     out.resize(x_norms.len() * y_norms.len(), 0.0);
     neg2_cross(x, y, dim, out);
     if !y_norms.is_empty() {
@@ -148,7 +155,12 @@ fn row_min(g: &[f64], xn: f64, yn: &[f64], col_min: Option<&mut [f64]>) -> f64 {
     }
     match col_min {
         Some(cm) => {
-            for ((g1, &y1), c1) in gc.remainder().iter().zip(yc.remainder()).zip(&mut cm[tail..]) {
+            for ((g1, &y1), c1) in gc
+                .remainder()
+                .iter()
+                .zip(yc.remainder())
+                .zip(&mut cm[tail..])
+            {
                 *c1 = min2(*c1, (xn + y1) + g1);
             }
             for ((g8, y8), c8) in gc.zip(yc).zip(cm.chunks_exact_mut(LANES)) {
@@ -236,13 +248,20 @@ impl<'a> DemoStates<'a> {
         let norms = demos
             .iter()
             .map(|d| {
-                assert!(d.len().is_multiple_of(dim), "demo length is not a multiple of dim");
+                assert!(
+                    d.len().is_multiple_of(dim),
+                    "demo length is not a multiple of dim"
+                );
                 let mut n = Vec::new();
                 sq_norms(d, dim, &mut n);
                 n
             })
             .collect();
-        Self { dim, demos: demos.to_vec(), norms }
+        Self {
+            dim,
+            demos: demos.to_vec(),
+            norms,
+        }
     }
 
     /// Feature dimension.
@@ -271,7 +290,10 @@ impl<'a> DemoStates<'a> {
         let dim = self.dim;
         let (demo, yn) = self.demo(i);
         let (t_len, d_len) = (traj.len() / dim, yn.len());
-        assert!(t_len > 0 && d_len > 0, "Chamfer distance of an empty sequence");
+        assert!(
+            t_len > 0 && d_len > 0,
+            "Chamfer distance of an empty sequence"
+        );
         assert_eq!(fwd.len(), t_len, "fwd_min length");
         fwd.fill(f64::INFINITY);
         s.col_min.clear();
@@ -281,7 +303,13 @@ impl<'a> DemoStates<'a> {
             let n = hi - lo;
             s.block.resize(t_len * n, 0.0);
             neg2_cross(traj, &demo[lo * dim..hi * dim], dim, &mut s.block);
-            chamfer_block(&s.block, &s.x_norms, &yn[lo..hi], fwd, &mut s.col_min[lo..hi]);
+            chamfer_block(
+                &s.block,
+                &s.x_norms,
+                &yn[lo..hi],
+                fwd,
+                &mut s.col_min[lo..hi],
+            );
         }
         fwd.iter_mut().for_each(|f| *f = clamp0(*f));
         s.col_min.iter().map(|&c| clamp0(c)).sum::<f64>() / d_len as f64
@@ -295,14 +323,20 @@ impl<'a> DemoStates<'a> {
         sq_norms(traj, self.dim, &mut s.x_norms);
         let mut fwd = std::mem::take(&mut s.fwd);
         fwd.resize(t_len, 0.0);
-        let mut best = Closest { demo: 0, distance: f64::INFINITY };
+        let mut best = Closest {
+            demo: 0,
+            distance: f64::INFINITY,
+        };
         let mut best_coverage = 0.0;
         for i in 0..self.len() {
             let coverage = self.chamfer_pair(traj, i, &mut fwd, s);
             let cd = fwd.iter().sum::<f64>() / t_len as f64 + coverage;
             // Strict `<` keeps the first demo on ties; `i == 0` also takes a non-finite first CD.
             if cd < best.distance || i == 0 {
-                best = Closest { demo: i, distance: cd };
+                best = Closest {
+                    demo: i,
+                    distance: cd,
+                };
                 best_coverage = coverage;
                 costs.copy_from_slice(&fwd);
             }
@@ -320,7 +354,10 @@ impl<'a> DemoStates<'a> {
     pub fn nearest_costs(&self, traj: &[f64], costs: &mut [f64], s: &mut Scratch) -> f64 {
         let dim = self.dim;
         let t_len = traj.len() / dim;
-        assert!(self.norms.iter().any(|n| !n.is_empty()), "no demonstration states");
+        assert!(
+            self.norms.iter().any(|n| !n.is_empty()),
+            "no demonstration states"
+        );
         assert_eq!(costs.len(), t_len, "costs length");
         sq_norms(traj, dim, &mut s.x_norms);
         costs.fill(f64::INFINITY);
@@ -412,13 +449,25 @@ pub(crate) mod tests {
 
         pub fn chamfer_costs(traj: &[f64], demos: &[&[f64]], dim: usize) -> (Vec<f64>, Closest) {
             let t_len = traj.len() / dim;
-            let mut best = (Vec::new(), Closest { demo: 0, distance: f64::INFINITY });
+            let mut best = (
+                Vec::new(),
+                Closest {
+                    demo: 0,
+                    distance: f64::INFINITY,
+                },
+            );
             let mut best_cov = 0.0;
             for (i, d) in demos.iter().enumerate() {
                 let (fwd, cov) = chamfer_terms(traj, d, dim);
                 let cd = fwd.iter().sum::<f64>() / t_len as f64 + cov;
                 if cd < best.1.distance || i == 0 {
-                    best = (fwd, Closest { demo: i, distance: cd });
+                    best = (
+                        fwd,
+                        Closest {
+                            demo: i,
+                            distance: cd,
+                        },
+                    );
                     best_cov = cov;
                 }
             }
@@ -430,7 +479,13 @@ pub(crate) mod tests {
         pub fn nearest_costs(traj: &[f64], demo_states: &[f64], dim: usize) -> Vec<f64> {
             let t_len = traj.len() / dim;
             traj.chunks_exact(dim)
-                .map(|st| demo_states.chunks_exact(dim).map(|sd| sq_dist(st, sd)).fold(f64::INFINITY, f64::min) / t_len as f64)
+                .map(|st| {
+                    demo_states
+                        .chunks_exact(dim)
+                        .map(|sd| sq_dist(st, sd))
+                        .fold(f64::INFINITY, f64::min)
+                        / t_len as f64
+                })
                 .collect()
         }
     }
@@ -462,7 +517,9 @@ pub(crate) mod tests {
 
     /// Standard-normal-ish rows (sum of 12 uniforms − 6) around `mean`.
     pub(crate) fn gaussian(rng: &mut Pcg64, rows: usize, dim: usize, mean: f64) -> Vec<f64> {
-        (0..rows * dim).map(|_| mean + (0..12).map(|_| rng.random::<f64>()).sum::<f64>() - 6.0).collect()
+        (0..rows * dim)
+            .map(|_| mean + (0..12).map(|_| rng.random::<f64>()).sum::<f64>() - 6.0)
+            .collect()
     }
 
     pub(crate) fn rel_close(a: f64, b: f64, tol: f64) -> bool {
@@ -475,8 +532,11 @@ pub(crate) mod tests {
     fn gemm_form_matches_double_loops() {
         let mut rng = Pcg64::seed_from_u64(5);
         let dim = 39;
-        let demos: Vec<Vec<f64>> =
-            [40, 55, 70, BLOCK + 37].iter().enumerate().map(|(i, &n)| gaussian(&mut rng, n, dim, 0.1 * i as f64)).collect();
+        let demos: Vec<Vec<f64>> = [40, 55, 70, BLOCK + 37]
+            .iter()
+            .enumerate()
+            .map(|(i, &n)| gaussian(&mut rng, n, dim, 0.1 * i as f64))
+            .collect();
         let stacked: Vec<f64> = demos.concat();
         for (trial, n_demos) in [(0, 3), (1, 3), (2, 4)] {
             let refs: Vec<&[f64]> = demos[..n_demos].iter().map(|d| d.as_slice()).collect();
@@ -494,7 +554,10 @@ pub(crate) mod tests {
                 let cov = chamfer_terms(&tau, d, dim, &mut fwd);
                 let (fwd_ref, cov_ref) = reference::chamfer_terms(&tau, d, dim);
                 assert!(rel_close(cov, cov_ref, 1e-9));
-                assert!(fwd.iter().zip(&fwd_ref).all(|(a, b)| rel_close(*a, *b, 1e-9)));
+                assert!(fwd
+                    .iter()
+                    .zip(&fwd_ref)
+                    .all(|(a, b)| rel_close(*a, *b, 1e-9)));
             }
 
             let all = &stacked[..refs.iter().map(|d| d.len()).sum::<usize>()];
@@ -516,17 +579,30 @@ pub(crate) mod tests {
     #[test]
     fn small_shapes_match_double_loops() {
         let mut rng = Pcg64::seed_from_u64(6);
-        for (t_len, d_len, dim) in [(3, 4, 1), (5, 9, 2), (6, 6, 6), (7, 12, 5), (9, 5, 8), (6, 7, 6)] {
+        for (t_len, d_len, dim) in [
+            (3, 4, 1),
+            (5, 9, 2),
+            (6, 6, 6),
+            (7, 12, 5),
+            (9, 5, 8),
+            (6, 7, 6),
+        ] {
             let demo = gaussian(&mut rng, d_len, dim, 0.0);
             let tau = gaussian(&mut rng, t_len, dim, 0.3);
             let mut c = vec![0.0; t_len];
             let best = chamfer_costs(&tau, &[&demo], dim, &mut c);
             let (c_ref, best_ref) = reference::chamfer_costs(&tau, &[&demo], dim);
             assert!(rel_close(best.distance, best_ref.distance, 1e-12));
-            assert!(c.iter().zip(&c_ref).all(|(a, b)| rel_close(*a, *b, 1e-12)), "{t_len} {d_len} {dim}");
+            assert!(
+                c.iter().zip(&c_ref).all(|(a, b)| rel_close(*a, *b, 1e-12)),
+                "{t_len} {d_len} {dim}"
+            );
             nearest_costs(&tau, &demo, dim, &mut c);
             let c_ref = reference::nearest_costs(&tau, &demo, dim);
-            assert!(c.iter().zip(&c_ref).all(|(a, b)| rel_close(*a, *b, 1e-12)), "{t_len} {d_len} {dim}");
+            assert!(
+                c.iter().zip(&c_ref).all(|(a, b)| rel_close(*a, *b, 1e-12)),
+                "{t_len} {d_len} {dim}"
+            );
         }
     }
 
@@ -547,7 +623,9 @@ pub(crate) mod tests {
         // Unclamped, the diagonal of identical states cancels to ±O(ε·‖x‖²), some of it < 0.
         let mut raw = vec![0.0; 10 * 20];
         neg2_cross(&tau, &demo, dim, &mut raw);
-        let diag: Vec<f64> = (0..10).map(|t| (xn[t] + yn[t + 5]) + raw[t * 20 + t + 5]).collect();
+        let diag: Vec<f64> = (0..10)
+            .map(|t| (xn[t] + yn[t + 5]) + raw[t * 20 + t + 5])
+            .collect();
         assert!(diag.iter().any(|&d| d < 0.0), "{diag:?}");
         sq_dist_block(&tau, &xn, &demo, &yn, dim, &mut block);
         assert!(block.iter().all(|&d| d >= 0.0));

@@ -81,7 +81,12 @@ impl Discriminator {
         sizes.push(1);
         let net = Mlp::new(&sizes, Activation::Tanh, &mut rng);
         let adam = Adam::new(net.num_params(), lr);
-        Self { net, adam, rng, scratch: Scratch::default() }
+        Self {
+            net,
+            adam,
+            rng,
+            scratch: Scratch::default(),
+        }
     }
 
     /// Input width.
@@ -103,10 +108,19 @@ impl Discriminator {
     /// `batch_size/2` drawn uniformly with replacement from `demo` (label 1), the rest from
     /// `policy` (label 0). Loss: mean BCE over the minibatch. Both inputs are standardised
     /// features, row-major with `input_dim` columns, non-empty.
-    pub fn train(&mut self, demo: &[f64], policy: &[f64], steps: usize, batch_size: usize) -> TrainStats {
+    pub fn train(
+        &mut self,
+        demo: &[f64],
+        policy: &[f64],
+        steps: usize,
+        batch_size: usize,
+    ) -> TrainStats {
         let n = self.input_dim();
         let (m_demo, m_pol) = (demo.len() / n, policy.len() / n);
-        assert!(m_demo > 0 && m_pol > 0, "discriminator training needs demo and policy states");
+        assert!(
+            m_demo > 0 && m_pol > 0,
+            "discriminator training needs demo and policy states"
+        );
         assert!(batch_size >= 2, "batch size");
         let n_demo = batch_size / 2;
         let mut stats = TrainStats::default();

@@ -88,13 +88,15 @@ fn strip(c: &[f64], a: &mut [f64], t: usize, d_len: usize) {
     // r's diagonal (row r − 1's value one step earlier).
     let n = d_len - R;
     let mut l: [f64; R] = std::array::from_fn(|r| a[at(r, R - 1 - r)]);
-    let mut g: [f64; R] = std::array::from_fn(|r| if r == 0 { 0.0 } else { a[at(r - 1, R - 1 - r)] });
+    let mut g: [f64; R] =
+        std::array::from_fn(|r| if r == 0 { 0.0 } else { a[at(r - 1, R - 1 - r)] });
     {
         let (done, rest) = a.split_at_mut(at(0, 0));
         let p = &done[at(0, 0) - d_len..];
         let (p_diag, p_up) = (&p[R - 1..R - 1 + n], &p[R..R + n]);
         let mut rows = rest.chunks_exact_mut(d_len);
-        let out: [&mut [f64]; R] = std::array::from_fn(|r| &mut rows.next().expect("R rows")[R - r..R - r + n]);
+        let out: [&mut [f64]; R] =
+            std::array::from_fn(|r| &mut rows.next().expect("R rows")[R - r..R - r + n]);
         let cs: [&[f64]; R] = std::array::from_fn(|r| &c[at(r, R - r)..at(r, R - r) + n]);
         for k in 0..n {
             // Rows in reverse so that l[r − 1] is still the previous step's value.
@@ -150,7 +152,13 @@ pub fn path_costs(c: &[f64], acc: &[f64], t_len: usize, d_len: usize, costs: &mu
 }
 
 /// Local costs of `traj` against `demo` into `local` and A into `acc` (both resized to T·T_d).
-fn local_and_acc(traj: &[f64], demo: &[f64], dim: usize, local: &mut Vec<f64>, acc: &mut Vec<f64>) -> (usize, usize) {
+fn local_and_acc(
+    traj: &[f64],
+    demo: &[f64],
+    dim: usize,
+    local: &mut Vec<f64>,
+    acc: &mut Vec<f64>,
+) -> (usize, usize) {
     let t_len = traj.len() / dim;
     let d_len = demo.len() / dim;
     assert!(t_len > 0 && d_len > 0, "DTW of an empty sequence");
@@ -165,14 +173,26 @@ fn local_and_acc(traj: &[f64], demo: &[f64], dim: usize, local: &mut Vec<f64>, a
 
 /// DTW(τ, d). `local` and `acc` are scratch buffers (the local costs and A, T·T_d each),
 /// resized as needed.
-pub fn dtw_cost(traj: &[f64], demo: &[f64], dim: usize, local: &mut Vec<f64>, acc: &mut Vec<f64>) -> f64 {
+pub fn dtw_cost(
+    traj: &[f64],
+    demo: &[f64],
+    dim: usize,
+    local: &mut Vec<f64>,
+    acc: &mut Vec<f64>,
+) -> f64 {
     let (t_len, d_len) = local_and_acc(traj, demo, dim, local, acc);
     acc[t_len * d_len - 1]
 }
 
 /// Fills the full accumulated-cost matrix A (T × T_d, row-major) and writes the per-step
 /// path costs `c_t` (the module's definition, divided by T) into `costs`. Returns DTW(τ, d).
-pub fn dtw_path_costs(traj: &[f64], demo: &[f64], dim: usize, acc: &mut Vec<f64>, costs: &mut [f64]) -> f64 {
+pub fn dtw_path_costs(
+    traj: &[f64],
+    demo: &[f64],
+    dim: usize,
+    acc: &mut Vec<f64>,
+    costs: &mut [f64],
+) -> f64 {
     assert_eq!(costs.len(), traj.len() / dim, "costs length");
     let mut local = Vec::new();
     let (t_len, d_len) = local_and_acc(traj, demo, dim, &mut local, acc);
@@ -196,7 +216,10 @@ impl DemoStates<'_> {
         assert!(!self.is_empty(), "no demonstrations");
         assert_eq!(costs.len(), t_len, "costs length");
         sq_norms(traj, dim, &mut s.x_norms);
-        let mut best = Closest { demo: 0, distance: f64::INFINITY };
+        let mut best = Closest {
+            demo: 0,
+            distance: f64::INFINITY,
+        };
         let mut best_len = 0;
         for i in 0..self.len() {
             let (demo, yn) = self.demo(i);
@@ -207,7 +230,10 @@ impl DemoStates<'_> {
             accumulate(&s.local, t_len, d_len, &mut s.acc);
             let cost = s.acc[t_len * d_len - 1];
             if cost < best.distance || i == 0 {
-                best = Closest { demo: i, distance: cost };
+                best = Closest {
+                    demo: i,
+                    distance: cost,
+                };
                 best_len = d_len;
                 std::mem::swap(&mut s.local, &mut s.best_local);
                 std::mem::swap(&mut s.acc, &mut s.best_acc);
@@ -263,7 +289,10 @@ mod tests {
     /// the recursion row by row; returns (A, DTW).
     fn reference_acc(traj: &[f64], demo: &[f64], dim: usize) -> (Vec<f64>, f64) {
         let (t_len, d_len) = (traj.len() / dim, demo.len() / dim);
-        let c: Vec<f64> = traj.chunks_exact(dim).flat_map(|st| demo.chunks_exact(dim).map(|sd| sq_dist(st, sd))).collect();
+        let c: Vec<f64> = traj
+            .chunks_exact(dim)
+            .flat_map(|st| demo.chunks_exact(dim).map(|sd| sq_dist(st, sd)))
+            .collect();
         let a = reference_recursion(&c, t_len, d_len);
         let last = a[t_len * d_len - 1];
         (a, last)
@@ -297,7 +326,11 @@ mod tests {
                 let c: Vec<f64> = (0..t_len * d_len).map(|_| rng.random::<f64>()).collect();
                 let mut a = vec![0.0; t_len * d_len];
                 accumulate(&c, t_len, d_len, &mut a);
-                assert_eq!(a, reference_recursion(&c, t_len, d_len), "T {t_len}, T_d {d_len}");
+                assert_eq!(
+                    a,
+                    reference_recursion(&c, t_len, d_len),
+                    "T {t_len}, T_d {d_len}"
+                );
             }
         }
     }
@@ -308,7 +341,11 @@ mod tests {
     fn gemm_form_matches_double_loop() {
         let mut rng = Pcg64::seed_from_u64(8);
         let dim = 39;
-        let demos: Vec<Vec<f64>> = [40, 55, 70].iter().enumerate().map(|(i, &n)| gaussian(&mut rng, n, dim, 0.1 * i as f64)).collect();
+        let demos: Vec<Vec<f64>> = [40, 55, 70]
+            .iter()
+            .enumerate()
+            .map(|(i, &n)| gaussian(&mut rng, n, dim, 0.1 * i as f64))
+            .collect();
         let refs: Vec<&[f64]> = demos.iter().map(|d| d.as_slice()).collect();
         for trial in 0..3 {
             let tau = gaussian(&mut rng, 50, dim, 0.2 * trial as f64);
@@ -321,7 +358,9 @@ mod tests {
                 assert!(a.iter().zip(&a_ref).all(|(x, y)| rel_close(*x, *y, 1e-9)));
                 ref_costs.push(cost_ref);
             }
-            let argmin = (0..refs.len()).min_by(|&i, &j| ref_costs[i].total_cmp(&ref_costs[j])).unwrap();
+            let argmin = (0..refs.len())
+                .min_by(|&i, &j| ref_costs[i].total_cmp(&ref_costs[j]))
+                .unwrap();
             let mut c = vec![0.0; 50];
             let best = dtw_costs(&tau, &refs, dim, &mut c);
             assert_eq!(best.demo, argmin);
@@ -329,7 +368,10 @@ mod tests {
             // Path costs of the reference: the same backtracking on the reference A and C.
             let (a_ref, _) = reference_acc(&tau, refs[argmin], dim);
             let d = refs[argmin];
-            let c_ref: Vec<f64> = tau.chunks_exact(dim).flat_map(|st| d.chunks_exact(dim).map(|sd| sq_dist(st, sd))).collect();
+            let c_ref: Vec<f64> = tau
+                .chunks_exact(dim)
+                .flat_map(|st| d.chunks_exact(dim).map(|sd| sq_dist(st, sd)))
+                .collect();
             let mut costs_ref = vec![0.0; 50];
             path_costs(&c_ref, &a_ref, 50, d.len() / dim, &mut costs_ref);
             for (x, y) in c.iter().zip(&costs_ref) {

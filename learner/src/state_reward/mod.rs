@@ -87,7 +87,13 @@ pub struct DensityConfig {
 
 impl Default for DensityConfig {
     fn default() -> Self {
-        Self { hidden: vec![64, 64], steps: 50, lr: 3e-4, batch_size: 256, reward: DensityReward::NegLogOneMinusD }
+        Self {
+            hidden: vec![64, 64],
+            steps: 50,
+            lr: 3e-4,
+            batch_size: 256,
+            reward: DensityReward::NegLogOneMinusD,
+        }
     }
 }
 
@@ -131,23 +137,35 @@ impl StateRewardConfig {
     pub fn validate(&self) -> Result<(), LearnerError> {
         let bad = |m: String| Err(LearnerError::Config(format!("state_reward: {m}")));
         if !self.beta_0.is_finite() || self.beta_0 < 0.0 {
-            return bad(format!("beta_0 must be finite and ≥ 0 (got {})", self.beta_0));
+            return bad(format!(
+                "beta_0 must be finite and ≥ 0 (got {})",
+                self.beta_0
+            ));
         }
         if !self.lam_1.is_finite() || !(0.0..=1.0).contains(&self.lam_1) {
             return bad(format!("lam_1 must lie in [0, 1] (got {})", self.lam_1));
         }
         if !self.std_floor.is_finite() || self.std_floor <= 0.0 {
-            return bad(format!("std_floor must be finite and > 0 (got {})", self.std_floor));
+            return bad(format!(
+                "std_floor must be finite and > 0 (got {})",
+                self.std_floor
+            ));
         }
         let d = &self.density;
         if d.hidden.is_empty() || d.hidden.contains(&0) {
-            return bad(format!("density.hidden must be non-empty positive sizes (got {:?})", d.hidden));
+            return bad(format!(
+                "density.hidden must be non-empty positive sizes (got {:?})",
+                d.hidden
+            ));
         }
         if !d.lr.is_finite() || d.lr <= 0.0 {
             return bad(format!("density.lr must be finite and > 0 (got {})", d.lr));
         }
         if d.batch_size < 2 || !d.batch_size.is_multiple_of(2) {
-            return bad(format!("density.batch_size must be even and ≥ 2 for balanced minibatches (got {})", d.batch_size));
+            return bad(format!(
+                "density.batch_size must be even and ≥ 2 for balanced minibatches (got {})",
+                d.batch_size
+            ));
         }
         Ok(())
     }
@@ -209,10 +227,17 @@ impl StateRewardStats {
     /// Keys: `sr_beta`, `sr_shaping`, `sr_shaped_return`, `sr_distance`, `sr_distinct_closest`,
     /// `sr_disc_loss`, `sr_disc_acc`, `sr_disc_d_demo`, `sr_disc_d_policy`.
     pub fn metrics(&self) -> Vec<(&'static str, f64)> {
-        let mut out = vec![("sr_beta", self.beta), ("sr_shaping", self.mean_shaping), ("sr_shaped_return", self.mean_shaped_return)];
+        let mut out = vec![
+            ("sr_beta", self.beta),
+            ("sr_shaping", self.mean_shaping),
+            ("sr_shaped_return", self.mean_shaped_return),
+        ];
         let opt = [
             ("sr_distance", self.mean_distance),
-            ("sr_distinct_closest", self.distinct_closest.map(|n| n as f64)),
+            (
+                "sr_distinct_closest",
+                self.distinct_closest.map(|n| n as f64),
+            ),
             ("sr_disc_loss", self.disc_loss),
             ("sr_disc_acc", self.disc_acc),
             ("sr_disc_d_demo", self.disc_d_demo),
@@ -254,7 +279,13 @@ impl StateReward {
     /// (s_0..s_{T_e−1}). `task` names the task for [`Features::HandObject`] (ignored for
     /// [`Features::All`]). `seed` seeds the discriminator's init and minibatches (pass e.g.
     /// `derive(run_seed, Purpose::Learner, 0, 2)`); the matching kinds draw nothing.
-    pub fn new(cfg: StateRewardConfig, demos: &[&[f64]], obs_dim: usize, task: &str, seed: u64) -> Result<Self, LearnerError> {
+    pub fn new(
+        cfg: StateRewardConfig,
+        demos: &[&[f64]],
+        obs_dim: usize,
+        task: &str,
+        seed: u64,
+    ) -> Result<Self, LearnerError> {
         cfg.validate()?;
         let bad = |m: String| LearnerError::BadDemos(m);
         if obs_dim == 0 {
@@ -270,11 +301,16 @@ impl StateReward {
         };
         if cfg.kind != RewardKind::None {
             if demos.is_empty() {
-                return Err(bad("the state-only rewards need at least one demonstration".into()));
+                return Err(bad(
+                    "the state-only rewards need at least one demonstration".into(),
+                ));
             }
             for (e, d) in demos.iter().enumerate() {
                 if d.is_empty() || d.len() % obs_dim != 0 {
-                    return Err(bad(format!("episode {e}: {} values do not form T ≥ 1 rows of {obs_dim}", d.len())));
+                    return Err(bad(format!(
+                        "episode {e}: {} values do not form T ≥ 1 rows of {obs_dim}",
+                        d.len()
+                    )));
                 }
                 if d.iter().any(|x| !x.is_finite()) {
                     return Err(bad(format!("episode {e} holds a NaN or infinite state")));
@@ -334,9 +370,19 @@ impl StateReward {
     }
 
     /// As [`StateReward::new`] from a demo file's episodes (only their observations are read).
-    pub fn from_demo_set(cfg: StateRewardConfig, demos: &DemoSet, seed: u64) -> Result<Self, LearnerError> {
-        demos.validate().map_err(|(e, m)| LearnerError::BadDemos(format!("episode {e}: {m}")))?;
-        let eps: Vec<&[f64]> = demos.episodes.iter().map(|e| e.observations.as_slice()).collect();
+    pub fn from_demo_set(
+        cfg: StateRewardConfig,
+        demos: &DemoSet,
+        seed: u64,
+    ) -> Result<Self, LearnerError> {
+        demos
+            .validate()
+            .map_err(|(e, m)| LearnerError::BadDemos(format!("episode {e}: {m}")))?;
+        let eps: Vec<&[f64]> = demos
+            .episodes
+            .iter()
+            .map(|e| e.observations.as_slice())
+            .collect();
         Self::new(cfg, &eps, demos.header.obs_dim, &demos.header.task, seed)
     }
 
@@ -382,7 +428,11 @@ impl StateReward {
     }
 
     fn features_into(&self, s: &[f64], out: &mut [f64]) {
-        for ((o, &i), (mu, sd)) in out.iter_mut().zip(&self.dims).zip(self.mean.iter().zip(&self.std)) {
+        for ((o, &i), (mu, sd)) in out
+            .iter_mut()
+            .zip(&self.dims)
+            .zip(self.mean.iter().zip(&self.std))
+        {
             *o = (s[i] - mu) / sd;
         }
     }
@@ -399,7 +449,11 @@ impl StateReward {
             for t in 0..tr.len() {
                 let s = tr.obs(t);
                 let out = &mut feats[r * f..(r + 1) * f];
-                for ((o, &i), (mu, sd)) in out.iter_mut().zip(&self.dims).zip(self.mean.iter().zip(&self.std)) {
+                for ((o, &i), (mu, sd)) in out
+                    .iter_mut()
+                    .zip(&self.dims)
+                    .zip(self.mean.iter().zip(&self.std))
+                {
                     *o = (s[i] as f64 - mu) / sd;
                 }
                 r += 1;
@@ -420,7 +474,9 @@ impl StateReward {
             tr.validate().map_err(LearnerError::BadTrajectory)?;
             let used = &tr.observations[..tr.len() * tr.obs_dim];
             if used.iter().any(|x| !x.is_finite()) || tr.rewards.iter().any(|x| !x.is_finite()) {
-                return Err(LearnerError::BadTrajectory(format!("trajectory {j} holds a NaN or infinite state or reward")));
+                return Err(LearnerError::BadTrajectory(format!(
+                    "trajectory {j} holds a NaN or infinite state or reward"
+                )));
             }
         }
         Ok(())
@@ -433,16 +489,28 @@ impl StateReward {
     /// this batch's states against the demo states), then rewards the batch with it, so call
     /// it exactly once per iteration, in iteration order, for the run to be reproducible.
     /// The matching kinds are pure functions of the batch.
-    pub fn shape(&mut self, k: u64, trajs: &[Trajectory]) -> Result<(Vec<Vec<f64>>, StateRewardStats), LearnerError> {
+    pub fn shape(
+        &mut self,
+        k: u64,
+        trajs: &[Trajectory],
+    ) -> Result<(Vec<Vec<f64>>, StateRewardStats), LearnerError> {
         self.check(trajs)?;
         let beta = self.beta(k);
-        let mut stats = StateRewardStats { beta, ..StateRewardStats::default() };
+        let mut stats = StateRewardStats {
+            beta,
+            ..StateRewardStats::default()
+        };
         let terms = self.compute_terms(trajs, true, &mut stats);
         let n_total: usize = trajs.iter().map(|t| t.len()).sum();
         let mut shaped = Vec::with_capacity(trajs.len());
         let (mut sum_shaping, mut sum_return) = (0.0, 0.0);
         for (tr, u) in trajs.iter().zip(&terms) {
-            let r: Vec<f64> = tr.rewards.iter().zip(u).map(|(&r, &ut)| r as f64 + beta * ut).collect();
+            let r: Vec<f64> = tr
+                .rewards
+                .iter()
+                .zip(u)
+                .map(|(&r, &ut)| r as f64 + beta * ut)
+                .collect();
             sum_shaping += u.iter().map(|ut| beta * ut).sum::<f64>();
             sum_return += r.iter().sum::<f64>();
             shaped.push(r);
@@ -466,7 +534,12 @@ impl StateReward {
 
     /// u_t per trajectory, the sign folded in (−c_t for matching). With `train`, the
     /// discriminator is first trained on this batch (§11.2) and its statistics recorded.
-    fn compute_terms(&mut self, trajs: &[Trajectory], train: bool, stats: &mut StateRewardStats) -> Vec<Vec<f64>> {
+    fn compute_terms(
+        &mut self,
+        trajs: &[Trajectory],
+        train: bool,
+        stats: &mut StateRewardStats,
+    ) -> Vec<Vec<f64>> {
         let mut terms: Vec<Vec<f64>> = trajs.iter().map(|t| vec![0.0; t.len()]).collect();
         let n_total: usize = trajs.iter().map(|t| t.len()).sum();
         if self.cfg.kind == RewardKind::None || n_total == 0 {
@@ -479,10 +552,14 @@ impl StateReward {
                 self.matching(&feats, &starts, &mut terms, stats);
             }
             RewardKind::Density => {
-                let disc = self.disc.as_mut().expect("kind density has a discriminator");
+                let disc = self
+                    .disc
+                    .as_mut()
+                    .expect("kind density has a discriminator");
                 let c = &self.cfg.density;
                 if train {
-                    let TrainStats { loss_mean, .. } = disc.train(&self.demo_feats, &feats, c.steps, c.batch_size);
+                    let TrainStats { loss_mean, .. } =
+                        disc.train(&self.demo_feats, &feats, c.steps, c.batch_size);
                     stats.disc_loss = Some(loss_mean);
                 }
                 let z_pol = disc.logits_vec(&feats);
@@ -512,10 +589,20 @@ impl StateReward {
 
     /// Matching costs of every trajectory, each on its own (threads over trajectories). The demo
     /// norms are computed once per call and each worker reuses one set of buffers.
-    fn matching(&self, feats: &[f64], starts: &[usize], terms: &mut [Vec<f64>], stats: &mut StateRewardStats) {
+    fn matching(
+        &self,
+        feats: &[f64],
+        starts: &[usize],
+        terms: &mut [Vec<f64>],
+        stats: &mut StateRewardStats,
+    ) {
         let f = self.dims.len();
         let kind = self.cfg.kind;
-        let demos: Vec<&[f64]> = self.demo_starts.windows(2).map(|w| &self.demo_feats[w[0] * f..w[1] * f]).collect();
+        let demos: Vec<&[f64]> = self
+            .demo_starts
+            .windows(2)
+            .map(|w| &self.demo_feats[w[0] * f..w[1] * f])
+            .collect();
         let demos = chamfer::DemoStates::new(&demos, f);
         // (costs, closest demo, distance) of trajectory j; empty trajectories cost nothing.
         let one = |s: &mut chamfer::Scratch, j: usize| -> (Vec<f64>, usize, f64) {
@@ -555,7 +642,11 @@ impl StateReward {
         }
         stats.mean_distance = (n_d > 0).then(|| sum_d / n_d as f64);
         if kind != RewardKind::Nearest {
-            let mut distinct: Vec<usize> = closest.iter().copied().filter(|&d| d != usize::MAX).collect();
+            let mut distinct: Vec<usize> = closest
+                .iter()
+                .copied()
+                .filter(|&d| d != usize::MAX)
+                .collect();
             distinct.sort_unstable();
             distinct.dedup();
             stats.distinct_closest = Some(distinct.len());
@@ -567,20 +658,30 @@ impl StateReward {
     /// features and the discriminator (network, Adam, RNG).
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut out = STATE_REWARD_MAGIC.to_vec();
-        out.extend(postcard::to_allocvec(self).expect("postcard encoding of plain data cannot fail"));
+        out.extend(
+            postcard::to_allocvec(self).expect("postcard encoding of plain data cannot fail"),
+        );
         out
     }
 
     /// Restores a model written by [`StateReward::to_bytes`].
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, LearnerError> {
         let bad = |m: String| LearnerError::Checkpoint(m);
-        if bytes.len() < STATE_REWARD_MAGIC.len() || &bytes[..STATE_REWARD_MAGIC.len()] != STATE_REWARD_MAGIC {
-            return Err(bad("not a state-reward checkpoint (no SOILSRW1 header)".into()));
+        if bytes.len() < STATE_REWARD_MAGIC.len()
+            || &bytes[..STATE_REWARD_MAGIC.len()] != STATE_REWARD_MAGIC
+        {
+            return Err(bad(
+                "not a state-reward checkpoint (no SOILSRW1 header)".into()
+            ));
         }
-        let (s, rest): (StateReward, _) = postcard::take_from_bytes(&bytes[STATE_REWARD_MAGIC.len()..])
-            .map_err(|e| bad(format!("corrupt state-reward checkpoint: {e}")))?;
+        let (s, rest): (StateReward, _) =
+            postcard::take_from_bytes(&bytes[STATE_REWARD_MAGIC.len()..])
+                .map_err(|e| bad(format!("corrupt state-reward checkpoint: {e}")))?;
         if !rest.is_empty() {
-            return Err(bad(format!("corrupt state-reward checkpoint: {} trailing bytes", rest.len())));
+            return Err(bad(format!(
+                "corrupt state-reward checkpoint: {} trailing bytes",
+                rest.len()
+            )));
         }
         s.cfg.validate()?;
         let f = s.dims.len();
@@ -594,7 +695,9 @@ impl StateReward {
             && (s.cfg.kind == RewardKind::Density) == s.disc.is_some()
             && s.disc.as_ref().is_none_or(|d| d.input_dim() == f);
         if !consistent {
-            return Err(bad("corrupt state-reward checkpoint: inconsistent sizes".into()));
+            return Err(bad(
+                "corrupt state-reward checkpoint: inconsistent sizes".into()
+            ));
         }
         Ok(s)
     }
@@ -615,8 +718,17 @@ pub fn write_rewards(trajs: &mut [Trajectory], shaped: &[Vec<f64>]) {
 /// `(0..n).map(f)` on up to `threads` scoped threads (0 = all cores), contiguous chunks, in
 /// order; each thread passes its own `init()` state (scratch buffers) to every call. The output
 /// does not depend on the thread count as long as `f` does not depend on the state's history.
-fn par_map<S, T: Send>(n: usize, threads: usize, init: impl Fn() -> S + Sync, f: impl Fn(&mut S, usize) -> T + Sync) -> Vec<T> {
-    let threads = if threads == 0 { std::thread::available_parallelism().map_or(1, |p| p.get()) } else { threads };
+fn par_map<S, T: Send>(
+    n: usize,
+    threads: usize,
+    init: impl Fn() -> S + Sync,
+    f: impl Fn(&mut S, usize) -> T + Sync,
+) -> Vec<T> {
+    let threads = if threads == 0 {
+        std::thread::available_parallelism().map_or(1, |p| p.get())
+    } else {
+        threads
+    };
     let threads = threads.min(n).max(1);
     if threads == 1 {
         let mut s = init();
@@ -630,11 +742,16 @@ fn par_map<S, T: Send>(n: usize, threads: usize, init: impl Fn() -> S + Sync, f:
             .map(|lo| {
                 sc.spawn(move || {
                     let mut s = init();
-                    (lo..(lo + chunk).min(n)).map(|j| f(&mut s, j)).collect::<Vec<T>>()
+                    (lo..(lo + chunk).min(n))
+                        .map(|j| f(&mut s, j))
+                        .collect::<Vec<T>>()
                 })
             })
             .collect();
-        handles.into_iter().flat_map(|h| h.join().expect("state-reward worker panicked")).collect()
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().expect("state-reward worker panicked"))
+            .collect()
     })
 }
 
@@ -662,26 +779,46 @@ pub fn shape_into_row(
 ) -> Result<Option<Vec<Trajectory>>, LearnerError> {
     let Some(sr) = sr else { return Ok(None) };
     let (copy, stats) = shaped_batch(sr, k, batch)?;
-    row.extend(stats.into_iter().map(|(key, v)| (key.to_string(), serde_json::json!(v))));
+    row.extend(
+        stats
+            .into_iter()
+            .map(|(key, v)| (key.to_string(), serde_json::json!(v))),
+    );
     Ok(Some(copy))
 }
 
 /// After the update on shaped rewards: the learner's return statistics become
 /// `shaped_pol_mean`, and `stoc_pol_*` report the task's own return ([`true_return_stats`]).
-pub fn report_true_returns(row: &mut serde_json::Map<String, serde_json::Value>, shaped_mean: f64, batch: &[Trajectory]) {
+pub fn report_true_returns(
+    row: &mut serde_json::Map<String, serde_json::Value>,
+    shaped_mean: f64,
+    batch: &[Trajectory],
+) {
     row.insert("shaped_pol_mean".into(), serde_json::json!(shaped_mean));
-    row.extend(true_return_stats(batch).into_iter().map(|(key, v)| (key.to_string(), serde_json::json!(v))));
+    row.extend(
+        true_return_stats(batch)
+            .into_iter()
+            .map(|(key, v)| (key.to_string(), serde_json::json!(v))),
+    );
 }
 
 /// The rollout statistics of §5.5 on the **true** rewards (the learner saw shaped ones):
 /// `stoc_pol_mean/std/max/min`, which replace the learner's in the metrics row, so that every
 /// method's curves report the task's own return.
 pub fn true_return_stats(batch: &[Trajectory]) -> [(&'static str, f64); 4] {
-    let rets: Vec<f64> = batch.iter().map(|t| t.rewards.iter().map(|&r| r as f64).sum()).collect();
+    let rets: Vec<f64> = batch
+        .iter()
+        .map(|t| t.rewards.iter().map(|&r| r as f64).sum())
+        .collect();
     let n = rets.len().max(1) as f64;
     let mean = rets.iter().sum::<f64>() / n;
     let std = (rets.iter().map(|r| (r - mean) * (r - mean)).sum::<f64>() / n).sqrt();
     let max = rets.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let min = rets.iter().copied().fold(f64::INFINITY, f64::min);
-    [("stoc_pol_mean", mean), ("stoc_pol_std", std), ("stoc_pol_max", max), ("stoc_pol_min", min)]
+    [
+        ("stoc_pol_mean", mean),
+        ("stoc_pol_std", std),
+        ("stoc_pol_max", max),
+        ("stoc_pol_min", min),
+    ]
 }

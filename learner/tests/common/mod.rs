@@ -17,10 +17,16 @@ pub fn optimal(x: &[f64]) -> f64 {
     0.5 * x[0] - 0.3 * x[1] + 0.2 * x[2] + 0.3
 }
 
-pub fn bandit_paths(policy: &GaussianPolicy, paths: usize, horizon: usize, seed: u64) -> Vec<Trajectory> {
+pub fn bandit_paths(
+    policy: &GaussianPolicy,
+    paths: usize,
+    horizon: usize,
+    seed: u64,
+) -> Vec<Trajectory> {
     let mut rng = Pcg64::seed_from_u64(seed);
     let mut a = [0.0];
-    let draw = |rng: &mut Pcg64| -> [f64; OBS] { std::array::from_fn(|_| rng.random_range(-1.0..1.0)) };
+    let draw =
+        |rng: &mut Pcg64| -> [f64; OBS] { std::array::from_fn(|_| rng.random_range(-1.0..1.0)) };
     (0..paths)
         .map(|j| {
             let (mut obs, mut act, mut rew) = (Vec::new(), Vec::new(), Vec::new());
@@ -34,7 +40,12 @@ pub fn bandit_paths(policy: &GaussianPolicy, paths: usize, horizon: usize, seed:
             }
             obs.extend(x.iter().map(|&v| v as f32));
             Trajectory {
-                item: WorkItem { iteration: 0, episode: j as u32, seed, mode: Mode::Train },
+                item: WorkItem {
+                    iteration: 0,
+                    episode: j as u32,
+                    seed,
+                    mode: Mode::Train,
+                },
                 policy_version: 0,
                 obs_dim: OBS,
                 act_dim: ACT,
@@ -66,11 +77,18 @@ pub fn random_paths(n: usize, m: usize, lens: &[usize], seed: u64) -> Vec<Trajec
     lens.iter()
         .enumerate()
         .map(|(j, &t)| Trajectory {
-            item: WorkItem { iteration: 0, episode: j as u32, seed, mode: Mode::Train },
+            item: WorkItem {
+                iteration: 0,
+                episode: j as u32,
+                seed,
+                mode: Mode::Train,
+            },
             policy_version: 0,
             obs_dim: n,
             act_dim: m,
-            observations: (0..(t + 1) * n).map(|_| rng.random_range(-1.0f32..1.0)).collect(),
+            observations: (0..(t + 1) * n)
+                .map(|_| rng.random_range(-1.0f32..1.0))
+                .collect(),
             actions: (0..t * m).map(|_| rng.random_range(-1.5f32..1.5)).collect(),
             rewards: (0..t).map(|_| rng.random_range(-1.0f32..1.0)).collect(),
             goal_achieved: (0..t).map(|_| rng.random_bool(0.5)).collect(),
@@ -81,7 +99,11 @@ pub fn random_paths(n: usize, m: usize, lens: &[usize], seed: u64) -> Vec<Trajec
 
 /// A synthetic policy batch: N random states, actions sampled from `policy`, advantages that
 /// favour actions above the mean in dimension 0 (so the gradient is informative), normalised.
-pub fn policy_batch(policy: &GaussianPolicy, n: usize, seed: u64) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+pub fn policy_batch(
+    policy: &GaussianPolicy,
+    n: usize,
+    seed: u64,
+) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
     let mut rng = Pcg64::seed_from_u64(seed);
     let (od, ad) = (policy.obs_dim(), policy.act_dim());
     let obs: Vec<f64> = (0..n * od).map(|_| rng.random_range(-1.0..1.0)).collect();

@@ -15,7 +15,12 @@ pub fn send_labels<S: Service>(
     if header.pairs as usize * header.act_dim as usize != actions.len() {
         return Err(WireError::Unsendable {
             what: "labels",
-            detail: format!("{} values for {} pairs of {} actions", actions.len(), header.pairs, header.act_dim),
+            detail: format!(
+                "{} values for {} pairs of {} actions",
+                actions.len(),
+                header.pairs,
+                header.act_dim
+            ),
         });
     }
     let mut sample = publisher
@@ -26,7 +31,9 @@ pub fn send_labels<S: Service>(
         ..header
     };
     let sample = sample.write_from_slice(actions);
-    sample.send().map_err(|e| WireError::transfer(SERVICE, "send", e))
+    sample
+        .send()
+        .map_err(|e| WireError::transfer(SERVICE, "send", e))
 }
 
 /// Checks a received labels sample: the payload must be `pairs` × `act_dim` finite values.
@@ -47,7 +54,10 @@ pub fn read_labels(header: &LabelsHeader, payload: &[f64]) -> Result<Vec<f64>, W
     if let Some(i) = payload.iter().position(|x| !x.is_finite()) {
         return Err(WireError::corrupt(
             "labels",
-            format!("iteration {}: value {i} is {}", header.iteration, payload[i]),
+            format!(
+                "iteration {}: value {i} is {}",
+                header.iteration, payload[i]
+            ),
         ));
     }
     Ok(payload.to_vec())

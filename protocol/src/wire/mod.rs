@@ -52,15 +52,16 @@ pub use headers::{LabelsHeader, MsgHeader, PolicyHeader, TrajHeader, MAX_POLICY_
 pub use labels::{read_labels, send_labels};
 pub use msg::{ActorMsg, Assign, Control, MsgPublisher, MsgSubscriber, MAX_MSG_BYTES};
 pub use policy::{
-    policy_header, policy_payload_len, read_policy, send_policy, write_policy, ACTIVATION_RELU, ACTIVATION_TANH,
+    policy_header, policy_payload_len, read_policy, send_policy, write_policy, ACTIVATION_RELU,
+    ACTIVATION_TANH,
 };
 pub use services::{
-    Channel, LabelsChannel, MsgChannel, PolicyChannel, Qos, Run, ServiceKind, TrajChannel, ATTR_PROTOCOL, ATTR_RUN,
-    MAX_RUN_ID_LEN,
+    Channel, LabelsChannel, MsgChannel, PolicyChannel, Qos, Run, ServiceKind, TrajChannel,
+    ATTR_PROTOCOL, ATTR_RUN, MAX_RUN_ID_LEN,
 };
 pub use traj::{
-    read_trajectory, send_diverged, send_trajectory, traj_header, traj_payload_len, write_trajectory, Episode,
-    MAX_TRAJ_PAYLOAD_LEN,
+    read_trajectory, send_diverged, send_trajectory, traj_header, traj_payload_len,
+    write_trajectory, Episode, MAX_TRAJ_PAYLOAD_LEN,
 };
 
 /// Re-exported so that every crate of soil names the same iceoryx2.
@@ -115,7 +116,9 @@ pub fn init_logging() {
 /// `RUST_LOG`, default info) and iceoryx2's own level ([`init_logging`]).
 pub fn init_process_logging() {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
         .with_writer(std::io::stderr)
         .with_target(false)
         .init();

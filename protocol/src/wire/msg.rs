@@ -98,7 +98,9 @@ impl<S: Service, M: Serialize> MsgPublisher<S, M> {
             .map_err(|e| WireError::transfer(&self.service, "loan", e))?;
         *sample.user_header_mut() = MsgHeader { sent_ns: now_ns() };
         let sample = sample.write_from_slice(&bytes);
-        sample.send().map_err(|e| WireError::transfer(&self.service, "send", e))
+        sample
+            .send()
+            .map_err(|e| WireError::transfer(&self.service, "send", e))
     }
 
     /// The underlying iceoryx2 port (`update_connections`, ids).
@@ -139,8 +141,9 @@ impl<S: Service, M: DeserializeOwned> MsgSubscriber<S, M> {
             return Ok(None);
         };
         let header = *sample.user_header();
-        let msg = decode(sample.payload())
-            .map_err(|detail| WireError::corrupt("message", format!("{}: {detail}", self.service)))?;
+        let msg = decode(sample.payload()).map_err(|detail| {
+            WireError::corrupt("message", format!("{}: {detail}", self.service))
+        })?;
         Ok(Some((header, msg)))
     }
 

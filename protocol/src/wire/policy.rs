@@ -19,7 +19,10 @@ pub fn policy_payload_len(policy: &GaussianPolicy) -> usize {
 }
 
 fn unsendable(detail: String) -> WireError {
-    WireError::Unsendable { what: "policy", detail }
+    WireError::Unsendable {
+        what: "policy",
+        detail,
+    }
 }
 
 /// The header of `policy` as version `version` (`sent_ns` is stamped now).
@@ -35,8 +38,8 @@ pub fn policy_header(policy: &GaussianPolicy, version: u32) -> Result<PolicyHead
     for (dst, &s) in layer_sizes.iter_mut().zip(sizes) {
         *dst = u32::try_from(s).map_err(|_| unsendable(format!("layer size {s} exceeds u32")))?;
     }
-    let n_params =
-        u32::try_from(policy.num_params()).map_err(|_| unsendable(format!("{} parameters", policy.num_params())))?;
+    let n_params = u32::try_from(policy.num_params())
+        .map_err(|_| unsendable(format!("{} parameters", policy.num_params())))?;
     let activation = match policy.layout().activation() {
         Activation::Tanh => ACTIVATION_TANH,
         Activation::Relu => ACTIVATION_RELU,
@@ -99,7 +102,9 @@ pub fn send_policy<S: Service>(
         .loan_slice_uninit(policy_payload_len(policy))
         .map_err(|e| WireError::transfer(SERVICE, "loan", e))?;
     let sample = write_policy(sample, policy, version)?;
-    sample.send().map_err(|e| WireError::transfer(SERVICE, "send", e))
+    sample
+        .send()
+        .map_err(|e| WireError::transfer(SERVICE, "send", e))
 }
 
 fn corrupt(detail: String) -> WireError {
@@ -118,7 +123,10 @@ pub fn read_policy(header: &PolicyHeader, payload: &[f64]) -> Result<GaussianPol
             "version {v}: {n_layers} layers (2 to {MAX_POLICY_LAYERS} expected)"
         )));
     }
-    let sizes: Vec<usize> = h.layer_sizes[..n_layers].iter().map(|&s| s as usize).collect();
+    let sizes: Vec<usize> = h.layer_sizes[..n_layers]
+        .iter()
+        .map(|&s| s as usize)
+        .collect();
     if sizes.contains(&0) || h.layer_sizes[n_layers..].iter().any(|&s| s != 0) {
         return Err(corrupt(format!(
             "version {v}: layer sizes {:?} with n_layers {n_layers}",

@@ -4,8 +4,8 @@
 use super::error::explain_open_failure;
 use super::msg::{ActorMsg, Assign, Control, MsgPublisher, MsgSubscriber, MAX_MSG_BYTES};
 use super::{
-    LabelsHeader, MsgHeader, PolicyHeader, TrajHeader, WireError, BACKPRESSURE_TIMEOUT, DEAD_NOTIFIER_EVENT,
-    MAX_ACTORS, MAX_NODES, MAX_TRAJ_PAYLOAD_LEN, PROTOCOL_VERSION,
+    LabelsHeader, MsgHeader, PolicyHeader, TrajHeader, WireError, BACKPRESSURE_TIMEOUT,
+    DEAD_NOTIFIER_EVENT, MAX_ACTORS, MAX_NODES, MAX_TRAJ_PAYLOAD_LEN, PROTOCOL_VERSION,
 };
 use iceoryx2::node::Node;
 use iceoryx2::port::listener::Listener;
@@ -13,7 +13,9 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
-use iceoryx2::prelude::{AllocationStrategy, AttributeVerifier, EventId, MessagingPattern, ServiceName, ZeroCopySend};
+use iceoryx2::prelude::{
+    AllocationStrategy, AttributeVerifier, EventId, MessagingPattern, ServiceName, ZeroCopySend,
+};
 use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use iceoryx2::service::Service;
@@ -235,7 +237,10 @@ impl Run {
     }
 
     /// [`ActorMsg`]s, actors → learner.
-    pub fn requests<S: Service>(&self, node: &Node<S>) -> Result<MsgChannel<S, ActorMsg>, WireError> {
+    pub fn requests<S: Service>(
+        &self,
+        node: &Node<S>,
+    ) -> Result<MsgChannel<S, ActorMsg>, WireError> {
         self.msg_channel(node, ServiceKind::Requests)
     }
 
@@ -254,7 +259,11 @@ impl Run {
         self.msg_channel(node, ServiceKind::Metrics)
     }
 
-    fn msg_channel<S: Service, M>(&self, node: &Node<S>, kind: ServiceKind) -> Result<MsgChannel<S, M>, WireError> {
+    fn msg_channel<S: Service, M>(
+        &self,
+        node: &Node<S>,
+        kind: ServiceKind,
+    ) -> Result<MsgChannel<S, M>, WireError> {
         Ok(MsgChannel {
             inner: self.channel(node, kind)?,
             _msg: PhantomData,
@@ -326,7 +335,11 @@ impl Run {
         }
     }
 
-    fn channel<S: Service, T, H>(&self, node: &Node<S>, kind: ServiceKind) -> Result<Channel<S, T, H>, WireError>
+    fn channel<S: Service, T, H>(
+        &self,
+        node: &Node<S>,
+        kind: ServiceKind,
+    ) -> Result<Channel<S, T, H>, WireError>
     where
         T: Debug + ZeroCopySend,
         H: Debug + ZeroCopySend,
@@ -461,7 +474,9 @@ impl<S: Service, T: Debug + ZeroCopySend, H: Debug + ZeroCopySend> Channel<S, T,
         } else {
             builder.set_backpressure_handler(bounded_retry)
         };
-        builder.create().map_err(|e| self.port_error("publisher", e))
+        builder
+            .create()
+            .map_err(|e| self.port_error("publisher", e))
     }
 }
 
@@ -475,14 +490,20 @@ impl<S: Service> Channel<S, f32, TrajHeader> {
 impl<S: Service> Channel<S, f64, PolicyHeader> {
     /// The learner's policy publisher, sized for its policy
     /// ([`super::policy_payload_len`]; the shape of a run's policy never changes).
-    pub fn publisher(&self, payload_len: usize) -> Result<Publisher<S, [f64], PolicyHeader>, WireError> {
+    pub fn publisher(
+        &self,
+        payload_len: usize,
+    ) -> Result<Publisher<S, [f64], PolicyHeader>, WireError> {
         self.publisher_with_len(payload_len)
     }
 }
 
 impl<S: Service> Channel<S, f64, LabelsHeader> {
     /// The inverse trainer's labels publisher, for payloads of at most `max_len` values.
-    pub fn publisher(&self, max_len: usize) -> Result<Publisher<S, [f64], LabelsHeader>, WireError> {
+    pub fn publisher(
+        &self,
+        max_len: usize,
+    ) -> Result<Publisher<S, [f64], LabelsHeader>, WireError> {
         self.publisher_with_len(max_len)
     }
 }
@@ -510,7 +531,10 @@ impl<S: Service, M: Serialize + DeserializeOwned> MsgChannel<S, M> {
     }
 
     pub fn subscriber(&self) -> Result<MsgSubscriber<S, M>, WireError> {
-        Ok(MsgSubscriber::new(self.inner.subscriber()?, self.inner.name.clone()))
+        Ok(MsgSubscriber::new(
+            self.inner.subscriber()?,
+            self.inner.name.clone(),
+        ))
     }
 
     pub fn notifier(&self) -> Result<Notifier<S>, WireError> {

@@ -45,7 +45,9 @@ fn assert_same_trajectory(a: &Trajectory, b: &Trajectory) {
 
 fn sample_trajectory(t: usize, n: usize, m: usize, seed: u64) -> Trajectory {
     let mut rng = Pcg64::seed_from_u64(seed);
-    let mut observations: Vec<f32> = (0..(t + 1) * n).map(|_| rng.random_range(-3.0..3.0)).collect();
+    let mut observations: Vec<f32> = (0..(t + 1) * n)
+        .map(|_| rng.random_range(-3.0..3.0))
+        .collect();
     // values whose bits a lossy copy would change
     observations[0] = -0.0;
     observations[1] = f32::MIN_POSITIVE / 4.0;
@@ -72,15 +74,33 @@ fn sample_trajectory(t: usize, n: usize, m: usize, seed: u64) -> Trajectory {
 fn header_layouts_and_type_names_are_pinned() {
     use std::mem::{align_of, size_of};
     assert_eq!((size_of::<TrajHeader>(), align_of::<TrajHeader>()), (48, 8));
-    assert_eq!((size_of::<PolicyHeader>(), align_of::<PolicyHeader>()), (64, 8));
-    assert_eq!((size_of::<LabelsHeader>(), align_of::<LabelsHeader>()), (80, 8));
+    assert_eq!(
+        (size_of::<PolicyHeader>(), align_of::<PolicyHeader>()),
+        (64, 8)
+    );
+    assert_eq!(
+        (size_of::<LabelsHeader>(), align_of::<LabelsHeader>()),
+        (80, 8)
+    );
     assert_eq!((size_of::<MsgHeader>(), align_of::<MsgHeader>()), (8, 8));
     // SAFETY: type_name only returns a string.
     unsafe {
-        assert_eq!(<TrajHeader as ZeroCopySend>::type_name(), "soil::TrajHeader.v1");
-        assert_eq!(<PolicyHeader as ZeroCopySend>::type_name(), "soil::PolicyHeader.v1");
-        assert_eq!(<LabelsHeader as ZeroCopySend>::type_name(), "soil::LabelsHeader.v2");
-        assert_eq!(<MsgHeader as ZeroCopySend>::type_name(), "soil::MsgHeader.v1");
+        assert_eq!(
+            <TrajHeader as ZeroCopySend>::type_name(),
+            "soil::TrajHeader.v1"
+        );
+        assert_eq!(
+            <PolicyHeader as ZeroCopySend>::type_name(),
+            "soil::PolicyHeader.v1"
+        );
+        assert_eq!(
+            <LabelsHeader as ZeroCopySend>::type_name(),
+            "soil::LabelsHeader.v2"
+        );
+        assert_eq!(
+            <MsgHeader as ZeroCopySend>::type_name(),
+            "soil::MsgHeader.v1"
+        );
     }
     assert_eq!(MAX_TRAJ_PAYLOAD_LEN, 201 * 46 + 200 * 30 + 400);
 }
@@ -109,7 +129,15 @@ fn trajectories_round_trip_bit_for_bit_through_a_service() {
     let s = subscriber.receive().unwrap().expect("the trajectory");
     let h = *s.user_header();
     assert_eq!(
-        (h.actor, h.steps, h.obs_dim, h.act_dim, h.mode, h.terminated, h.diverged),
+        (
+            h.actor,
+            h.steps,
+            h.obs_dim,
+            h.act_dim,
+            h.mode,
+            h.terminated,
+            h.diverged
+        ),
         (5, 17, 39, 28, 1, 1, 0)
     );
     assert!(h.sent_ns > 0);
@@ -130,7 +158,10 @@ fn trajectories_round_trip_bit_for_bit_through_a_service() {
         }
     );
     drop(s);
-    let s = subscriber.receive().unwrap().expect("the largest trajectory");
+    let s = subscriber
+        .receive()
+        .unwrap()
+        .expect("the largest trajectory");
     match read_trajectory(s.user_header(), s.payload()).unwrap() {
         Episode::Done(back) => assert_same_trajectory(&back, &big),
         other => panic!("{other:?}"),
@@ -163,7 +194,14 @@ fn corrupt_trajectory_samples_are_errors_not_panics() {
     assert!(read_trajectory(&good_header, &payload).is_ok());
 
     let cases: Vec<(&str, TrajHeader, usize)> = vec![
-        ("mode", TrajHeader { mode: 2, ..good_header }, payload.len()),
+        (
+            "mode",
+            TrajHeader {
+                mode: 2,
+                ..good_header
+            },
+            payload.len(),
+        ),
         (
             "flag",
             TrajHeader {
@@ -228,7 +266,16 @@ fn corrupt_trajectory_samples_are_errors_not_panics() {
     ];
     for (want, h, len) in cases {
         let e = read_trajectory(&h, &payload[..len]).unwrap_err();
-        assert!(matches!(e, WireError::Corrupt { what: "trajectory", .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                WireError::Corrupt {
+                    what: "trajectory",
+                    ..
+                }
+            ),
+            "{e}"
+        );
         assert!(e.to_string().contains(want), "{want:?} not in {e}");
     }
     let mut bad_goal = payload.clone();
@@ -240,8 +287,17 @@ fn corrupt_trajectory_samples_are_errors_not_panics() {
 fn test_policy(seed: u64) -> GaussianPolicy {
     let mut rng = Pcg64::seed_from_u64(seed);
     let mut p = GaussianPolicy::new(39, 28, &[32, 32], -0.5, &mut rng);
-    let v = |n: usize, rng: &mut Pcg64| (0..n).map(|_| rng.random_range(0.1..2.0)).collect::<Vec<f64>>();
-    let (a, b, c, d) = (v(39, &mut rng), v(39, &mut rng), v(28, &mut rng), v(28, &mut rng));
+    let v = |n: usize, rng: &mut Pcg64| {
+        (0..n)
+            .map(|_| rng.random_range(0.1..2.0))
+            .collect::<Vec<f64>>()
+    };
+    let (a, b, c, d) = (
+        v(39, &mut rng),
+        v(39, &mut rng),
+        v(28, &mut rng),
+        v(28, &mut rng),
+    );
     p.set_transforms(&a, &b, &c, &d).unwrap();
     let mut log_std = v(28, &mut rng);
     log_std[0] = -7.0; // clamped at min_log_std by the policy itself
@@ -332,11 +388,36 @@ fn corrupt_policy_samples_are_errors_not_panics() {
         h
     };
     let cases: Vec<(&str, PolicyHeader, Vec<f64>)> = vec![
-        ("layers", PolicyHeader { n_layers: 0, ..good }, payload.clone()),
-        ("layers", PolicyHeader { n_layers: 1, ..good }, payload.clone()),
-        ("layers", PolicyHeader { n_layers: 9, ..good }, payload.clone()),
+        (
+            "layers",
+            PolicyHeader {
+                n_layers: 0,
+                ..good
+            },
+            payload.clone(),
+        ),
+        (
+            "layers",
+            PolicyHeader {
+                n_layers: 1,
+                ..good
+            },
+            payload.clone(),
+        ),
+        (
+            "layers",
+            PolicyHeader {
+                n_layers: 9,
+                ..good
+            },
+            payload.clone(),
+        ),
         ("layer sizes", with_sizes(&[39, 0, 32, 28]), payload.clone()),
-        ("layer sizes", with_sizes(&[39, 32, 32, 28, 5]), payload.clone()),
+        (
+            "layer sizes",
+            with_sizes(&[39, 32, 32, 28, 5]),
+            payload.clone(),
+        ),
         (
             "n_params",
             PolicyHeader {
@@ -353,7 +434,10 @@ fn corrupt_policy_samples_are_errors_not_panics() {
         ("values for", good, payload[1..].to_vec()),
         (
             "activation code 7",
-            PolicyHeader { activation: 7, ..good },
+            PolicyHeader {
+                activation: 7,
+                ..good
+            },
             payload.clone(),
         ),
         ("is NaN", good, {
@@ -377,7 +461,10 @@ fn corrupt_policy_samples_are_errors_not_panics() {
     ];
     for (want, h, p) in cases {
         let e = read_policy(&h, &p).unwrap_err();
-        assert!(matches!(e, WireError::Corrupt { what: "policy", .. }), "{e}");
+        assert!(
+            matches!(e, WireError::Corrupt { what: "policy", .. }),
+            "{e}"
+        );
         assert!(e.to_string().contains(want), "{want:?} not in {e}");
     }
 }
@@ -387,7 +474,10 @@ fn messages_round_trip_and_bad_bytes_are_errors() {
     let node = local_node();
     let run = fresh_run();
     let requests = run.requests(&node).unwrap();
-    let (tx, rx) = (requests.publisher().unwrap(), requests.subscriber().unwrap());
+    let (tx, rx) = (
+        requests.publisher().unwrap(),
+        requests.subscriber().unwrap(),
+    );
     let msgs = [
         ActorMsg::Hello {
             actor: 3,
@@ -431,7 +521,10 @@ fn messages_round_trip_and_bad_bytes_are_errors() {
     };
     assert!(matches!(
         tx.send(&too_many),
-        Err(WireError::Unsendable { what: "message", .. })
+        Err(WireError::Unsendable {
+            what: "message",
+            ..
+        })
     ));
 
     let control = run.control(&node).unwrap();
@@ -439,7 +532,10 @@ fn messages_round_trip_and_bad_bytes_are_errors() {
     tx.send(&Control::Stop).unwrap();
     assert_eq!(rx.receive().unwrap(), Some(Control::Stop));
     tx.send(&Control::Iteration { k: 7, n: 200 }).unwrap();
-    assert_eq!(rx.receive().unwrap(), Some(Control::Iteration { k: 7, n: 200 }));
+    assert_eq!(
+        rx.receive().unwrap(),
+        Some(Control::Iteration { k: 7, n: 200 })
+    );
     // appended last: Stop keeps the encoding of protocol 1's only variant
     assert_eq!(postcard::to_allocvec(&Control::Stop).unwrap(), vec![0]);
 
@@ -501,7 +597,12 @@ fn another_protocol_version_or_run_is_refused_with_a_clear_error() {
     let run = fresh_run();
     let _policy = run.policy(&node).unwrap();
     let other = super::node::<L>("soil-unit-v2").unwrap();
-    let e = run.clone().with_protocol(2).policy(&other).err().expect("refused");
+    let e = run
+        .clone()
+        .with_protocol(2)
+        .policy(&other)
+        .err()
+        .expect("refused");
     let service = format!("soil/{}/policy", run.id());
     assert_eq!(
         e,
@@ -535,7 +636,12 @@ fn another_protocol_version_or_run_is_refused_with_a_clear_error() {
         .notifier_dead_event(EventId::new(DEAD_NOTIFIER_EVENT))
         .create_with_attributes(&v1)
         .unwrap();
-    let e = run.clone().with_protocol(2).control(&other).err().expect("refused");
+    let e = run
+        .clone()
+        .with_protocol(2)
+        .control(&other)
+        .err()
+        .expect("refused");
     assert!(
         matches!(&e, WireError::ProtocolMismatch { service, expected: 2, found } if *service == ev && found == "1"),
         "{e}"
@@ -591,9 +697,15 @@ fn another_protocol_version_or_run_is_refused_with_a_clear_error() {
 #[test]
 fn run_ids_are_checked() {
     for bad in ["", "a/b", "run id", "é", &"x".repeat(MAX_RUN_ID_LEN + 1)] {
-        assert!(matches!(Run::new(bad), Err(WireError::InvalidRun { .. })), "{bad:?}");
+        assert!(
+            matches!(Run::new(bad), Err(WireError::InvalidRun { .. })),
+            "{bad:?}"
+        );
     }
-    assert_eq!(Run::new("door-seed_3.a").unwrap().protocol(), PROTOCOL_VERSION);
+    assert_eq!(
+        Run::new("door-seed_3.a").unwrap().protocol(),
+        PROTOCOL_VERSION
+    );
 }
 
 #[test]
@@ -616,10 +728,27 @@ fn labels_round_trip_and_bad_lengths_are_errors() {
     let s = rx.receive().unwrap().unwrap();
     let got = *s.user_header();
     assert!(got.sent_ns > 0);
-    assert_eq!((got.iteration, got.pairs, got.buffer_size, got.inv_loss_train), (3, 3, 99, 0.5));
+    assert_eq!(
+        (
+            got.iteration,
+            got.pairs,
+            got.buffer_size,
+            got.inv_loss_train
+        ),
+        (3, 3, 99, 0.5)
+    );
     assert!(got.inv_err_new.is_nan());
     assert_eq!(read_labels(&got, s.payload()).unwrap(), actions);
-    assert!(matches!(read_labels(&got, &actions[..4]), Err(WireError::Corrupt { .. })));
-    assert!(matches!(read_labels(&got, &[f64::NAN; 6]), Err(WireError::Corrupt { .. })));
-    assert!(matches!(send_labels(&tx, h, &actions[..5]), Err(WireError::Unsendable { .. })));
+    assert!(matches!(
+        read_labels(&got, &actions[..4]),
+        Err(WireError::Corrupt { .. })
+    ));
+    assert!(matches!(
+        read_labels(&got, &[f64::NAN; 6]),
+        Err(WireError::Corrupt { .. })
+    ));
+    assert!(matches!(
+        send_labels(&tx, h, &actions[..5]),
+        Err(WireError::Unsendable { .. })
+    ));
 }

@@ -113,7 +113,12 @@ pub fn write_trajectory<S: Service>(
     fill(obs, traj.observations.iter().copied());
     fill(act, traj.actions.iter().copied());
     fill(rew, traj.rewards.iter().copied());
-    fill(goal, traj.goal_achieved.iter().map(|&g| if g { 1.0 } else { 0.0 }));
+    fill(
+        goal,
+        traj.goal_achieved
+            .iter()
+            .map(|&g| if g { 1.0 } else { 0.0 }),
+    );
     *sample.user_header_mut() = traj_header(traj, actor)?;
     // SAFETY: the four segments cover the payload exactly (lengths checked above and by
     // `validate`), and every element was written.
@@ -132,7 +137,9 @@ pub fn send_trajectory<S: Service>(
         .loan_slice_uninit(len)
         .map_err(|e| WireError::transfer(SERVICE, "loan", e))?;
     let sample = write_trajectory(sample, traj, actor)?;
-    sample.send().map_err(|e| WireError::transfer(SERVICE, "send", e))
+    sample
+        .send()
+        .map_err(|e| WireError::transfer(SERVICE, "send", e))
 }
 
 /// Sends the diverged-episode report of `item`: a header with `diverged = 1`, no steps, no data.
@@ -165,7 +172,9 @@ pub fn send_diverged<S: Service>(
     };
     // SAFETY: the payload has no elements.
     let sample = unsafe { sample.assume_init() };
-    sample.send().map_err(|e| WireError::transfer(SERVICE, "send", e))
+    sample
+        .send()
+        .map_err(|e| WireError::transfer(SERVICE, "send", e))
 }
 
 fn flag(what: &str, v: u8) -> Result<bool, WireError> {
