@@ -595,6 +595,34 @@ impl Learner {
             .map_err(|e| LearnerError::Config(e.to_string()))
     }
 
+    /// The start from the demonstrations before iteration 0, shared by the serial trainer and
+    /// the learner process: DAPG's BC pre-training (§6.2) where `bc_pretrain`, otherwise the
+    /// `demo_states` input transform (§9.4 (a)) where the config asks for it, otherwise nothing.
+    pub fn start_from_demos(
+        &mut self,
+        bc_pretrain: bool,
+        demos: Option<&DemoSet>,
+    ) -> Result<(), LearnerError> {
+        let needs =
+            |what: &str| LearnerError::Config(format!("{what} needs demonstrations (--demos)"));
+        if bc_pretrain {
+            let set = demos.ok_or_else(|| needs("BC pre-training"))?;
+            let loss = self.bc_pretrain(set)?;
+            tracing::info!(
+                "learner: BC pre-training on {} demo steps: final MSE {loss:.4}",
+                set.total_steps()
+            );
+        } else if self.cfg.input_transform == InputTransform::DemoStates {
+            let set = demos.ok_or_else(|| needs("learner.input_transform = \"demo_states\""))?;
+            self.set_input_transform_from_demos(set)?;
+            tracing::info!(
+                "learner: policy input transform from {} demo states",
+                set.total_steps()
+            );
+        }
+        Ok(())
+    }
+
     /// As [`Learner::bc_pretrain`], with the full report.
     pub fn bc_pretrain_stats(&mut self, demos: &DemoSet) -> Result<BcStats, LearnerError> {
         bc_pretrain(&mut self.policy, demos, &self.cfg.bc, &mut self.rng)

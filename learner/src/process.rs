@@ -20,7 +20,7 @@
 use crate::checkpoint::Checkpoint;
 use crate::rundir::{RunDir, CHECKPOINT, CONFIG};
 use crate::state_reward::{report_true_returns, shape_into_row, StateReward, StateRewardConfig};
-use crate::{DemoPairs, InputTransform, Learner, LearnerConfig};
+use crate::{DemoPairs, Learner, LearnerConfig};
 use anyhow::{bail, Context, Result};
 use serde::Deserialize;
 use serde_json::{json, Map, Value};
@@ -291,23 +291,7 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
                 derive(rc.seed, Purpose::Learner, 0, 0),
             )?;
             learner.set_success_threshold(cfg.success_threshold);
-            if rc.bc_pretrain() {
-                let set = demos.as_ref().expect("checked above");
-                let loss = learner.bc_pretrain(set)?;
-                tracing::info!(
-                    "learner: BC pre-training on {} demo steps: final MSE {loss:.4}",
-                    set.total_steps()
-                );
-            } else if rc.learner.input_transform == InputTransform::DemoStates {
-                let set = demos.as_ref().context(
-                    "learner.input_transform = \"demo_states\" needs demonstrations (--demos)",
-                )?;
-                learner.set_input_transform_from_demos(set)?;
-                tracing::info!(
-                    "learner: policy input transform from {} demo states",
-                    set.total_steps()
-                );
-            }
+            learner.start_from_demos(rc.bc_pretrain(), demos.as_ref())?;
             // The serial trainer's seed for the baseline (deploy/src/train/serial.rs).
             let state_reward = match (&rc.state_reward, &demos) {
                 (Some(sc), Some(set)) => Some(StateReward::from_demo_set(

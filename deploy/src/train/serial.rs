@@ -12,7 +12,7 @@ use soil_actor::rollout::{EpisodeStats, RolloutError};
 use soil_actor::runner::LocalRunner;
 use soil_inverse::InverseTrainer;
 use soil_learner::state_reward::{report_true_returns, shape_into_row, StateReward};
-use soil_learner::{DemoPairs, InputTransform, Learner};
+use soil_learner::{DemoPairs, Learner};
 use soil_protocol::demos::DemoSet;
 use soil_protocol::seeds::{derive, Purpose};
 use soil_protocol::{Mode, Trajectory, WorkItem};
@@ -142,23 +142,7 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
                 derive(cfg.seed, Purpose::Learner, 0, 0),
             );
             learner.set_success_threshold(task.success_threshold());
-            if cfg.method.bc_pretrain() {
-                let set = demos.as_ref().expect("validated");
-                let loss = learner.bc_pretrain(set)?;
-                tracing::info!(
-                    "BC pre-training on {} demo steps: final MSE {loss:.4}",
-                    set.total_steps()
-                );
-            } else if cfg.learner.input_transform == InputTransform::DemoStates {
-                let set = demos.as_ref().context(
-                    "learner.input_transform = \"demo_states\" needs demonstrations (--demos)",
-                )?;
-                learner.set_input_transform_from_demos(set)?;
-                tracing::info!(
-                    "policy input transform from {} demo states",
-                    set.total_steps()
-                );
-            }
+            learner.start_from_demos(cfg.method.bc_pretrain(), demos.as_ref())?;
             let inverse = match cfg.method.inverse_model() {
                 true => Some(InverseTrainer::new(
                     cfg.inverse.clone(),
