@@ -706,26 +706,27 @@ where
     DB::ErrorType: 'static,
     Y: Ranged<ValueType = f64> + plotters::coord::ranged1d::ValueFormatter<f64>,
 {
-    chart
-        .configure_mesh()
-        .x_desc(match fig.x {
-            XAxis::Iterations => "iteration",
-            XAxis::EnvSteps => "environment steps (millions)",
-        })
-        .y_desc(if log_y {
-            format!("{metric} (log scale)")
-        } else {
-            metric.to_string()
-        })
+    let mut mesh = chart.configure_mesh();
+    if log_y {
         // Enough key points that plotters fills every decade of a log axis (it drops the
         // in-between ones when asked for few).
-        .y_labels(if log_y { 40 } else { 10 })
-        .x_label_formatter(&tick)
-        .y_label_formatter(if log_y { &log_tick } else { &tick })
-        .label_style((FONT, 15))
-        .axis_desc_style((FONT, 17))
-        .light_line_style(WHITE.mix(0.0))
-        .draw()?;
+        mesh.y_labels(40);
+    }
+    mesh.x_desc(match fig.x {
+        XAxis::Iterations => "iteration",
+        XAxis::EnvSteps => "environment steps (millions)",
+    })
+    .y_desc(if log_y {
+        format!("{metric} (log scale)")
+    } else {
+        metric.to_string()
+    })
+    .x_label_formatter(&tick)
+    .y_label_formatter(if log_y { &log_tick } else { &tick })
+    .label_style((FONT, 15))
+    .axis_desc_style((FONT, 17))
+    .light_line_style(WHITE.mix(0.0))
+    .draw()?;
     for c in curves {
         let colour =
             COLOURS[fig.labels.iter().position(|l| *l == c.label).unwrap_or(0) % COLOURS.len()];
