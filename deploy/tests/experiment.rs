@@ -697,6 +697,18 @@ fn cluster_backend_runs_and_resumes_a_grid() {
         .is_empty());
     assert_eq!(snapshot(&tmp.path().join("out/cluster")), before);
     assert_eq!(experiment::status(&file).unwrap().done, 1);
+
+    // A longer grid continues the finished run from its checkpoint (not from scratch).
+    let longer = std::fs::read_to_string(&file)
+        .unwrap()
+        .replace("iterations = 2", "iterations = 3");
+    std::fs::write(&file, longer).unwrap();
+    assert_eq!(experiment::status(&file).unwrap().done, 0);
+    let report = experiment::run_grid(&file, &opts).unwrap();
+    assert_eq!(report.finished, ["door-npg-s1"]);
+    assert_complete(&run, 3);
+    let log = std::fs::read_to_string(run.join("cluster.log")).unwrap();
+    assert!(log.contains("extending"), "no extension in the log:\n{log}");
 }
 
 /// Ctrl-C on `soil experiment run` of a cluster grid: the running `soil cluster` is stopped

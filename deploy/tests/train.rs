@@ -193,6 +193,62 @@ fn resume_continues_the_same_curve_bit_for_bit() {
     assert_eq!(pa, pb, "final policies differ");
 }
 
+/// A finished run resumed with a larger `--iterations` goes on from its checkpoint and draws
+/// the curve of a run made that long from the start; fewer iterations or another change is
+/// refused, naming the run directory.
+#[test]
+fn a_finished_run_extends_to_more_iterations_on_the_same_curve() {
+    let tmp = tempfile::tempdir().unwrap();
+    let Some((with, _)) = demo_files(tmp.path()) else {
+        return;
+    };
+    let whole = train(
+        config(Method::Soil, Some(&with), 3),
+        &tmp.path().join("whole"),
+        false,
+    )
+    .unwrap();
+    let dir = tmp.path().join("extended");
+    assert_eq!(
+        train(config(Method::Soil, Some(&with), 2), &dir, false)
+            .unwrap()
+            .len(),
+        2
+    );
+    let extended = train(config(Method::Soil, Some(&with), 3), &dir, true).unwrap();
+    assert_eq!(extended.len(), 3, "no duplicated or missing rows");
+    let a: Vec<_> = whole.into_iter().map(untimed).collect();
+    let b: Vec<_> = extended.into_iter().map(untimed).collect();
+    assert_eq!(a, b);
+    let saved = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    assert!(
+        saved.contains("iterations = 3"),
+        "config.toml not updated:\n{saved}"
+    );
+
+    for (what, cfg) in [
+        ("fewer iterations", config(Method::Soil, Some(&with), 2)),
+        (
+            "another seed",
+            RunConfig {
+                seed: 99,
+                ..config(Method::Soil, Some(&with), 4)
+            },
+        ),
+    ] {
+        let err = format!("{:#}", train(cfg, &dir, true).unwrap_err());
+        assert!(
+            err.contains("differs") && err.contains(&dir.display().to_string()),
+            "{what}: {err}"
+        );
+    }
+    assert_eq!(
+        std::fs::read_to_string(dir.join("config.toml")).unwrap(),
+        saved,
+        "a refused resume changed the run"
+    );
+}
+
 #[test]
 fn a_run_directory_is_not_overwritten_without_resume() {
     let tmp = tempfile::tempdir().unwrap();

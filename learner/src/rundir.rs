@@ -106,3 +106,65 @@ fn to_csv(rows: &[Map<String, Value>]) -> String {
     }
     out
 }
+
+/// How the resolved config a resume asks for relates to the one a run was made with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ConfigChange {
+    /// The same config.
+    Same,
+    /// The same but for a larger `iterations`: the run goes on past its old end (a finished
+    /// run too). Each iteration's work items are seeded by its index, so the longer run is
+    /// the curve a run made that long from the start would have drawn.
+    MoreIterations { saved: usize, wanted: usize },
+    /// Anything else, fewer iterations included: refused, since the checkpoint belongs to
+    /// another experiment.
+    Other,
+}
+
+/// Compares two resolved `config.toml` texts (top-level `iterations`, all else verbatim).
+pub fn config_change(saved: &str, wanted: &str) -> ConfigChange {
+    if saved == wanted {
+        return ConfigChange::Same;
+    }
+    let parse = |s: &str| s.parse::<toml::Table>().ok();
+    let (Some(mut a), Some(mut b)) = (parse(saved), parse(wanted)) else {
+        return ConfigChange::Other;
+    };
+    let iterations = |t: &mut toml::Table| t.remove("iterations").and_then(|v| v.as_integer());
+    match (iterations(&mut a), iterations(&mut b)) {
+        (Some(s), Some(w)) if a == b && w > s && s > 0 => ConfigChange::MoreIterations {
+            saved: s as usize,
+            wanted: w as usize,
+        },
+        _ => ConfigChange::Other,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SAVED: &str =
+        "method = \"soil\"\niterations = 100\nseed = 1\n\n[learner]\nlam_1 = 0.99\n";
+
+    #[test]
+    fn only_a_larger_iteration_count_extends_a_run() {
+        assert_eq!(config_change(SAVED, SAVED), ConfigChange::Same);
+        let more = SAVED.replace("iterations = 100", "iterations = 250");
+        assert_eq!(
+            config_change(SAVED, &more),
+            ConfigChange::MoreIterations {
+                saved: 100,
+                wanted: 250
+            }
+        );
+        let fewer = SAVED.replace("iterations = 100", "iterations = 50");
+        assert_eq!(config_change(SAVED, &fewer), ConfigChange::Other);
+        let other = more.replace("lam_1 = 0.99", "lam_1 = 0.95");
+        assert_eq!(config_change(SAVED, &other), ConfigChange::Other);
+        assert_eq!(config_change(SAVED, "not toml ["), ConfigChange::Other);
+        // `iterations` inside a table is another key, not the run's length.
+        let nested = SAVED.replace("lam_1 = 0.99", "lam_1 = 0.99\niterations = 7");
+        assert_eq!(config_change(SAVED, &nested), ConfigChange::Other);
+    }
+}

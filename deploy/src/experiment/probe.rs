@@ -2,7 +2,7 @@
 //! `status` — and the pid files that mark a run (or a grid) as being executed.
 
 use super::grid::PlannedRun;
-use crate::train::rundir::{CHECKPOINT, CONFIG};
+use crate::train::rundir::{config_change, ConfigChange, CHECKPOINT, CONFIG};
 use anyhow::{bail, Context, Result};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -87,8 +87,11 @@ pub fn read_rows(dir: &Path) -> Result<Vec<serde_json::Map<String, Value>>> {
         .collect()
 }
 
+/// A saved config the grid's cannot continue: a larger `iterations` in the grid continues
+/// the run (a finished one too) rather than conflicting with it.
 fn saved_config_differs(run: &PlannedRun) -> Result<bool> {
-    Ok(saved_config(&run.dir)?.is_some_and(|s| s != run.cfg.to_toml()))
+    Ok(saved_config(&run.dir)?
+        .is_some_and(|s| config_change(&s, &run.cfg.to_toml()) == ConfigChange::Other))
 }
 
 pub fn saved_config(dir: &Path) -> Result<Option<String>> {

@@ -8,7 +8,7 @@ use super::grid::{self, Backend, Grid, PlannedRun};
 use super::probe::{self, PidFile, RunState, RUN_PID};
 use super::reuse;
 use super::state::{self, now_unix, GridState, RunRecord, RUNNER_PID};
-use crate::train::rundir::{RunDir, CHECKPOINT, CONFIG};
+use crate::train::rundir::{config_change, ConfigChange, RunDir, CHECKPOINT, CONFIG};
 use crate::train::{serial, RunConfig};
 use anyhow::{anyhow, bail, Context, Result};
 use std::collections::VecDeque;
@@ -525,8 +525,15 @@ impl<'a> Runner<'a> {
 
     fn start(&self, run: &PlannedRun, dir: &RunDir, stop_after: Option<usize>) -> Result<Exec> {
         let toml = run.cfg.to_toml();
-        if !dir.has_checkpoint() {
-            // A fresh run: its config is what the grid resolved (the trainers write it too).
+        // A fresh run, or one the grid now makes longer: its config is what the grid resolved
+        // (the trainers write it too; `soil cluster --config` reads it).
+        let extends = probe::saved_config(&run.dir)?.is_some_and(|s| {
+            matches!(
+                config_change(&s, &toml),
+                ConfigChange::MoreIterations { .. }
+            )
+        });
+        if !dir.has_checkpoint() || extends {
             dir.write(CONFIG, toml.as_bytes())?;
         }
         match self.grid.backend {
