@@ -175,7 +175,8 @@ struct RunArgs {
     /// Run directory (default runs/<task>-<method>-s<seed>)
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Continue the run in --out from its last checkpoint (a fresh start when it has none)
+    /// Continue the run in --out from its last checkpoint (a fresh start when it has none); with a
+    /// larger --iterations than the run was made with, extend it (a finished run too)
     #[arg(long)]
     resume: bool,
     /// No progress bar; one log line per iteration
