@@ -5,7 +5,7 @@
 //! their output with their names, shows progress from `metrics.jsonl`, restarts crashed
 //! actors, and stops everything on Ctrl-C/SIGTERM or when a learner or inverse trainer fails.
 
-use crate::train::rundir::{config_change, ConfigChange, RunDir, CONFIG};
+use crate::train::rundir::{check_resume, RunDir, CONFIG};
 use crate::train::{serial, Method, RunConfig};
 use anyhow::{anyhow, bail, Context, Result};
 use indicatif::ProgressBar;
@@ -153,13 +153,7 @@ pub fn run(cfg: RunConfig, opt: Options) -> Result<()> {
             );
         }
         let saved = std::fs::read_to_string(dir.path(CONFIG)).unwrap_or_default();
-        match config_change(&saved, &toml) {
-            ConfigChange::Same => {}
-            ConfigChange::MoreIterations { saved, wanted } => {
-                eprintln!("[soil] extending {} from {saved} to {wanted} iterations", opt.out.display())
-            }
-            ConfigChange::Other => bail!("{}: the resolved config differs from the run's saved {CONFIG}; resume with the same options (only a larger --iterations may change)", opt.out.display()),
-        }
+        check_resume(opt.out, &saved, &toml)?;
     }
     // The learner process reads the run's config from here (and checks it against its checkpoint).
     dir.write(CONFIG, toml.as_bytes())?;

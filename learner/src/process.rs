@@ -18,7 +18,7 @@
 //! every housekeeping tick. Each metrics row is also published, as JSON text, on `metrics`.
 
 use crate::checkpoint::Checkpoint;
-use crate::rundir::{config_change, ConfigChange, RunDir, CHECKPOINT, CONFIG};
+use crate::rundir::{check_resume, RunDir, CHECKPOINT, CONFIG};
 use crate::state_reward::{report_true_returns, shape_into_row, StateReward, StateRewardConfig};
 use crate::{DemoPairs, Learner, LearnerConfig};
 use anyhow::{bail, Context, Result};
@@ -249,17 +249,7 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
             }
             let name = dir.path(CHECKPOINT).display().to_string();
             let ck = Checkpoint::from_bytes(&std::fs::read(dir.path(CHECKPOINT))?, &name)?;
-            match config_change(&ck.config_toml, &config_toml) {
-                ConfigChange::Same => {}
-                ConfigChange::MoreIterations { saved, wanted } => tracing::info!(
-                    "learner: extending {} from {saved} to {wanted} iterations",
-                    dir.root().display()
-                ),
-                ConfigChange::Other => bail!(
-                    "{}: the config differs from its saved {CONFIG} (only iterations may grow)",
-                    dir.root().display()
-                ),
-            }
+            check_resume(dir.root(), &ck.config_toml, &config_toml)?;
             let learner = Learner::from_bytes(&ck.learner)
                 .with_context(|| format!("{name}: learner state"))?;
             let state_reward = match &ck.state_reward {

@@ -140,6 +140,22 @@ pub fn config_change(saved: &str, wanted: &str) -> ConfigChange {
     }
 }
 
+/// The trainers' resume check, for the config a resume asks for against the run's saved one:
+/// an extension is logged, any other change refused (naming the run directory).
+pub fn check_resume(dir: &Path, saved: &str, wanted: &str) -> Result<()> {
+    match config_change(saved, wanted) {
+        ConfigChange::Same => Ok(()),
+        ConfigChange::MoreIterations { saved, wanted } => {
+            tracing::info!("extending {} from {saved} to {wanted} iterations", dir.display());
+            Ok(())
+        }
+        ConfigChange::Other => bail!(
+            "{}: the resolved config differs from the run's saved {CONFIG}; resume with the same options (only a larger iterations may change)",
+            dir.display()
+        ),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -4,7 +4,7 @@
 
 use super::checkpoint::Checkpoint;
 use super::config::{Method, RunConfig};
-use super::rundir::{config_change, ConfigChange, RunDir, CHECKPOINT, CONFIG};
+use super::rundir::{check_resume, RunDir, CHECKPOINT, CONFIG};
 use crate::demos;
 use anyhow::{bail, Context, Result};
 use serde_json::{json, Map, Value};
@@ -89,14 +89,7 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
             }
             let name = dir.path(CHECKPOINT).display().to_string();
             let ck = Checkpoint::from_bytes(&std::fs::read(dir.path(CHECKPOINT))?, &name)?;
-            match config_change(&ck.config_toml, &config_toml) {
-                ConfigChange::Same => {}
-                ConfigChange::MoreIterations { saved, wanted } => tracing::info!(
-                    "extending {} from {saved} to {wanted} iterations",
-                    dir.root().display()
-                ),
-                ConfigChange::Other => bail!("{}: the resolved config differs from the run's saved {CONFIG}; resume with the same options (only a larger --iterations may change)", dir.root().display()),
-            }
+            check_resume(dir.root(), &ck.config_toml, &config_toml)?;
             // The config being run; the next checkpoint carries it too.
             dir.write(CONFIG, config_toml.as_bytes())?;
             let learner = Learner::from_bytes(&ck.learner)
