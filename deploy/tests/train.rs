@@ -74,6 +74,13 @@ fn train_until(
 }
 
 /// A row without its wall-clock columns.
+/// The two runs' metrics agree row for row, timings aside.
+fn assert_same_curve(a: Vec<Map<String, Value>>, b: Vec<Map<String, Value>>) {
+    let a: Vec<_> = a.into_iter().map(untimed).collect();
+    let b: Vec<_> = b.into_iter().map(untimed).collect();
+    assert_eq!(a, b);
+}
+
 fn untimed(mut row: Map<String, Value>) -> Map<String, Value> {
     row.retain(|k, _| !k.starts_with("time") && k != "t_opt" && !k.ends_with("_seconds"));
     row
@@ -157,9 +164,7 @@ fn a_state_only_baseline_with_learned_state_resumes_bit_for_bit() {
     )
     .unwrap();
     let resumed = train(config(Method::Density, Some(&with), 3), &split, true).unwrap();
-    let a: Vec<_> = whole.into_iter().map(untimed).collect();
-    let b: Vec<_> = resumed.into_iter().map(untimed).collect();
-    assert_eq!(a, b);
+    assert_same_curve(whole, resumed);
 }
 
 #[test]
@@ -184,9 +189,7 @@ fn resume_continues_the_same_curve_bit_for_bit() {
     );
     let resumed = train(config(Method::Soil, Some(&with), 3), &split, true).unwrap();
     assert_eq!(resumed.len(), 3, "no duplicated or missing rows");
-    let a: Vec<_> = whole.into_iter().map(untimed).collect();
-    let b: Vec<_> = resumed.into_iter().map(untimed).collect();
-    assert_eq!(a, b);
+    assert_same_curve(whole, resumed);
 
     let pa = std::fs::read(tmp.path().join("whole/policy.json")).unwrap();
     let pb = std::fs::read(split.join("policy.json")).unwrap();
@@ -217,9 +220,7 @@ fn a_finished_run_extends_to_more_iterations_on_the_same_curve() {
     );
     let extended = train(config(Method::Soil, Some(&with), 3), &dir, true).unwrap();
     assert_eq!(extended.len(), 3, "no duplicated or missing rows");
-    let a: Vec<_> = whole.into_iter().map(untimed).collect();
-    let b: Vec<_> = extended.into_iter().map(untimed).collect();
-    assert_eq!(a, b);
+    assert_same_curve(whole, extended);
     let saved = std::fs::read_to_string(dir.join("config.toml")).unwrap();
     assert!(
         saved.contains("iterations = 3"),
