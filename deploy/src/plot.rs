@@ -3,12 +3,12 @@
 //!
 //! Runs are grouped into curves by a label (the method, plus the values of any config keys
 //! asked for, e.g. `learner.lam_1` → "soil λ1=0.99"); runs sharing a label are seeds of one
-//! curve, drawn as the mean with a ±1 sample-std band. Rows are matched across runs by their
-//! `iteration` value. Runs of unequal length: at each iteration the mean and std are over the
-//! runs that have a finite value there, so a curve's tail may rest on fewer seeds than its
-//! legend counts. With `--x env-steps` a run's x is its cumulative `env_steps`, and the curve's
-//! x at an iteration is the mean of its runs' x there (pen's per-iteration steps vary, so the
-//! runs' x never coincide exactly).
+//! curve, drawn as the mean with a ±1 sample-std band clipped to the seeds' range. Rows are
+//! matched across runs by their `iteration` value. Runs of unequal length: at each iteration
+//! the mean and std are over the runs that have a finite value there, so a curve's tail may
+//! rest on fewer seeds than its legend counts. With `--x env-steps` a run's x is its
+//! cumulative `env_steps`, and the curve's x at an iteration is the mean of its runs' x there
+//! (pen's per-iteration steps vary, so the runs' x never coincide exactly).
 //!
 //! Text needs a font: plotters is built with `ab_glyph` (no fontconfig / freetype), and the
 //! font is read at run time from Debian's `fonts-dejavu-core` (or `$SOIL_FONT`).
@@ -319,7 +319,8 @@ pub fn group_label(run: &Run, spec: &PlotSpec, several_tasks: bool) -> String {
     parts.join(" ")
 }
 
-/// One aggregated curve; `std` is NaN where fewer than two runs contribute.
+/// One aggregated curve; `std` is NaN where fewer than two runs contribute, `min`/`max` are
+/// the runs' extremes at each point.
 #[derive(Debug, Clone)]
 pub struct Curve {
     pub label: String,
@@ -327,25 +328,26 @@ pub struct Curve {
     pub x: Vec<f64>,
     pub mean: Vec<f64>,
     pub std: Vec<f64>,
+    pub min: Vec<f64>,
+    pub max: Vec<f64>,
     pub count: Vec<usize>,
 }
 
 impl Curve {
-    fn upper(&self, i: usize) -> f64 {
-        self.mean[i]
-            + if self.std[i].is_finite() {
-                self.std[i]
-            } else {
-                0.0
-            }
+    /// Band edges: mean ± std, clipped to the runs' range, so a band never claims values no
+    /// seed reached (below 0 % success, say, for three seeds with one near 0).
+    pub fn upper(&self, i: usize) -> f64 {
+        (self.mean[i] + self.spread(i)).min(self.max[i])
     }
-    fn lower(&self, i: usize) -> f64 {
-        self.mean[i]
-            - if self.std[i].is_finite() {
-                self.std[i]
-            } else {
-                0.0
-            }
+    pub fn lower(&self, i: usize) -> f64 {
+        (self.mean[i] - self.spread(i)).max(self.min[i])
+    }
+    fn spread(&self, i: usize) -> f64 {
+        if self.std[i].is_finite() {
+            self.std[i]
+        } else {
+            0.0
+        }
     }
 }
 
@@ -411,6 +413,8 @@ pub fn curves(runs: &[Run], spec: &PlotSpec, metric: &str) -> Result<Vec<Curve>>
             x: vec![],
             mean: vec![],
             std: vec![],
+            min: vec![],
+            max: vec![],
             count: vec![],
         };
         for pts in at.values() {
@@ -424,6 +428,13 @@ pub fn curves(runs: &[Run], spec: &PlotSpec, metric: &str) -> Result<Vec<Curve>>
             c.x.push(pts.iter().map(|p| p.0).sum::<f64>() / n);
             c.mean.push(mean);
             c.std.push(std);
+            let (lo, hi) = pts
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+                    (lo.min(p.1), hi.max(p.1))
+                });
+            c.min.push(lo);
+            c.max.push(hi);
             c.count.push(pts.len());
         }
         out.push(c);

@@ -250,7 +250,10 @@ fn aggregates_over_the_runs_present() {
     // iteration 10: seeds give 11 and 17
     assert!((npg.mean[10] - 14.0).abs() < 1e-9);
     assert!((npg.std[10] - (18.0f64).sqrt()).abs() < 1e-9);
+    // mean ± std = 14 ± 4.24 is clipped to the seeds' range
+    assert_eq!((npg.lower(10), npg.upper(10)), (11.0, 17.0));
     assert!(npg.std[25].is_nan());
+    assert_eq!(npg.lower(25), npg.upper(25));
 }
 
 #[test]
