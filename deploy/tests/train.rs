@@ -73,7 +73,6 @@ fn train_until(
     run.rows()
 }
 
-/// A row without its wall-clock columns.
 /// The two runs' metrics agree row for row, timings aside.
 fn assert_same_curve(a: Vec<Map<String, Value>>, b: Vec<Map<String, Value>>) {
     let a: Vec<_> = a.into_iter().map(untimed).collect();
@@ -81,6 +80,7 @@ fn assert_same_curve(a: Vec<Map<String, Value>>, b: Vec<Map<String, Value>>) {
     assert_eq!(a, b);
 }
 
+/// A row without its wall-clock columns.
 fn untimed(mut row: Map<String, Value>) -> Map<String, Value> {
     row.retain(|k, _| !k.starts_with("time") && k != "t_opt" && !k.ends_with("_seconds"));
     row
@@ -262,6 +262,24 @@ fn a_run_directory_is_not_overwritten_without_resume() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("--resume"), "{err}");
+
+    // Metrics cut short of the checkpoint (not something a crash leaves: rows are written
+    // first) are refused rather than resumed with a hole, and nothing is rewritten.
+    let metrics = dir.join("metrics.jsonl");
+    std::fs::write(&metrics, "").unwrap();
+    let checkpoint = std::fs::read(dir.join("checkpoint.bin")).unwrap();
+    let err = train(config(Method::Npg, None, 1), &dir, true)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("metrics hold 0 rows but the checkpoint 1"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(&metrics).unwrap(), b"");
+    assert_eq!(
+        std::fs::read(dir.join("checkpoint.bin")).unwrap(),
+        checkpoint
+    );
 }
 
 #[test]

@@ -18,7 +18,7 @@
 //! every housekeeping tick. Each metrics row is also published, as JSON text, on `metrics`.
 
 use crate::checkpoint::Checkpoint;
-use crate::rundir::{check_resume, RunDir, CHECKPOINT, CONFIG};
+use crate::rundir::{RunDir, CHECKPOINT, CONFIG};
 use crate::state_reward::{report_true_returns, shape_into_row, StateReward, StateRewardConfig};
 use crate::{DemoPairs, Learner, LearnerConfig};
 use anyhow::{bail, Context, Result};
@@ -240,16 +240,8 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
 
     // Fresh start or resume (serial.rs).
     let (mut learner, mut state_reward, start, mut best_score, mut best_policy) =
-        if dir.has_checkpoint() {
-            if !cfg.resume {
-                bail!(
-                    "{} already holds a run; pass --resume to continue it",
-                    dir.root().display()
-                );
-            }
+        if let Some(ck) = dir.resume_from(cfg.resume, &config_toml)? {
             let name = dir.path(CHECKPOINT).display().to_string();
-            let ck = Checkpoint::from_bytes(&std::fs::read(dir.path(CHECKPOINT))?, &name)?;
-            check_resume(dir.root(), &ck.config_toml, &config_toml)?;
             let learner = Learner::from_bytes(&ck.learner)
                 .with_context(|| format!("{name}: learner state"))?;
             let state_reward = match &ck.state_reward {
@@ -259,14 +251,6 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
                 ),
                 None => None,
             };
-            let mut rows = dir.rows()?;
-            rows.truncate(ck.iterations_done);
-            dir.write_rows(&rows)?;
-            tracing::info!(
-                "learner: resuming {} at iteration {}",
-                dir.root().display(),
-                ck.iterations_done
-            );
             (
                 learner,
                 state_reward,

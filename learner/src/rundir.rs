@@ -2,6 +2,7 @@
 //! iteration), `checkpoint.bin` (everything needed to continue the same curve), and the
 //! latest and best policies as JSON. Every file is replaced atomically.
 
+use crate::checkpoint::Checkpoint;
 use anyhow::{bail, Context, Result};
 use serde_json::{Map, Value};
 use soil_protocol::demos::write_atomic;
@@ -33,6 +34,45 @@ impl RunDir {
 
     pub fn has_checkpoint(&self) -> bool {
         self.path(CHECKPOINT).is_file()
+    }
+
+    /// The checkpoint a run continues from, or `None` for a fresh run. A directory that holds
+    /// a run is only continued when asked (`resume`) and with the config it was made with (or
+    /// more iterations, [`check_resume`]); metric rows written after the checkpoint (a crash
+    /// between the two writes) are dropped, so a resumed curve has no duplicated rows.
+    pub fn resume_from(&self, resume: bool, config_toml: &str) -> Result<Option<Checkpoint>> {
+        if !self.has_checkpoint() {
+            return Ok(None);
+        }
+        if !resume {
+            bail!(
+                "{} already holds a run; pass --resume to continue it, or choose another --out",
+                self.root.display()
+            );
+        }
+        let name = self.path(CHECKPOINT).display().to_string();
+        let ck = Checkpoint::from_bytes(
+            &std::fs::read(self.path(CHECKPOINT)).with_context(|| format!("reading {name}"))?,
+            &name,
+        )?;
+        check_resume(&self.root, &ck.config_toml, config_toml)?;
+        let mut rows = self.rows()?;
+        if rows.len() < ck.iterations_done {
+            bail!(
+                "{}: metrics hold {} rows but the checkpoint {} iterations",
+                self.root.display(),
+                rows.len(),
+                ck.iterations_done
+            );
+        }
+        rows.truncate(ck.iterations_done);
+        self.write_rows(&rows)?;
+        tracing::info!(
+            "resuming {} at iteration {}",
+            self.root.display(),
+            ck.iterations_done
+        );
+        Ok(Some(ck))
     }
 
     pub fn write(&self, name: &str, bytes: &[u8]) -> Result<()> {

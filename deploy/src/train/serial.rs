@@ -4,7 +4,7 @@
 
 use super::checkpoint::Checkpoint;
 use super::config::{Method, RunConfig};
-use super::rundir::{check_resume, RunDir, CHECKPOINT, CONFIG};
+use super::rundir::{RunDir, CHECKPOINT, CONFIG};
 use crate::demos;
 use anyhow::{bail, Context, Result};
 use serde_json::{json, Map, Value};
@@ -80,18 +80,10 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
 
     // Fresh start or resume.
     let (mut learner, mut inverse, mut state_reward, start, mut best_score, mut best_policy) =
-        if dir.has_checkpoint() {
-            if !opt.resume {
-                bail!(
-                    "{} already holds a run; pass --resume to continue it, or choose another --out",
-                    dir.root().display()
-                );
-            }
-            let name = dir.path(CHECKPOINT).display().to_string();
-            let ck = Checkpoint::from_bytes(&std::fs::read(dir.path(CHECKPOINT))?, &name)?;
-            check_resume(dir.root(), &ck.config_toml, &config_toml)?;
+        if let Some(ck) = dir.resume_from(opt.resume, &config_toml)? {
             // The config being run; the next checkpoint carries it too.
             dir.write(CONFIG, config_toml.as_bytes())?;
+            let name = dir.path(CHECKPOINT).display().to_string();
             let learner = Learner::from_bytes(&ck.learner)
                 .with_context(|| format!("{name}: learner state"))?;
             let inverse = match &ck.inverse {
@@ -108,22 +100,6 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
                 ),
                 None => None,
             };
-            let mut rows = dir.rows()?;
-            if rows.len() < ck.iterations_done {
-                bail!(
-                    "{}: metrics hold {} rows but the checkpoint {} iterations",
-                    dir.root().display(),
-                    rows.len(),
-                    ck.iterations_done
-                );
-            }
-            rows.truncate(ck.iterations_done);
-            dir.write_rows(&rows)?;
-            tracing::info!(
-                "resuming {} at iteration {}",
-                dir.root().display(),
-                ck.iterations_done
-            );
             (
                 learner,
                 inverse,
