@@ -711,6 +711,42 @@ fn cluster_backend_runs_and_resumes_a_grid() {
     assert!(log.contains("extending"), "no extension in the log:\n{log}");
 }
 
+/// A run that cannot start is a failure of that run (the grid reports it at the end), and
+/// `status` shows the error with how long ago it happened.
+#[test]
+fn a_run_that_cannot_start_is_reported_with_its_age() {
+    let tmp = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(grid(tmp.path(), "nostart", r#"["npg"]"#, "[1]", "", None))
+        .unwrap()
+        .replace("backend = \"serial\"", "backend = \"cluster\"");
+    let file = tmp.path().join("nostart.toml");
+    std::fs::write(&file, text).unwrap();
+    let missing = tmp.path().join("no-such-soil");
+    let opts = RunOptions {
+        soil_exe: Some(missing.clone()),
+        ..RunOptions::default()
+    };
+    let err = format!("{:#}", experiment::run_grid(&file, &opts).unwrap_err());
+    assert!(err.contains("door-npg-s1"), "{err}");
+    let st = experiment::status(&file).unwrap();
+    let run = &st.runs[0];
+    assert_ne!(run.state, RunState::Done);
+    assert!(
+        run.error.as_deref().unwrap().contains("no-such-soil"),
+        "{run:?}"
+    );
+    assert!(run.error_age_seconds.unwrap() < 60.0, "{run:?}");
+    let table = experiment::status_table(&st);
+    let line = table
+        .lines()
+        .find(|l| l.starts_with("door-npg-s1"))
+        .unwrap();
+    assert!(
+        line.contains("last attempt failed ") && line.contains(" s ago: "),
+        "{table}"
+    );
+}
+
 /// Ctrl-C on `soil experiment run` of a cluster grid: the running `soil cluster` is stopped
 /// (it checkpoints), nothing more starts, and the same command then finishes the grid with
 /// every iteration exactly once.

@@ -344,6 +344,7 @@ impl<'a> Runner<'a> {
                         log(&format!("FAILED to start {}: {msg}", grid.runs[idx].id));
                         let rec = self.record(idx);
                         rec.status = "failed".into();
+                        rec.ended_unix = Some(state::now_unix());
                         rec.error = Some(msg.clone());
                         self.failed.push((grid.runs[idx].id.clone(), msg));
                         state::save(&grid.root, &mut self.state)?;

@@ -47,6 +47,9 @@ pub struct RunStatus {
     pub pid: Option<u32>,
     /// The last attempt's error (from grid.json), while the run is unfinished.
     pub error: Option<String>,
+    /// How long ago that attempt ended, where grid.json has it (an old failure reads
+    /// differently from one a minute old).
+    pub error_age_seconds: Option<f64>,
 }
 
 pub fn status(path: &Path) -> Result<Status> {
@@ -55,10 +58,14 @@ pub fn status(path: &Path) -> Result<Status> {
     let mut runs = Vec::with_capacity(grid.runs.len());
     for r in &grid.runs {
         let p = probe::probe(r)?;
-        let error = match p.state {
+        let failed = match p.state {
             RunState::Done | RunState::Running => None,
-            _ => saved.runs.get(&r.id).and_then(|rec| rec.error.clone()),
+            _ => saved.runs.get(&r.id).filter(|rec| rec.error.is_some()),
         };
+        let error = failed.and_then(|rec| rec.error.clone());
+        let error_age_seconds = failed
+            .and_then(|rec| rec.ended_unix)
+            .map(|t| (state::now_unix() - t).max(0.0));
         runs.push(RunStatus {
             id: r.id.clone(),
             task: r.task.name().into(),
@@ -71,6 +78,7 @@ pub fn status(path: &Path) -> Result<Status> {
             seconds_per_iteration: p.seconds_per_iteration,
             pid: p.pid,
             error,
+            error_age_seconds,
         });
     }
     let count = |s: RunState| runs.iter().filter(|r| r.state == s).count();
@@ -192,7 +200,13 @@ pub fn status_table(s: &Status) -> String {
             line += "  saved config.toml differs from the grid's";
         }
         if let Some(e) = &r.error {
-            line += &format!("  last attempt failed: {}", e.lines().next().unwrap_or(""));
+            let when = r
+                .error_age_seconds
+                .map_or(String::new(), |a| format!(" {} ago", duration(a)));
+            line += &format!(
+                "  last attempt failed{when}: {}",
+                e.lines().next().unwrap_or("")
+            );
         }
         out += line.trim_end();
         out += "\n";
