@@ -73,6 +73,16 @@ fn train_until(
     run.rows()
 }
 
+/// A SOIL run of `iterations` on door's human demos.
+fn train_soil(
+    demos: &Path,
+    iterations: usize,
+    dir: &Path,
+    resume: bool,
+) -> Vec<Map<String, Value>> {
+    train(config(Method::Soil, Some(demos), iterations), dir, resume).unwrap()
+}
+
 /// The two runs' metrics agree row for row, timings aside.
 fn assert_same_curve(a: Vec<Map<String, Value>>, b: Vec<Map<String, Value>>) {
     let a: Vec<_> = a.into_iter().map(untimed).collect();
@@ -173,12 +183,7 @@ fn resume_continues_the_same_curve_bit_for_bit() {
     let Some((with, _)) = demo_files(tmp.path()) else {
         return;
     };
-    let whole = train(
-        config(Method::Soil, Some(&with), 3),
-        &tmp.path().join("whole"),
-        false,
-    )
-    .unwrap();
+    let whole = train_soil(&with, 3, &tmp.path().join("whole"), false);
     let split = tmp.path().join("split");
     // Interrupted after the first iteration, then resumed by the same command.
     assert_eq!(
@@ -187,7 +192,7 @@ fn resume_continues_the_same_curve_bit_for_bit() {
             .len(),
         1
     );
-    let resumed = train(config(Method::Soil, Some(&with), 3), &split, true).unwrap();
+    let resumed = train_soil(&with, 3, &split, true);
     assert_eq!(resumed.len(), 3, "no duplicated or missing rows");
     assert_same_curve(whole, resumed);
 
@@ -205,20 +210,10 @@ fn a_finished_run_extends_to_more_iterations_on_the_same_curve() {
     let Some((with, _)) = demo_files(tmp.path()) else {
         return;
     };
-    let whole = train(
-        config(Method::Soil, Some(&with), 3),
-        &tmp.path().join("whole"),
-        false,
-    )
-    .unwrap();
+    let whole = train_soil(&with, 3, &tmp.path().join("whole"), false);
     let dir = tmp.path().join("extended");
-    assert_eq!(
-        train(config(Method::Soil, Some(&with), 2), &dir, false)
-            .unwrap()
-            .len(),
-        2
-    );
-    let extended = train(config(Method::Soil, Some(&with), 3), &dir, true).unwrap();
+    assert_eq!(train_soil(&with, 2, &dir, false).len(), 2);
+    let extended = train_soil(&with, 3, &dir, true);
     assert_eq!(extended.len(), 3, "no duplicated or missing rows");
     assert_same_curve(whole, extended);
     let saved = std::fs::read_to_string(dir.join("config.toml")).unwrap();
