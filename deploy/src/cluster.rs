@@ -432,7 +432,7 @@ async fn supervise(
     let mut tick = tokio::time::interval(Duration::from_millis(500));
     let mut sigint = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
     let mut sigterm = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
-    let mut interrupted = false;
+    let mut interrupted: Option<libc::c_int> = None;
     let mut finished = false;
     let show = |tail: &mut Tail| {
         for r in tail.new_rows() {
@@ -457,8 +457,8 @@ async fn supervise(
         loop {
             tokio::select! {
                 _ = tick.tick() => show(&mut tail),
-                _ = sigint.recv() => { interrupted = true; out.line("[soil] interrupted; stopping"); break; }
-                _ = sigterm.recv() => { interrupted = true; out.line("[soil] terminated; stopping"); break; }
+                _ = sigint.recv() => { interrupted = Some(libc::SIGINT); out.line("[soil] interrupted; stopping"); break; }
+                _ = sigterm.recv() => { interrupted = Some(libc::SIGTERM); out.line("[soil] terminated; stopping"); break; }
                 Some((i, status)) = rx.recv() => {
                     running[i].pid = None;
                     let spec = &specs[i];
@@ -545,11 +545,14 @@ async fn supervise(
     if let Some(f) = stop_failure {
         bail!("{f}");
     }
-    if interrupted {
-        eprintln!("[soil] stopped; {resume_hint}");
-    } else {
-        eprintln!("[soil] run finished: {}", out_dir.display());
+    if let Some(signal) = interrupted {
+        return Err(crate::interrupt::Interrupted {
+            signal,
+            message: format!("stopped by a signal; {resume_hint}"),
+        }
+        .into());
     }
+    eprintln!("[soil] run finished: {}", out_dir.display());
     Ok(())
 }
 

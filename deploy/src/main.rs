@@ -134,6 +134,51 @@ enum Command {
     /// Benchmarks (run with a release build)
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// The kernel paths of this CPU and the one in use (SOIL_KERNEL=portable|avx2|avx512 forces one)
+    Kernels {
+        /// Print only the path in use
+        #[arg(long)]
+        picked: bool,
+        /// Print only the paths this CPU can run, narrowest first
+        #[arg(long, conflicts_with = "picked")]
+        available: bool,
+    },
+    /// Diagnostics that decide settings in seconds rather than a training run
+    #[command(subcommand)]
+    Diagnose(DiagnoseCommand),
+}
+
+#[derive(Subcommand)]
+enum DiagnoseCommand {
+    /// Train an inverse model on rollouts of a fixed policy and score its demo labels against
+    /// the demos' own (executed) actions and the demo-mean constant
+    Labels {
+        #[arg(long)]
+        task: TaskId,
+        /// Demos with actions (their actions only score the labels)
+        #[arg(long)]
+        demos: PathBuf,
+        /// init: the learner's initial policy (SOIL's iteration 0); expert: the published
+        /// expert at the agent's σ (the oracle bound)
+        #[arg(long, value_enum, default_value_t = soil_deploy::diagnose::Source::Init)]
+        source: soil_deploy::diagnose::Source,
+        /// Expert policy file (default: the task's expert from the data folder)
+        #[arg(long)]
+        policy: Option<PathBuf>,
+        /// Batches of `trajectories` episodes, each followed by one inverse-model iteration
+        #[arg(long, default_value_t = 1)]
+        iterations: usize,
+        /// TOML config; --set overrides it (inverse.*, learner.init_log_std, trajectories, seed)
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Print one JSON object instead of the table
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        common: Common,
+    },
 }
 
 #[derive(Args)]
@@ -430,19 +475,29 @@ fn figures(file: &std::path::Path) -> Result<()> {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        .init();
-    match run(Cli::parse()) {
-        Ok(()) => ExitCode::SUCCESS,
+    soil_protocol::wire::init_tracing();
+    let cli = Cli::parse();
+    // A bad SOIL_KERNEL is a clean error here, not a panic inside the first kernel.
+    let kernel = match soil_nn::cpu::kernel_from_env() {
+        Ok(k) => k,
         Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::FAILURE
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
         }
+    };
+    tracing::debug!("kernel path: {kernel}");
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => match soil_deploy::interrupt::exit_code(&e) {
+            1 => {
+                eprintln!("error: {e:#}");
+                ExitCode::FAILURE
+            }
+            signal_code => {
+                eprintln!("[soil] {e:#}");
+                ExitCode::from(signal_code)
+            }
+        },
     }
 }
 
@@ -664,6 +719,52 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{}", serde_json::to_string(&s)?)
             } else {
                 print!("{}", soil_deploy::experiment::status_table(&s))
+            }
+        }
+        Command::Diagnose(DiagnoseCommand::Labels {
+            task,
+            demos,
+            source,
+            policy,
+            iterations,
+            config,
+            set,
+            json,
+            common,
+        }) => {
+            let cfg = soil_deploy::diagnose::config(config.as_deref(), task, &demos, &set)?;
+            let expert = match source {
+                soil_deploy::diagnose::Source::Expert => Some(common.policy_path(&policy, task)?),
+                soil_deploy::diagnose::Source::Init => None,
+            };
+            let report = soil_deploy::diagnose::labels(soil_deploy::diagnose::LabelArgs {
+                cfg,
+                source,
+                expert,
+                iterations,
+                threads: common.threads(),
+                assets: &common.assets(),
+            })?;
+            if json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                print!("{}", soil_deploy::diagnose::markdown(&report));
+            }
+        }
+        Command::Kernels { picked, available } => {
+            use soil_nn::cpu::{kernel_path, KernelPath};
+            let names = |v: Vec<KernelPath>| v.iter().map(|k| k.name()).collect::<Vec<_>>().join(" ");
+            if picked {
+                println!("{}", kernel_path());
+            } else if available {
+                println!("{}", names(KernelPath::available()));
+            } else {
+                println!(
+                    "kernel path in use: {} (SOIL_KERNEL={}); this CPU has: {}",
+                    kernel_path(),
+                    std::env::var("SOIL_KERNEL").unwrap_or_else(|_| "unset".into()),
+                    names(KernelPath::available())
+                );
             }
         }
         Command::Bench(BenchCommand::Cluster(a)) => a.run()?,

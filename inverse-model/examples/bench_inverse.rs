@@ -72,6 +72,10 @@ fn demos(rng: &mut Pcg64) -> DemoSet {
 }
 
 fn main() {
+    // Every kernel path this CPU has, each in a child process (the path is fixed per process).
+    if soil_nn::cpu::rerun_on_every_path() {
+        return;
+    }
     let args: Vec<String> = std::env::args().collect();
     let iters = args
         .iter()

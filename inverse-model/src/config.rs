@@ -51,6 +51,22 @@ pub enum BufferKind {
     None,
 }
 
+/// Where the input standardisation's statistics come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NormStats {
+    /// The agent's replay buffer only (§9.2's proposal). A dimension the agent never moves
+    /// (hammer's nail, door's latch) gets the floor as its std, and demo states standardise to
+    /// |z| in the hundreds there.
+    Buffer,
+    /// An equal-weight mixture of the buffer's and the demo states' moments: demo states are
+    /// state-only information, and a plain union by count would let 10⁶ buffer states drown
+    /// the 6 729 demo states.
+    BufferAndDemos,
+    /// No standardisation (the SOIL lineage's raw inputs, `soil-lineage.md` §1).
+    None,
+}
+
 /// Inverse-model hyperparameters (all [PROPOSAL], §9.2). Unknown keys are rejected.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -63,6 +79,22 @@ pub struct InverseConfig {
     pub input: InputEncoding,
     /// Floor on the per-dimension state std of the input standardisation (default 1e-3).
     pub std_floor: f64,
+    /// Statistics of the standardisation (default buffer).
+    pub norm_stats: NormStats,
+    /// A further floor on each dimension's std: this fraction of the dimension's range
+    /// (max − min) over the same states (default 0: off). Keeps a dimension that is nearly
+    /// constant in the agent's data but not in the demos from being scaled up without bound.
+    pub std_floor_rel: f64,
+    /// Clip every standardised state entry z to [−c, c] before it is encoded (default 0: off),
+    /// in training and labelling alike, so no input lies far outside what the network saw.
+    pub input_clip: f64,
+    /// The state dimensions the model reads, as inclusive ranges `"0-29"` or `"0-26,29-31"`
+    /// (default `""`: all). The SOIL lineage's option to see the hand's joints only: the
+    /// action drives the hand, and the object's state is where the agent's data and the demos
+    /// differ most.
+    pub state_dims: String,
+    /// Factor on the last layer's initial weights and bias (default 1; the lineage's 1e-2).
+    pub last_layer_scale: f64,
     /// Regression target (default clip).
     pub target: TargetMode,
     /// Adam learning rate (default 1e-3; betas (0.9, 0.999), no weight decay).
@@ -94,6 +126,11 @@ impl Default for InverseConfig {
             activation: Activation::Relu,
             input: InputEncoding::ConcatDelta,
             std_floor: 1e-3,
+            norm_stats: NormStats::Buffer,
+            std_floor_rel: 0.0,
+            input_clip: 0.0,
+            state_dims: String::new(),
+            last_layer_scale: 1.0,
             target: TargetMode::Clip,
             lr: 1e-3,
             batch_size: 256,
@@ -123,6 +160,25 @@ impl InverseConfig {
                 self.std_floor
             ));
         }
+        if !(self.std_floor_rel.is_finite() && self.std_floor_rel >= 0.0) {
+            return bad(format!(
+                "std_floor_rel {} must be finite and ≥ 0",
+                self.std_floor_rel
+            ));
+        }
+        if !(self.input_clip.is_finite() && self.input_clip >= 0.0) {
+            return bad(format!(
+                "input_clip {} must be finite and ≥ 0 (0: off)",
+                self.input_clip
+            ));
+        }
+        if !(self.last_layer_scale.is_finite() && self.last_layer_scale > 0.0) {
+            return bad(format!(
+                "last_layer_scale {} must be positive and finite",
+                self.last_layer_scale
+            ));
+        }
+        parse_dims(&self.state_dims).map_err(InverseError::Config)?;
         if !(self.lr.is_finite() && self.lr > 0.0) {
             return bad(format!("lr {} must be positive and finite", self.lr));
         }
@@ -141,12 +197,80 @@ impl InverseConfig {
         Ok(())
     }
 
-    /// Network layer sizes `[2n or 3n, hidden…, m]` for n-dim states and m-dim actions.
+    /// The state dimensions read (ascending, distinct) for n-dim states; an error names a
+    /// dimension ≥ n.
+    pub fn selected_dims(&self, obs_dim: usize) -> Result<Vec<usize>, InverseError> {
+        let dims = parse_dims(&self.state_dims).map_err(InverseError::Config)?;
+        if dims.is_empty() {
+            return Ok((0..obs_dim).collect());
+        }
+        match dims.iter().find(|&&d| d >= obs_dim) {
+            Some(d) => Err(InverseError::Config(format!(
+                "state_dims {:?} names dimension {d}, but the states have {obs_dim}",
+                self.state_dims
+            ))),
+            None => Ok(dims),
+        }
+    }
+
+    /// Network layer sizes `[2d or 3d, hidden…, m]` for the d selected dimensions of n-dim
+    /// states and m-dim actions (`state_dims` must be valid for n).
     pub fn layer_sizes(&self, obs_dim: usize, act_dim: usize) -> Vec<usize> {
+        let d = self.selected_dims(obs_dim).map_or(obs_dim, |v| v.len());
         let mut s = Vec::with_capacity(self.hidden_sizes.len() + 2);
-        s.push(self.input.states() * obs_dim);
+        s.push(self.input.states() * d);
         s.extend_from_slice(&self.hidden_sizes);
         s.push(act_dim);
         s
+    }
+}
+
+/// `"0-29"`, `"0-26,29-31"`, `"3"` → the listed dimensions, ascending and distinct; `""` or
+/// `"all"` → empty (all dimensions).
+fn parse_dims(spec: &str) -> Result<Vec<usize>, String> {
+    let spec = spec.trim();
+    if spec.is_empty() || spec == "all" {
+        return Ok(Vec::new());
+    }
+    let bad = |part: &str| {
+        format!("state_dims {spec:?}: {part:?} is not a dimension or an inclusive range a-b")
+    };
+    let mut dims = Vec::new();
+    for part in spec.split(',').map(str::trim) {
+        let num = |t: &str| t.trim().parse::<usize>().map_err(|_| bad(part));
+        let (a, b) = match part.split_once('-') {
+            Some((a, b)) => (num(a)?, num(b)?),
+            None => (num(part)?, num(part)?),
+        };
+        if a > b {
+            return Err(bad(part));
+        }
+        dims.extend(a..=b);
+    }
+    dims.sort_unstable();
+    dims.dedup();
+    Ok(dims)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn state_dims_parse_ranges_and_refuse_nonsense() {
+        assert_eq!(parse_dims(""), Ok(vec![]));
+        assert_eq!(parse_dims("all"), Ok(vec![]));
+        assert_eq!(parse_dims("0-2, 5,4-5"), Ok(vec![0, 1, 2, 4, 5]));
+        for bad in ["x", "3-1", "1-", "-2", "1,,2"] {
+            assert!(parse_dims(bad).is_err(), "{bad}");
+        }
+        let cfg = InverseConfig {
+            state_dims: "0-29".into(),
+            ..Default::default()
+        };
+        assert_eq!(cfg.selected_dims(39).unwrap().len(), 30);
+        assert_eq!(cfg.layer_sizes(39, 30), vec![60, 256, 256, 30]);
+        let e = cfg.selected_dims(20).unwrap_err().to_string();
+        assert!(e.contains("names dimension 20"), "{e}");
     }
 }

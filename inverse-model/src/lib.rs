@@ -26,7 +26,7 @@ pub mod process;
 mod trainer;
 
 pub use buffer::{ReplayBuffer, Transition};
-pub use config::{BufferKind, InputEncoding, InverseConfig, TargetMode};
+pub use config::{BufferKind, InputEncoding, InverseConfig, NormStats, TargetMode};
 pub use error::InverseError;
-pub use model::{InverseModel, Normalizer, PredictWorkspace, PREDICT_CHUNK};
+pub use model::{InverseModel, Moments, Normalizer, PredictWorkspace, PREDICT_CHUNK};
 pub use trainer::{member_seed, InverseStats, InverseTrainer, Labels, TrainStats};

@@ -1,7 +1,7 @@
 //! h_φ(s_t, s_{t+1}) → a_t: K MLPs behind one input standardisation (algorithms spec §9.2).
 
 use crate::buffer::ReplayBuffer;
-use crate::config::{InputEncoding, InverseConfig};
+use crate::config::{InputEncoding, InverseConfig, NormStats};
 use crate::InverseError;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -48,31 +48,36 @@ impl Normalizer {
     /// [`ReplayBuffer::for_each_state`]), two passes in f64, std floored at `floor`.
     /// Identity for an empty buffer.
     pub fn fit(buffer: &ReplayBuffer, floor: f64) -> Self {
+        Self::from_moments(&Moments::of_buffer(buffer), floor, 0.0)
+    }
+
+    /// The standardisation a config asks for (§9.2 "Input normalisation" and
+    /// [`NormStats`]): from the buffer's moments, or their equal-weight mixture with the
+    /// demo states' moments, or none; std floored at `std_floor` and at `std_floor_rel` × the
+    /// dimension's range. Identity when there are no states.
+    pub fn fit_config(cfg: &InverseConfig, buffer: &ReplayBuffer, demos: Option<&Moments>) -> Self {
         let n = buffer.obs_dim();
-        if buffer.is_empty() {
-            return Self::identity(n);
+        let moments = match (cfg.norm_stats, demos) {
+            (NormStats::None, _) => return Self::identity(n),
+            (NormStats::Buffer, _) | (NormStats::BufferAndDemos, None) => {
+                Moments::of_buffer(buffer)
+            }
+            (NormStats::BufferAndDemos, Some(d)) => Moments::of_buffer(buffer).mix(d),
+        };
+        Self::from_moments(&moments, cfg.std_floor, cfg.std_floor_rel)
+    }
+
+    fn from_moments(m: &Moments, floor: f64, floor_rel: f64) -> Self {
+        if m.count == 0 {
+            return Self::identity(m.mean.len());
         }
-        let mut sum = vec![0.0f64; n];
-        let mut count = 0usize;
-        buffer.for_each_state(|row| {
-            for (a, &x) in sum.iter_mut().zip(row) {
-                *a += x as f64;
-            }
-            count += 1;
-        });
-        let mean: Vec<f64> = sum.iter().map(|s| s / count as f64).collect();
-        let mut sq = vec![0.0f64; n];
-        buffer.for_each_state(|row| {
-            for ((a, &x), &mu) in sq.iter_mut().zip(row).zip(&mean) {
-                let d = x as f64 - mu;
-                *a += d * d;
-            }
-        });
-        let std = sq
-            .iter()
-            .map(|v| (v / count as f64).sqrt().max(floor))
+        let std = (m.var.iter().zip(&m.min).zip(&m.max))
+            .map(|((v, lo), hi)| v.sqrt().max(floor).max(floor_rel * (hi - lo)))
             .collect();
-        Self { mean, std }
+        Self {
+            mean: m.mean.clone(),
+            std,
+        }
     }
 
     /// Per-dimension mean.
@@ -86,6 +91,94 @@ impl Normalizer {
     /// State dimension.
     pub fn dim(&self) -> usize {
         self.mean.len()
+    }
+}
+
+/// Per-dimension mean, population variance and range of a set of states (f64, two passes).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Moments {
+    /// States seen (0: the other fields are meaningless).
+    pub count: usize,
+    /// Mean.
+    pub mean: Vec<f64>,
+    /// Population variance.
+    pub var: Vec<f64>,
+    /// Smallest value.
+    pub min: Vec<f64>,
+    /// Largest value.
+    pub max: Vec<f64>,
+}
+
+impl Moments {
+    /// Over `for_each(f)`'s rows of n values.
+    fn of_rows<T: Copy + Into<f64>>(n: usize, for_each: impl Fn(&mut dyn FnMut(&[T]))) -> Self {
+        let (mut sum, mut count) = (vec![0.0f64; n], 0usize);
+        let (mut min, mut max) = (vec![f64::INFINITY; n], vec![f64::NEG_INFINITY; n]);
+        for_each(&mut |row: &[T]| {
+            for i in 0..n {
+                let x: f64 = row[i].into();
+                sum[i] += x;
+                min[i] = min[i].min(x);
+                max[i] = max[i].max(x);
+            }
+            count += 1;
+        });
+        let mean: Vec<f64> = sum.iter().map(|s| s / count.max(1) as f64).collect();
+        let mut sq = vec![0.0f64; n];
+        for_each(&mut |row: &[T]| {
+            for i in 0..n {
+                let d = row[i].into() - mean[i];
+                sq[i] += d * d;
+            }
+        });
+        let var = sq.iter().map(|v| v / count.max(1) as f64).collect();
+        Self {
+            count,
+            mean,
+            var,
+            min,
+            max,
+        }
+    }
+
+    /// Over every state row of the buffer once ([`ReplayBuffer::for_each_state`]).
+    pub fn of_buffer(buffer: &ReplayBuffer) -> Self {
+        Self::of_rows::<f32>(buffer.obs_dim(), |f| buffer.for_each_state(f))
+    }
+
+    /// Over every state of every demo (rows of n values).
+    pub fn of_states(n: usize, episodes: &[&[f64]]) -> Self {
+        Self::of_rows::<f64>(n, |f| {
+            for ep in episodes {
+                ep.chunks_exact(n).for_each(&mut *f);
+            }
+        })
+    }
+
+    /// The equal-weight mixture of two sets' distributions: mean ½(μa + μb), variance
+    /// ½(σa² + σb²) + ¼(μa − μb)², range the union's. An empty side leaves the other.
+    pub fn mix(&self, other: &Moments) -> Moments {
+        if other.count == 0 {
+            return self.clone();
+        }
+        if self.count == 0 {
+            return other.clone();
+        }
+        let n = self.mean.len();
+        let mean = (0..n).map(|i| 0.5 * (self.mean[i] + other.mean[i])).collect();
+        let var = (0..n)
+            .map(|i| {
+                let d = self.mean[i] - other.mean[i];
+                0.5 * (self.var[i] + other.var[i]) + 0.25 * d * d
+            })
+            .collect();
+        Moments {
+            count: self.count + other.count,
+            mean,
+            var,
+            min: (0..n).map(|i| self.min[i].min(other.min[i])).collect(),
+            max: (0..n).map(|i| self.max[i].max(other.max[i])).collect(),
+        }
     }
 }
 
@@ -109,31 +202,39 @@ pub struct InverseModel {
     pub(crate) obs_dim: usize,
     pub(crate) act_dim: usize,
     pub(crate) encoding: InputEncoding,
+    /// The state dimensions read (`state_dims`), ascending.
+    pub(crate) dims: Vec<usize>,
+    /// Clip on the standardised entries (0: off).
+    pub(crate) input_clip: f64,
     pub(crate) members: Vec<Mlp>,
     pub(crate) normalizer: Normalizer,
 }
 
 impl InverseModel {
     /// K = `rngs.len()` independently initialised members (U(±1/√fan_in), §9.2 "Init"),
-    /// member k drawn from `rngs[k]`; identity normalizer.
+    /// member k drawn from `rngs[k]`, the last layer scaled by `last_layer_scale`; identity
+    /// normalizer. Fails when `state_dims` does not fit n.
     pub fn new<R: Rng>(
         cfg: &InverseConfig,
         obs_dim: usize,
         act_dim: usize,
         rngs: &mut [R],
-    ) -> Self {
+    ) -> Result<Self, InverseError> {
+        let dims = cfg.selected_dims(obs_dim)?;
         let sizes = cfg.layer_sizes(obs_dim, act_dim);
         let members = rngs
             .iter_mut()
-            .map(|r| Mlp::new(&sizes, cfg.activation, r))
+            .map(|r| Mlp::new_with_last_layer_scale(&sizes, cfg.activation, cfg.last_layer_scale, r))
             .collect();
-        Self {
+        Ok(Self {
             obs_dim,
             act_dim,
             encoding: cfg.input,
+            dims,
+            input_clip: cfg.input_clip,
             members,
             normalizer: Normalizer::identity(obs_dim),
-        }
+        })
     }
 
     /// State dimension n.
@@ -144,9 +245,14 @@ impl InverseModel {
     pub fn act_dim(&self) -> usize {
         self.act_dim
     }
-    /// Network input width: 2n, or 3n for [`InputEncoding::HistoryDelta`].
+    /// Network input width: 2d, or 3d for [`InputEncoding::HistoryDelta`], d the number of
+    /// state dimensions read.
     pub fn input_dim(&self) -> usize {
-        self.encoding.states() * self.obs_dim
+        self.encoding.states() * self.dims.len()
+    }
+    /// The state dimensions read, ascending.
+    pub fn dims(&self) -> &[usize] {
+        &self.dims
     }
     /// Input encoding.
     pub fn encoding(&self) -> InputEncoding {
@@ -183,27 +289,35 @@ impl InverseModel {
         s_next: &[T],
         out: &mut [f64],
     ) {
-        let n = self.obs_dim;
+        let (n, d) = (self.obs_dim, self.dims.len());
         assert!(
             s.len() == n && s_next.len() == n && out.len() == self.input_dim(),
             "encode: lengths"
         );
         let (mean, std) = (&self.normalizer.mean, &self.normalizer.std);
-        let z = |x: T, i: usize| (x.into() - mean[i]) / std[i];
-        let (lo, rest) = out.split_at_mut(n);
-        for i in 0..n {
+        let c = self.input_clip;
+        let z = |x: T, i: usize| {
+            let v = (x.into() - mean[i]) / std[i];
+            if c > 0.0 {
+                v.clamp(-c, c)
+            } else {
+                v
+            }
+        };
+        let (lo, rest) = out.split_at_mut(d);
+        for (j, &i) in self.dims.iter().enumerate() {
             let a = z(s[i], i);
             let b = z(s_next[i], i);
-            lo[i] = a;
-            rest[i] = match self.encoding {
+            lo[j] = a;
+            rest[j] = match self.encoding {
                 InputEncoding::ConcatDelta | InputEncoding::HistoryDelta => b - a,
                 InputEncoding::Concat => b,
             };
         }
         if self.encoding == InputEncoding::HistoryDelta {
             assert_eq!(s_prev.len(), n, "encode: s_prev length");
-            for i in 0..n {
-                rest[n + i] = lo[i] - z(s_prev[i], i);
+            for (j, &i) in self.dims.iter().enumerate() {
+                rest[d + j] = lo[j] - z(s_prev[i], i);
             }
         }
     }
@@ -239,7 +353,9 @@ impl InverseModel {
     }
 
     /// Predicted actions for pairs (s_t row i of `s`, s_{t+1} row i of `s_next`), rows × n each,
-    /// into `out` (rows × m): the mean over the members.
+    /// into `out` (rows × m): the mean over the members. Under [`InputEncoding::HistoryDelta`]
+    /// the previous state is taken to be s_t (a zero history block, as at t = 0); use
+    /// [`InverseModel::predict_history`] where s_{t−1} is known.
     pub fn predict_with(
         &self,
         s: &[f64],
@@ -247,7 +363,14 @@ impl InverseModel {
         out: &mut [f64],
         ws: &mut PredictWorkspace,
     ) {
-        self.predict_impl(None, s, s_next, out, ws);
+        self.predict_impl(None, None, s, s_next, out, ws);
+    }
+
+    /// [`InverseModel::predict_with`] with the previous states `s_prev` (rows × n), which
+    /// [`InputEncoding::HistoryDelta`] reads and the other encodings ignore.
+    pub fn predict_history(&self, s_prev: &[f64], s: &[f64], s_next: &[f64], out: &mut [f64]) {
+        assert_eq!(s_prev.len(), s.len(), "s_prev and s rows");
+        self.predict_impl(None, Some(s_prev), s, s_next, out, &mut PredictWorkspace::new());
     }
 
     /// [`InverseModel::predict_with`] with a fresh workspace.
@@ -257,12 +380,13 @@ impl InverseModel {
 
     /// Prediction of member `k` alone.
     pub fn predict_member(&self, k: usize, s: &[f64], s_next: &[f64], out: &mut [f64]) {
-        self.predict_impl(Some(k), s, s_next, out, &mut PredictWorkspace::new());
+        self.predict_impl(Some(k), None, s, s_next, out, &mut PredictWorkspace::new());
     }
 
     fn predict_impl(
         &self,
         member: Option<usize>,
+        s_prev: Option<&[f64]>,
         s: &[f64],
         s_next: &[f64],
         out: &mut [f64],
@@ -276,8 +400,10 @@ impl InverseModel {
         let d = self.input_dim();
         ws.x.resize(rows * d, 0.0);
         for i in 0..rows {
-            let (si, sn) = (&s[i * n..(i + 1) * n], &s_next[i * n..(i + 1) * n]);
-            self.encode(si, si, sn, &mut ws.x[i * d..(i + 1) * d]);
+            let row = i * n..(i + 1) * n;
+            let (si, sn) = (&s[row.clone()], &s_next[row.clone()]);
+            let sp = s_prev.map_or(si, |p| &p[row]);
+            self.encode(sp, si, sn, &mut ws.x[i * d..(i + 1) * d]);
         }
         match member {
             None => self.predict_encoded(&ws.x, out, &mut ws.mlp),

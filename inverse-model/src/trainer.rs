@@ -3,7 +3,7 @@
 
 use crate::buffer::ReplayBuffer;
 use crate::config::{InverseConfig, TargetMode};
-use crate::model::{InverseModel, Normalizer, PredictWorkspace, PREDICT_CHUNK};
+use crate::model::{InverseModel, Moments, Normalizer, PredictWorkspace, PREDICT_CHUNK};
 use crate::InverseError;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
@@ -57,8 +57,10 @@ pub struct InverseStats {
     pub inv_loss_train: f64,
     /// L_inv of the model on the new batch τ_i **before** training on it (NaN for an empty batch).
     pub inv_err_new: f64,
-    /// Mean over demo pairs of ‖a′ − a_true‖² (diagnostic; None for state-only demos).
+    /// Mean over demo pairs of ‖a′ − clip(a_true)‖² (diagnostic; None for state-only demos).
     pub inv_err_demo: Option<f64>,
+    /// The same error for the mean executed demo action as every label (None likewise).
+    pub inv_err_demo_const: Option<f64>,
     /// Live transitions in the buffer after inserting τ_i.
     pub buffer_size: usize,
     /// Time of inv_err_new and the insertion.
@@ -128,7 +130,7 @@ impl InverseTrainer {
         let mut rngs: Vec<Pcg64> = (0..cfg.ensemble)
             .map(|k| Pcg64::seed_from_u64(member_seed(seed, k)))
             .collect();
-        let model = InverseModel::new(&cfg, obs_dim, act_dim, &mut rngs);
+        let model = InverseModel::new(&cfg, obs_dim, act_dim, &mut rngs)?;
         let opts = model
             .members
             .iter()
@@ -285,8 +287,15 @@ impl InverseTrainer {
 
     /// §9.5 step 3: refits the normalizer on the buffer, then N_inv Adam steps per member, each
     /// on a minibatch drawn uniformly (with replacement) from the buffer by the member's own RNG.
-    /// Does nothing with an empty buffer.
+    /// Does nothing with an empty buffer. (`norm_stats = buffer_and_demos` needs the demos:
+    /// [`InverseTrainer::train_with_demos`]; without them the buffer's statistics are used.)
     pub fn train(&mut self) -> TrainStats {
+        self.train_with_demos(None)
+    }
+
+    /// [`InverseTrainer::train`] with the demos whose states enter the standardisation's
+    /// statistics under `norm_stats = buffer_and_demos` (ignored otherwise).
+    pub fn train_with_demos(&mut self, demos: Option<&DemoSet>) -> TrainStats {
         let start = Instant::now();
         if self.buffer.is_empty() {
             return TrainStats {
@@ -295,7 +304,12 @@ impl InverseTrainer {
                 seconds: start.elapsed().as_secs_f64(),
             };
         }
-        self.model.normalizer = Normalizer::fit(&self.buffer, self.cfg.std_floor);
+        let demo_moments = demos.map(|d| {
+            let eps: Vec<&[f64]> = d.episodes.iter().map(|e| &e.observations[..]).collect();
+            Moments::of_states(self.obs_dim(), &eps)
+        });
+        self.model.normalizer =
+            Normalizer::fit_config(&self.cfg, &self.buffer, demo_moments.as_ref());
         let (d, m, bsz) = (self.model.input_dim(), self.act_dim(), self.cfg.batch_size);
         let (steps, mode) = (self.cfg.n_inv, self.cfg.target);
         let shards = self.cfg.grad_shards.clamp(1, bsz);
@@ -391,9 +405,12 @@ impl InverseTrainer {
         })
     }
 
-    /// `inv_err_demo`: mean over labelled pairs of ‖a′_t − a_t^d‖² (sum over action dims),
-    /// a′ as in `labels` (after any label clip), a^d the recorded (unclipped) demo action.
-    /// None when the demos carry no actions or there are no pairs. Diagnostic only (§9.5).
+    /// `inv_err_demo`: mean over labelled pairs of ‖a′_t − clip(a_t^d, −1, 1)‖² (sum over
+    /// action dims), a′ as in `labels` (after any label clip). The demo action is clipped
+    /// because that is what the environment executed: beyond ±1 no inverse model can tell
+    /// actions apart (20.7 % of pen's expert entries lie outside, which held the unclipped
+    /// error above 1.86). None when the demos carry no actions or there are no pairs.
+    /// Diagnostic only (§9.5).
     pub fn demo_error(demos: &DemoSet, labels: &Labels) -> Option<f64> {
         let m = labels.act_dim;
         if labels.is_empty() || demos.header.act_dim != m {
@@ -405,15 +422,42 @@ impl InverseTrainer {
             for t in 0..ep.len().saturating_sub(1) {
                 let pred = labels.actions.get(row * m..(row + 1) * m)?;
                 let truth = acts.get(t * m..(t + 1) * m)?;
-                total += pred
-                    .iter()
-                    .zip(truth)
-                    .map(|(p, a)| (p - a) * (p - a))
-                    .sum::<f64>();
+                total += sq_dist_clipped(pred, truth);
                 row += 1;
             }
         }
         (row == labels.len()).then(|| total / row as f64)
+    }
+
+    /// `inv_err_demo_const`: [`InverseTrainer::demo_error`] of the best constant label, the
+    /// mean executed demo action over the same pairs: the bar a useful inverse model clears.
+    /// None when the demos carry no actions or there are no pairs.
+    pub fn demo_constant_error(demos: &DemoSet) -> Option<f64> {
+        let m = demos.header.act_dim;
+        let mut sum = vec![0.0; m];
+        let mut rows = 0usize;
+        let each = |f: &mut dyn FnMut(&[f64])| -> Option<()> {
+            for ep in &demos.episodes {
+                let acts = ep.actions.as_ref()?;
+                for t in 0..ep.len().saturating_sub(1) {
+                    f(acts.get(t * m..(t + 1) * m)?);
+                }
+            }
+            Some(())
+        };
+        each(&mut |a| {
+            for (s, x) in sum.iter_mut().zip(a) {
+                *s += x.clamp(-1.0, 1.0);
+            }
+            rows += 1;
+        })?;
+        if rows == 0 {
+            return None;
+        }
+        let mean: Vec<f64> = sum.iter().map(|s| s / rows as f64).collect();
+        let mut total = 0.0;
+        each(&mut |a| total += sq_dist_clipped(&mean, a))?;
+        Some(total / rows as f64)
     }
 
     /// One iteration in the paper's order (§9.5 steps 2–4): observe τ_i (inv_err_new, insert),
@@ -461,16 +505,18 @@ impl InverseTrainer {
             }
         };
         let observe_seconds = t0.elapsed().as_secs_f64();
-        let train = self.train();
+        let train = self.train_with_demos(Some(demos));
         let t1 = Instant::now();
         let labels = self.label(demos)?;
         let inv_err_demo = Self::demo_error(demos, &labels);
+        let inv_err_demo_const = inv_err_demo.and_then(|_| Self::demo_constant_error(demos));
         let label_seconds = t1.elapsed().as_secs_f64();
         self.iterations += 1;
         let stats = InverseStats {
             inv_loss_train: train.loss,
             inv_err_new,
             inv_err_demo,
+            inv_err_demo_const,
             buffer_size: self.buffer.len(),
             observe_seconds,
             train_seconds: train.seconds,
@@ -483,6 +529,17 @@ impl InverseTrainer {
         );
         Ok((labels, stats))
     }
+}
+
+/// ‖p − clip(a, −1, 1)‖².
+fn sq_dist_clipped(p: &[f64], a: &[f64]) -> f64 {
+    p.iter()
+        .zip(a)
+        .map(|(p, a)| {
+            let d = p - a.clamp(-1.0, 1.0);
+            d * d
+        })
+        .sum()
 }
 
 fn check_demos(demos: &DemoSet, n: usize, m: usize) -> Result<(), InverseError> {

@@ -3,7 +3,7 @@
 mod common;
 use common::LinearSystem;
 use soil_inverse::{
-    BufferKind, InverseConfig, InverseError, InverseStats, InverseTrainer, Labels, TargetMode,
+    BufferKind, InputEncoding, InverseConfig, InverseError, InverseStats, InverseTrainer, Labels, TargetMode,
 };
 use soil_protocol::demos::DemoSet;
 
@@ -232,10 +232,22 @@ fn ensemble_prediction_is_the_member_mean_and_members_differ() {
     for (a, b) in pred.iter().zip(&mean) {
         assert!((a - b).abs() < 1e-12, "{a} vs {b}");
     }
-    // The labels are this mean prediction.
-    for (a, b) in out[1].0.actions.iter().zip(&pred) {
-        assert_eq!(a.to_bits(), b.to_bits());
+    // The labels are this mean prediction (up to the kernel's rounding, see `assert_close`).
+    assert_close(&out[1].0.actions[..pred.len()], &pred, "ensemble labels");
+}
+
+/// Labels and single-row predictions are the same function of the same inputs but need not be
+/// the same bits: on the AVX2 kernel path a product of ≤ 5 rows runs the blocked loops and a
+/// larger one matrixmultiply, which round differently (`soil_nn::mlp`, "Choice"). 1e-12
+/// relative is far below any difference a misaligned row makes (the test checks that too).
+fn assert_close(a: &[f64], b: &[f64], what: &str) {
+    for (x, y) in a.iter().zip(b) {
+        assert!(
+            (x - y).abs() <= 1e-12 * x.abs().max(y.abs()).max(1.0),
+            "{what}: {x} vs {y}"
+        );
     }
+    assert_eq!(a.len(), b.len(), "{what}: lengths");
 }
 
 #[test]
@@ -243,30 +255,50 @@ fn labels_count_and_alignment() {
     let sys = LinearSystem::new(6, 2, 20);
     let lengths = [1usize, 2, 17, 30];
     let demos = sys.demos(&lengths, 21);
-    let (tr, out) = run(&small_cfg(), 3, 1, &sys, &demos);
-    let labels = &out[0].0;
-    let m_prime: usize = lengths.iter().map(|t| t - 1).sum();
-    assert_eq!(labels.len(), m_prime);
-    assert_eq!(labels.obs.len(), m_prime * 6);
-    assert_eq!(labels.actions.len(), m_prime * 2);
-    let mut row = 0;
-    for ep in &demos.episodes {
-        for t in 0..ep.len() - 1 {
-            let s = &ep.observations[t * 6..(t + 1) * 6];
-            let s1 = &ep.observations[(t + 1) * 6..(t + 2) * 6];
-            assert_eq!(&labels.obs[row * 6..(row + 1) * 6], s, "row {row} is s_t");
-            let mut a = [0.0; 2];
-            tr.model().predict(s, s1, &mut a);
-            assert_eq!(
-                &labels.actions[row * 2..(row + 1) * 2],
-                &a,
-                "row {row} is h(s_t, s_t+1)"
-            );
-            row += 1;
+    for input in [
+        InputEncoding::ConcatDelta,
+        InputEncoding::Concat,
+        InputEncoding::HistoryDelta,
+    ] {
+        let cfg = InverseConfig {
+            input,
+            ..small_cfg()
+        };
+        let (tr, out) = run(&cfg, 3, 1, &sys, &demos);
+        let labels = &out[0].0;
+        let m_prime: usize = lengths.iter().map(|t| t - 1).sum();
+        assert_eq!(labels.len(), m_prime);
+        assert_eq!(labels.obs.len(), m_prime * 6);
+        assert_eq!(labels.actions.len(), m_prime * 2);
+        let mut row = 0;
+        let mut misaligned = 0usize;
+        for ep in &demos.episodes {
+            let state = |t: usize| &ep.observations[t * 6..(t + 1) * 6];
+            for t in 0..ep.len() - 1 {
+                let (s_prev, s, s1) = (state(t.saturating_sub(1)), state(t), state(t + 1));
+                assert_eq!(&labels.obs[row * 6..(row + 1) * 6], s, "{input:?} row {row} is s_t");
+                let got = &labels.actions[row * 2..(row + 1) * 2];
+                let mut a = [0.0; 2];
+                tr.model().predict_history(s_prev, s, s1, &mut a);
+                assert_close(got, &a, &format!("{input:?} row {row} is h(s_t−1, s_t, s_t+1)"));
+                // A history shifted by one step must give another label (else this test could
+                // not see a misalignment).
+                if input == InputEncoding::HistoryDelta && t >= 2 {
+                    let mut b = [0.0; 2];
+                    tr.model().predict_history(state(t - 2), s, s1, &mut b);
+                    if got.iter().zip(&b).any(|(x, y)| (x - y).abs() > 1e-6) {
+                        misaligned += 1;
+                    }
+                }
+                row += 1;
+            }
         }
+        if input == InputEncoding::HistoryDelta {
+            assert!(misaligned > 30, "the history block changes the labels ({misaligned})");
+        }
+        // label() alone gives the same labels as iteration().
+        assert_eq!(&tr.label(&demos).unwrap(), labels);
     }
-    // label() alone gives the same labels as iteration().
-    assert_eq!(&tr.label(&demos).unwrap(), labels);
 }
 
 #[test]

@@ -85,6 +85,10 @@ fn row(label: &str, m: &UpdateMetrics) {
 }
 
 fn main() {
+    // Every kernel path this CPU has, each in a child process (the path is fixed per process).
+    if soil_nn::cpu::rerun_on_every_path() {
+        return;
+    }
     let updates: usize = std::env::args()
         .skip(1)
         .find_map(|s| s.parse().ok())

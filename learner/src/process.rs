@@ -197,6 +197,7 @@ fn inverse_stats_json(h: &LabelsHeader) -> Value {
         "inv_loss_train": h.inv_loss_train,
         "inv_err_new": h.inv_err_new,
         "inv_err_demo": (h.has_inv_err_demo == 1).then_some(h.inv_err_demo),
+        "inv_err_demo_const": (h.has_inv_err_demo == 1).then_some(h.inv_err_demo_const),
         "buffer_size": h.buffer_size,
         "observe_seconds": h.observe_seconds,
         "train_seconds": h.train_seconds,

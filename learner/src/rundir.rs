@@ -14,6 +14,8 @@ pub struct RunDir {
 
 pub const CONFIG: &str = "config.toml";
 pub const CHECKPOINT: &str = "checkpoint.bin";
+/// The kernel path (`soil_nn::cpu`) the run was last computed on, one word.
+pub const KERNEL_PATH: &str = "kernel-path.txt";
 
 impl RunDir {
     pub fn create(root: &Path) -> Result<RunDir> {
@@ -42,6 +44,7 @@ impl RunDir {
     /// between the two writes) are dropped, so a resumed curve has no duplicated rows.
     pub fn resume_from(&self, resume: bool, config_toml: &str) -> Result<Option<Checkpoint>> {
         if !self.has_checkpoint() {
+            self.note_kernel_path(false)?;
             return Ok(None);
         }
         if !resume {
@@ -67,12 +70,35 @@ impl RunDir {
         }
         rows.truncate(ck.iterations_done);
         self.write_rows(&rows)?;
+        self.note_kernel_path(true)?;
         tracing::info!(
             "resuming {} at iteration {}",
             self.root.display(),
             ck.iterations_done
         );
         Ok(Some(ck))
+    }
+
+    /// Records the kernel path this process computes on ([`KERNEL_PATH`]). A run continued on
+    /// another path (another CPU, or `SOIL_KERNEL`) says so in one log line: its curve goes on
+    /// correctly but is not the bit-identical continuation a same-path resume gives.
+    fn note_kernel_path(&self, resuming: bool) -> Result<()> {
+        let now = soil_nn::cpu::kernel_path().name();
+        let before = std::fs::read_to_string(self.path(KERNEL_PATH)).ok();
+        let before = before.as_deref().map(str::trim);
+        if resuming {
+            if let Some(old) = before.filter(|old| *old != now) {
+                tracing::warn!(
+                    "{}: made on the {old} kernel path, continuing on {now}: from here the curve \
+                     is not bit-identical to a run on one path",
+                    self.root.display()
+                );
+            }
+        }
+        if before != Some(now) {
+            self.write(KERNEL_PATH, format!("{now}\n").as_bytes())?;
+        }
+        Ok(())
     }
 
     pub fn write(&self, name: &str, bytes: &[u8]) -> Result<()> {

@@ -64,7 +64,7 @@ macro_rules! simd_dispatch {
 }
 
 use crate::aligned::AlignedVec;
-use crate::cpu::{has_avx2_fma, has_avx512};
+use crate::cpu::{has_avx2_fma, has_avx512, kernel_path, KernelPath};
 use crate::simd_dispatch as dispatch;
 
 /// `a*b + c`, fused when the surrounding code was compiled with FMA.
@@ -181,9 +181,10 @@ fn use_loops(path: MatmulPath, m: usize, k: usize, n: usize) -> bool {
         MatmulPath::Gemm => !(m > 5 && k > 5 && n > 5), // nalgebra's own threshold
         MatmulPath::Loops => true,
         // Measured (mlp module docs): the blocked loops beat matrixmultiply on every product
-        // of the policy and value shapes when AVX-512 is available; without it matrixmultiply
-        // (whose AVX2 kernel is better tuned than ours) is used for all but tiny products.
-        MatmulPath::Auto => has_avx512() || !(m > 5 && k > 5 && n > 5),
+        // of the policy and value shapes when AVX-512 is available; on the AVX2 path
+        // matrixmultiply (whose AVX2 kernel is better tuned than ours) is used for all but
+        // tiny products; the portable path runs no vendor kernel (`crate::cpu`).
+        MatmulPath::Auto => kernel_path() != KernelPath::Avx2 || !(m > 5 && k > 5 && n > 5),
     }
 }
 

@@ -40,8 +40,11 @@
 //! Choice ([`MatmulPath::Auto`], the default): `Loops` for every product when the CPU has
 //! AVX-512 — it is faster for every operation the training loop runs (the one exception above,
 //! the value-net backward over 40 000 rows, is not used: the baseline is fitted at batch 64);
-//! without AVX-512, `Gemm` (matrixmultiply's tuned AVX2 kernel; our AVX2 build was not
-//! benchmarked). Single-output layers (the value head) use dot-product loops, and single
+//! on the AVX2 path, `Gemm` for products larger than 5 in every dimension (matrixmultiply's
+//! tuned AVX2 kernel); on the portable path, `Loops` again (no vendor kernel). The path is
+//! [`crate::cpu::kernel_path`] (`SOIL_KERNEL` forces one). Results differ in the last bits
+//! between paths, and on the AVX2 path also between a product of ≤ 5 rows and a larger one:
+//! one row predicted alone need not equal the same row inside a batch. Single-output layers (the value head) use dot-product loops, and single
 //! observations ([`MlpLayout::forward_single`], the rollout path) allocation-free
 //! matrix-vector loops (≈ 1 µs for the 39-32-32-28 policy).
 //!

@@ -38,6 +38,9 @@ fn allocations(f: impl FnOnce()) -> usize {
 
 #[test]
 fn rollout_path_does_not_allocate() {
+    // The kernel path is chosen once per process, reading SOIL_KERNEL (an allocation); what
+    // must not allocate is every call after that.
+    soil_nn::cpu::kernel_path();
     let mut rng = Pcg64::seed_from_u64(1);
     let p = GaussianPolicy::new(45, 24, &[64, 64], 0.0, &mut rng);
     let obs = vec![0.3; 45];

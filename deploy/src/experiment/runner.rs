@@ -14,7 +14,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicI32, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -421,7 +421,11 @@ impl<'a> Runner<'a> {
         if stopping {
             // Serial runs are threads of this process: they stop when it exits, at worst
             // losing the iteration in progress (every file is replaced atomically).
-            bail!("interrupted; run the same command again to continue");
+            return Err(crate::interrupt::Interrupted {
+                signal: INTERRUPTED.load(Ordering::SeqCst),
+                message: "interrupted; run the same command again to continue".into(),
+            }
+            .into());
         }
         if !self.failed.is_empty() {
             let list: Vec<String> = self
@@ -715,15 +719,15 @@ fn log(line: &str) {
     eprintln!("[experiment] {line}");
 }
 
-/// Set by the SIGINT/SIGTERM handler while [`Signals`] is installed.
-static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+/// The signal that arrived while [`Signals`] is installed (0: none).
+static INTERRUPTED: AtomicI32 = AtomicI32::new(0);
 
 fn interrupted() -> bool {
-    INTERRUPTED.load(Ordering::SeqCst)
+    INTERRUPTED.load(Ordering::SeqCst) != 0
 }
 
-extern "C" fn on_signal(_: libc::c_int) {
-    INTERRUPTED.store(true, Ordering::SeqCst);
+extern "C" fn on_signal(sig: libc::c_int) {
+    INTERRUPTED.store(sig, Ordering::SeqCst);
 }
 
 /// SIGINT/SIGTERM set [`INTERRUPTED`] instead of killing the runner, so it can stop its cluster
@@ -734,7 +738,7 @@ struct Signals {
 
 impl Signals {
     fn install() -> Signals {
-        INTERRUPTED.store(false, Ordering::SeqCst);
+        INTERRUPTED.store(0, Ordering::SeqCst);
         let old = [libc::SIGINT, libc::SIGTERM]
             .into_iter()
             // SAFETY: the handler only stores to an atomic.
@@ -757,7 +761,7 @@ impl Drop for Signals {
             // SAFETY: restores the handler that was there before.
             unsafe { libc::signal(s, h) };
         }
-        INTERRUPTED.store(false, Ordering::SeqCst);
+        INTERRUPTED.store(0, Ordering::SeqCst);
     }
 }
 

@@ -64,13 +64,15 @@ pub struct PolicyHeader {
 /// (`InverseStats`) ride in the header so labels and their metrics row can never part.
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("soil::LabelsHeader.v2")]
+#[type_name("soil::LabelsHeader.v3")]
 pub struct LabelsHeader {
     pub sent_ns: u64,
     pub inv_loss_train: f64,
     pub inv_err_new: f64,
     /// Meaningful only when `has_inv_err_demo` is 1 (state-only demos have none).
     pub inv_err_demo: f64,
+    /// The demo-mean constant's error (meaningful with `has_inv_err_demo` likewise).
+    pub inv_err_demo_const: f64,
     pub observe_seconds: f64,
     pub train_seconds: f64,
     pub label_seconds: f64,

@@ -112,16 +112,31 @@ pub fn init_logging() {
     iceoryx2::prelude::set_log_level_from_env_or(LogLevel::Warn);
 }
 
-/// Everything a soil process sets up for logging: `tracing` to stderr (filter from
-/// `RUST_LOG`, default info) and iceoryx2's own level ([`init_logging`]).
-pub fn init_process_logging() {
+/// Whether log lines on stderr may carry ANSI colour: only on a terminal, and not when
+/// `NO_COLOR` is set to anything non-empty (no-color.org). A child of the launcher writes
+/// to a pipe, so its lines (and the log files made from them) stay plain text.
+pub fn stderr_color() -> bool {
+    use std::io::IsTerminal;
+    std::env::var_os("NO_COLOR").is_none_or(|v| v.is_empty()) && std::io::stderr().is_terminal()
+}
+
+/// `tracing` to stderr for every soil binary: filter from `RUST_LOG` (default info), colour
+/// as [`stderr_color`] says.
+pub fn init_tracing() {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
         )
         .with_writer(std::io::stderr)
+        .with_ansi(stderr_color())
         .with_target(false)
         .init();
+}
+
+/// Everything a soil process sets up for logging: [`init_tracing`] and iceoryx2's own level
+/// ([`init_logging`]).
+pub fn init_process_logging() {
+    init_tracing();
     init_logging();
 }
 

@@ -80,7 +80,7 @@ fn header_layouts_and_type_names_are_pinned() {
     );
     assert_eq!(
         (size_of::<LabelsHeader>(), align_of::<LabelsHeader>()),
-        (80, 8)
+        (88, 8)
     );
     assert_eq!((size_of::<MsgHeader>(), align_of::<MsgHeader>()), (8, 8));
     // SAFETY: type_name only returns a string.
@@ -95,7 +95,7 @@ fn header_layouts_and_type_names_are_pinned() {
         );
         assert_eq!(
             <LabelsHeader as ZeroCopySend>::type_name(),
-            "soil::LabelsHeader.v2"
+            "soil::LabelsHeader.v3"
         );
         assert_eq!(
             <MsgHeader as ZeroCopySend>::type_name(),

@@ -80,6 +80,8 @@ enum MidRun {
     Nothing,
     KillActor,
     Inspect,
+    /// SIGINT to `soil cluster` itself, as Ctrl-C would.
+    Interrupt,
 }
 
 /// The run's services through iceoryx2's API: name → (user header type, payload type) for
@@ -139,7 +141,7 @@ fn inspect(run: &str, log: &str) {
     assert_eq!(names, want, "services of run {run}");
     assert_eq!(services["trajectories"], "soil::TrajHeader.v1 + [f32]");
     assert_eq!(services["policy"], "soil::PolicyHeader.v1 + [f64]");
-    assert_eq!(services["labels"], "soil::LabelsHeader.v2 + [f64]");
+    assert_eq!(services["labels"], "soil::LabelsHeader.v3 + [f64]");
     assert_eq!(services["trajectories/ev"], "event");
     let pids: Vec<u32> = log
         .lines()
@@ -215,6 +217,11 @@ fn cluster(soil: &Path, dir: &Path, iterations: usize, mid: MidRun) -> String {
                 .success());
             killed = Some(pids[0]);
         }
+        if mid == MidRun::Interrupt && !inspected && rows(dir) > 0 {
+            // SAFETY: kill(2) on our own child's pid.
+            assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+            inspected = true;
+        }
         if mid == MidRun::Inspect && !inspected && rows(dir) > 0 {
             let text = read_log();
             let run = text
@@ -260,6 +267,19 @@ fn cluster(soil: &Path, dir: &Path, iterations: usize, mid: MidRun) -> String {
         std::thread::sleep(Duration::from_millis(20));
     };
     let text = read_log();
+    // The log is a file, not a terminal: plain text, whatever the children print.
+    assert!(
+        !text.contains('\x1b'),
+        "escape codes in the log file:\n{text}"
+    );
+    if mid == MidRun::Interrupt {
+        // Interrupted: the shell's code for SIGINT, so scripts can tell it from a finished run.
+        assert_eq!(status.code(), Some(130), "exit status {status}:\n{text}");
+        assert!(text.contains("soil cluster --resume"), "the resume hint:\n{text}");
+        let done = rows(dir);
+        assert!(done >= 1 && done < iterations, "{done} rows:\n{text}");
+        return text;
+    }
     assert!(
         status.success(),
         "soil cluster exited with {status}:\n{text}"
@@ -325,7 +345,7 @@ fn cluster(soil: &Path, dir: &Path, iterations: usize, mid: MidRun) -> String {
     );
     assert_eq!(
         inspected,
-        mid == MidRun::Inspect,
+        matches!(mid, MidRun::Inspect | MidRun::Interrupt),
         "the run ended before it could be inspected:\n{text}"
     );
     assert!(
@@ -356,6 +376,22 @@ fn cluster_runs_to_completion_and_leaves_nothing() {
         text.contains("[soil] iteration 1: eval success"),
         "progress lines:\n{text}"
     );
+}
+
+#[test]
+fn an_interrupted_cluster_exits_130_and_its_log_file_is_plain_text() {
+    let Some(soil) = soil_binary() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let text = cluster(&soil, &tmp.path().join("int"), 50, MidRun::Interrupt);
+    let run = text
+        .lines()
+        .find_map(|l| l.strip_prefix("run id "))
+        .unwrap()
+        .split(' ')
+        .next()
+        .unwrap();
+    let left = pgrep(&format!("--run {run}"));
+    assert!(left.is_empty(), "processes of {run} still running: {left:?}");
 }
 
 #[test]

@@ -1,0 +1,170 @@
+//! `soil diagnose labels`: how good the inverse model's demo labels can be, in seconds rather
+//! than a training run. An inverse model (any `inverse.*` settings) is trained on rollouts of
+//! a fixed source policy and labels the demos; the report puts its label error beside the
+//! demo-mean constant's. Two sources answer two questions:
+//! * `init`: the learner's initial policy (σ = e^init_log_std): SOIL's labels at iteration 0.
+//! * `expert`: the published expert with its σ set to the agent's: the **oracle bound**, what
+//!   an inverse model of this shape can reach when the agent's data covers the demo states.
+
+use crate::train::config::{Method, RunConfig};
+use crate::train::serial::load_demos;
+use anyhow::{bail, Context, Result};
+use serde::Serialize;
+use soil_actor::rollout::RolloutError;
+use soil_actor::runner::LocalRunner;
+use soil_actor::TaskId;
+use soil_inverse::InverseTrainer;
+use soil_learner::Learner;
+use soil_nn::GaussianPolicy;
+use soil_protocol::seeds::{derive, train_items, Purpose};
+use std::path::{Path, PathBuf};
+
+/// Which policy generates the inverse model's training data.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Source {
+    /// The learner's initial policy (SOIL at iteration 0).
+    Init,
+    /// The task's expert at the agent's σ (the oracle bound).
+    Expert,
+}
+
+pub struct LabelArgs<'a> {
+    pub cfg: RunConfig,
+    pub source: Source,
+    /// Expert policy file (Source::Expert).
+    pub expert: Option<PathBuf>,
+    /// Batches of `cfg.trajectories` episodes, each followed by one inverse-model iteration.
+    pub iterations: usize,
+    pub threads: usize,
+    pub assets: &'a Path,
+}
+
+/// One row per inverse-model iteration.
+#[derive(Clone, Debug, Serialize)]
+pub struct LabelRow {
+    pub iteration: usize,
+    pub buffer_size: usize,
+    pub inv_loss_train: f64,
+    pub inv_err_new: f64,
+    /// ‖a′ − clip(a^d)‖² over the demo pairs.
+    pub inv_err_demo: f64,
+    /// The demo-mean constant's error on the same pairs.
+    pub inv_err_demo_const: f64,
+    /// Share of label entries at ±1 or beyond (saturated labels).
+    pub saturated: f64,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct LabelReport {
+    pub task: String,
+    pub source: Source,
+    pub log_std: f64,
+    pub rows: Vec<LabelRow>,
+}
+
+/// Runs the diagnostic; the demos must carry actions (to score the labels).
+pub fn labels(a: LabelArgs) -> Result<LabelReport> {
+    let cfg = &a.cfg;
+    let task: TaskId = cfg.task;
+    let demos = load_demos(cfg)?.context("diagnose labels needs --demos")?;
+    if !demos.header.has_actions {
+        bail!(
+            "{}: the demos carry no actions, so their labels cannot be scored",
+            cfg.demos.as_ref().map_or(String::new(), |p| p.display().to_string())
+        );
+    }
+    let (n, m) = (task.obs_dim(), task.act_dim());
+    let log_std = cfg.learner.init_log_std;
+    let policy: GaussianPolicy = match a.source {
+        Source::Init => Learner::new(
+            cfg.learner.clone(),
+            n,
+            m,
+            derive(cfg.seed, Purpose::Learner, 0, 0),
+        )
+        .policy()
+        .clone(),
+        Source::Expert => {
+            let path = a.expert.as_ref().context("the expert source needs a policy file")?;
+            let mut p = crate::data::load_policy_for(path, task)?;
+            p.set_log_std(&vec![log_std; m]);
+            p
+        }
+    };
+    let mut inverse = InverseTrainer::new(
+        cfg.inverse.clone(),
+        n,
+        m,
+        derive(cfg.seed, Purpose::Inverse, 0, 0),
+    )?;
+    let runner = LocalRunner::new(task, a.assets, a.threads)?;
+    let mut rows = Vec::new();
+    let pb = crate::progress::bar(a.iterations, "batches");
+    for k in 0..a.iterations {
+        let items = train_items(cfg.seed, k, cfg.trajectories);
+        let mut batch = Vec::with_capacity(items.len());
+        for r in runner.run(&policy, k as u32, &items, &|_| pb.tick()) {
+            match r {
+                Ok(t) => batch.push(t),
+                Err(RolloutError::Diverged { .. }) => {}
+                Err(e) => return Err(e.into()),
+            }
+        }
+        let (labels, stats) = inverse.iteration(&batch, &demos)?;
+        let sat = labels.actions.iter().filter(|a| a.abs() >= 1.0).count();
+        rows.push(LabelRow {
+            iteration: k,
+            buffer_size: stats.buffer_size,
+            inv_loss_train: stats.inv_loss_train,
+            inv_err_new: stats.inv_err_new,
+            inv_err_demo: stats.inv_err_demo.unwrap_or(f64::NAN),
+            inv_err_demo_const: stats.inv_err_demo_const.unwrap_or(f64::NAN),
+            saturated: sat as f64 / labels.actions.len().max(1) as f64,
+        });
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    Ok(LabelReport {
+        task: task.to_string(),
+        source: a.source,
+        log_std,
+        rows,
+    })
+}
+
+/// The report as a markdown table.
+pub fn markdown(r: &LabelReport) -> String {
+    let mut s = format!(
+        "labels of {} demos, inverse model trained on {:?} rollouts at log σ = {}\n\n\
+         | iteration | buffer | train loss | error on new batch | label error | demo-mean error | saturated |\n\
+         |---:|---:|---:|---:|---:|---:|---:|\n",
+        r.task, r.source, r.log_std
+    );
+    for row in &r.rows {
+        s += &format!(
+            "| {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.1} % |\n",
+            row.iteration,
+            row.buffer_size,
+            row.inv_loss_train,
+            row.inv_err_new,
+            row.inv_err_demo,
+            row.inv_err_demo_const,
+            100.0 * row.saturated
+        );
+    }
+    s
+}
+
+/// The run configuration of a diagnostic: SOIL's defaults for the task, then the file and
+/// the overrides, as `soil train` resolves them.
+pub fn config(
+    file: Option<&Path>,
+    task: TaskId,
+    demos: &Path,
+    sets: &[String],
+) -> Result<RunConfig> {
+    let mut sets = sets.to_vec();
+    sets.insert(0, format!("demos={:?}", demos.display().to_string()));
+    RunConfig::resolve(file, Some(task), Some(Method::Soil), &sets)
+}
