@@ -313,3 +313,68 @@ impl std::fmt::Display for DemoInfo {
         Ok(())
     }
 }
+
+/// The command that makes the standard demo file `path` of `task`, by its name as the grids
+/// use it: `<task>-human.demos` imports hand_dapg's pickle, `<task>-expert.demos` records 25
+/// episodes from the published expert (seed 1, docs/experiments.md). None for other names.
+pub fn standard_command(path: &Path, task: TaskId) -> Option<String> {
+    let name = path.file_name()?.to_str()?;
+    let out = path.display();
+    if name == format!("{}-human.demos", task.name()) {
+        Some(format!("soil demos import --task {task} --out {out}"))
+    } else if name == format!("{}-expert.demos", task.name()) {
+        Some(format!(
+            "soil demos record --task {task} --episodes 25 --out {out}"
+        ))
+    } else {
+        None
+    }
+}
+
+/// Makes the standard demo file `path` (see [`standard_command`]) if it is missing, from the
+/// data folder's pickle or expert policy. Fails, naming the command that would make it (or
+/// saying that none does), when it cannot.
+pub fn ensure_standard(path: &Path, task: TaskId, assets: &Path, threads: usize) -> Result<()> {
+    if path.is_file() {
+        return Ok(());
+    }
+    let Some(cmd) = standard_command(path, task) else {
+        bail!(
+            "{}: demo file not found, and its name is not one soil makes \
+             (<task>-human.demos, <task>-expert.demos); make it with `soil demos record` or `soil demos import`",
+            path.display()
+        );
+    };
+    let data = crate::data::data_dir(None)
+        .with_context(|| format!("{}: not found; make it with `{cmd}`", path.display()))?;
+    let set = if cmd.starts_with("soil demos import") {
+        import_pickle(&crate::data::demos_pickle_path(&data, task), task)
+    } else {
+        let policy_path = crate::data::expert_policy_path(&data, task)?;
+        let policy = crate::data::load_policy_for(&policy_path, task)?;
+        record(RecordArgs {
+            task,
+            policy: &policy,
+            policy_name: policy_path
+                .file_name()
+                .unwrap_or_default()
+                .to_string_lossy()
+                .into_owned(),
+            episodes: 25,
+            seed: 1,
+            only_successful: true,
+            with_actions: true,
+            threads,
+            assets,
+        })
+        .map(|(set, _)| set)
+    }
+    .with_context(|| format!("{}: not found, and `{cmd}` failed", path.display()))?;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    set.write(path)
+        .with_context(|| format!("writing {}", path.display()))?;
+    eprintln!("[experiment] made {} (`{cmd}`)", path.display());
+    Ok(())
+}

@@ -71,7 +71,9 @@ pub fn labels(a: LabelArgs) -> Result<LabelReport> {
     if !demos.header.has_actions {
         bail!(
             "{}: the demos carry no actions, so their labels cannot be scored",
-            cfg.demos.as_ref().map_or(String::new(), |p| p.display().to_string())
+            cfg.demos
+                .as_ref()
+                .map_or(String::new(), |p| p.display().to_string())
         );
     }
     let (n, m) = (task.obs_dim(), task.act_dim());
@@ -86,7 +88,10 @@ pub fn labels(a: LabelArgs) -> Result<LabelReport> {
         .policy()
         .clone(),
         Source::Expert => {
-            let path = a.expert.as_ref().context("the expert source needs a policy file")?;
+            let path = a
+                .expert
+                .as_ref()
+                .context("the expert source needs a policy file")?;
             let mut p = crate::data::load_policy_for(path, task)?;
             p.set_log_std(&vec![log_std; m]);
             p

@@ -753,7 +753,8 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Kernels { picked, available } => {
             use soil_nn::cpu::{kernel_path, KernelPath};
-            let names = |v: Vec<KernelPath>| v.iter().map(|k| k.name()).collect::<Vec<_>>().join(" ");
+            let names =
+                |v: Vec<KernelPath>| v.iter().map(|k| k.name()).collect::<Vec<_>>().join(" ");
             if picked {
                 println!("{}", kernel_path());
             } else if available {

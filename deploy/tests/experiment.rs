@@ -816,3 +816,38 @@ fn an_interrupted_cluster_grid_stops_cleanly_and_resumes() {
     assert_complete(&run, 6);
     assert_complete(&tmp.path().join("out/sigint/door-npg-s2"), 6);
 }
+
+#[test]
+fn missing_standard_demos_do_not_stop_status_and_are_made_by_run() {
+    // A fresh clone has no runs/*.demos: status and dry runs must not need them, and `run`
+    // makes a standard one (<task>-human.demos from hand_dapg's pickle) before training.
+    let tmp = tempfile::tempdir().unwrap();
+    let demos = tmp.path().join("made/door-human.demos");
+    let file = grid(tmp.path(), "fresh", r#"["soil"]"#, "[1]", "", Some(&demos));
+    let st = experiment::status(&file).unwrap();
+    assert!(
+        experiment::status_table(&st).contains("door-soil-s1"),
+        "status lists the run"
+    );
+    assert!(!demos.exists(), "status made nothing");
+    if soil_deploy::data::data_dir_if_present().is_none() {
+        eprintln!("skipping the run part: hand_dapg's data folder (../shared/data/dapg) is absent");
+        return;
+    }
+    experiment::run_grid(&file, &serial(None)).unwrap();
+    let set = soil_deploy::demos::load(&demos, soil_actor::TaskId::Door).unwrap();
+    assert_eq!((set.episodes.len(), set.total_steps()), (25, 6729));
+    // A missing file of another name is refused, naming the commands that make one.
+    let other = tmp.path().join("mine.demos");
+    let file = grid(tmp.path(), "other", r#"["soil"]"#, "[1]", "", Some(&other));
+    let m = format!(
+        "{:#}",
+        experiment::run_grid(&file, &serial(None)).unwrap_err()
+    );
+    assert!(
+        m.contains("mine.demos")
+            && m.contains("soil demos record")
+            && m.contains(&file.display().to_string()),
+        "{m}"
+    );
+}

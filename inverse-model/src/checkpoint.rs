@@ -455,10 +455,7 @@ fn decode(body: &[u8]) -> Result<InverseTrainer, InverseError> {
         obs_dim: n,
         act_dim: m,
         encoding: h.cfg.input,
-        dims: h
-            .cfg
-            .selected_dims(n)
-            .map_err(|e| corrupt(e.to_string()))?,
+        dims: h.cfg.selected_dims(n).map_err(|e| corrupt(e.to_string()))?,
         input_clip: h.cfg.input_clip,
         members,
         normalizer,

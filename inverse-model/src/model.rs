@@ -165,7 +165,9 @@ impl Moments {
             return other.clone();
         }
         let n = self.mean.len();
-        let mean = (0..n).map(|i| 0.5 * (self.mean[i] + other.mean[i])).collect();
+        let mean = (0..n)
+            .map(|i| 0.5 * (self.mean[i] + other.mean[i]))
+            .collect();
         let var = (0..n)
             .map(|i| {
                 let d = self.mean[i] - other.mean[i];
@@ -224,7 +226,9 @@ impl InverseModel {
         let sizes = cfg.layer_sizes(obs_dim, act_dim);
         let members = rngs
             .iter_mut()
-            .map(|r| Mlp::new_with_last_layer_scale(&sizes, cfg.activation, cfg.last_layer_scale, r))
+            .map(|r| {
+                Mlp::new_with_last_layer_scale(&sizes, cfg.activation, cfg.last_layer_scale, r)
+            })
             .collect();
         Ok(Self {
             obs_dim,
@@ -370,7 +374,14 @@ impl InverseModel {
     /// [`InputEncoding::HistoryDelta`] reads and the other encodings ignore.
     pub fn predict_history(&self, s_prev: &[f64], s: &[f64], s_next: &[f64], out: &mut [f64]) {
         assert_eq!(s_prev.len(), s.len(), "s_prev and s rows");
-        self.predict_impl(None, Some(s_prev), s, s_next, out, &mut PredictWorkspace::new());
+        self.predict_impl(
+            None,
+            Some(s_prev),
+            s,
+            s_next,
+            out,
+            &mut PredictWorkspace::new(),
+        );
     }
 
     /// [`InverseModel::predict_with`] with a fresh workspace.

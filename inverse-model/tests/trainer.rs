@@ -3,7 +3,8 @@
 mod common;
 use common::LinearSystem;
 use soil_inverse::{
-    BufferKind, InputEncoding, InverseConfig, InverseError, InverseStats, InverseTrainer, Labels, TargetMode,
+    BufferKind, InputEncoding, InverseConfig, InverseError, InverseStats, InverseTrainer, Labels,
+    TargetMode,
 };
 use soil_protocol::demos::DemoSet;
 
@@ -276,11 +277,19 @@ fn labels_count_and_alignment() {
             let state = |t: usize| &ep.observations[t * 6..(t + 1) * 6];
             for t in 0..ep.len() - 1 {
                 let (s_prev, s, s1) = (state(t.saturating_sub(1)), state(t), state(t + 1));
-                assert_eq!(&labels.obs[row * 6..(row + 1) * 6], s, "{input:?} row {row} is s_t");
+                assert_eq!(
+                    &labels.obs[row * 6..(row + 1) * 6],
+                    s,
+                    "{input:?} row {row} is s_t"
+                );
                 let got = &labels.actions[row * 2..(row + 1) * 2];
                 let mut a = [0.0; 2];
                 tr.model().predict_history(s_prev, s, s1, &mut a);
-                assert_close(got, &a, &format!("{input:?} row {row} is h(s_t−1, s_t, s_t+1)"));
+                assert_close(
+                    got,
+                    &a,
+                    &format!("{input:?} row {row} is h(s_t−1, s_t, s_t+1)"),
+                );
                 // A history shifted by one step must give another label (else this test could
                 // not see a misalignment).
                 if input == InputEncoding::HistoryDelta && t >= 2 {
@@ -294,7 +303,10 @@ fn labels_count_and_alignment() {
             }
         }
         if input == InputEncoding::HistoryDelta {
-            assert!(misaligned > 30, "the history block changes the labels ({misaligned})");
+            assert!(
+                misaligned > 30,
+                "the history block changes the labels ({misaligned})"
+            );
         }
         // label() alone gives the same labels as iteration().
         assert_eq!(&tr.label(&demos).unwrap(), labels);

@@ -56,7 +56,9 @@ impl KernelPath {
 
     /// The widest path this CPU has.
     pub fn detected() -> KernelPath {
-        *Self::available().last().expect("portable is always available")
+        *Self::available()
+            .last()
+            .expect("portable is always available")
     }
 }
 
@@ -172,12 +174,12 @@ mod tests {
     fn the_environment_picks_a_path_or_says_why_not() {
         assert_eq!(parse_kernel_env(None), Ok(KernelPath::detected()));
         assert_eq!(parse_kernel_env(Some("auto")), Ok(KernelPath::detected()));
-        assert_eq!(
-            parse_kernel_env(Some("portable")),
-            Ok(KernelPath::Portable)
-        );
+        assert_eq!(parse_kernel_env(Some("portable")), Ok(KernelPath::Portable));
         let e = parse_kernel_env(Some("sse9")).unwrap_err();
-        assert!(e.contains("SOIL_KERNEL=\"sse9\"") && e.contains("avx512"), "{e}");
+        assert!(
+            e.contains("SOIL_KERNEL=\"sse9\"") && e.contains("avx512"),
+            "{e}"
+        );
         for p in KernelPath::ALL {
             let r = parse_kernel_env(Some(p.name()));
             if p.supported() {

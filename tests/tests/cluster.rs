@@ -275,7 +275,10 @@ fn cluster(soil: &Path, dir: &Path, iterations: usize, mid: MidRun) -> String {
     if mid == MidRun::Interrupt {
         // Interrupted: the shell's code for SIGINT, so scripts can tell it from a finished run.
         assert_eq!(status.code(), Some(130), "exit status {status}:\n{text}");
-        assert!(text.contains("soil cluster --resume"), "the resume hint:\n{text}");
+        assert!(
+            text.contains("soil cluster --resume"),
+            "the resume hint:\n{text}"
+        );
         let done = rows(dir);
         assert!(done >= 1 && done < iterations, "{done} rows:\n{text}");
         return text;
@@ -391,7 +394,10 @@ fn an_interrupted_cluster_exits_130_and_its_log_file_is_plain_text() {
         .next()
         .unwrap();
     let left = pgrep(&format!("--run {run}"));
-    assert!(left.is_empty(), "processes of {run} still running: {left:?}");
+    assert!(
+        left.is_empty(),
+        "processes of {run} still running: {left:?}"
+    );
 }
 
 #[test]

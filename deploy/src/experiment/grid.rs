@@ -243,10 +243,9 @@ pub fn load(path: &Path) -> Result<Grid> {
             .map_err(|e| err(format!("[demos]: unknown task {task:?} ({e})")))?;
         // As written, like `soil train --demos`: a relative path is relative to the directory
         // the grid runs from, and the saved configs carry no machine paths, so a run made by
-        // hand with the same options has the same config.
-        if !p.is_file() {
-            bail!("{file}: [demos] {task} = {:?}: file not found", p.display());
-        }
+        // hand with the same options has the same config. A missing file is not an error
+        // here (status and dry runs do not read demos); `experiment run` makes the standard
+        // ones (`demos::ensure_standard`) or says how.
         demos.insert(t, p);
     }
 

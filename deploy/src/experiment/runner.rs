@@ -172,6 +172,25 @@ pub fn run_grid(path: &Path, opts: &RunOptions) -> Result<Report> {
         .iter()
         .map(probe::probe)
         .collect::<Result<Vec<_>>>()?;
+    if !opts.dry_run {
+        // The demo files the selected unfinished runs read, made where they are missing.
+        let mut needed = std::collections::BTreeSet::new();
+        for (run, p) in grid.runs.iter().zip(&probes) {
+            if opts.selects(&run.id)
+                && p.state != probe::RunState::Done
+                && run.cfg.method.uses_demos()
+            {
+                if let Some(d) = &run.cfg.demos {
+                    needed.insert((d.clone(), run.task));
+                }
+            }
+        }
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        for (path, task) in needed {
+            crate::demos::ensure_standard(&path, task, &opts.assets, threads)
+                .with_context(|| format!("{}: [demos] {task}", grid.file.display()))?;
+        }
+    }
     let conflicts: Vec<&PlannedRun> = grid
         .runs
         .iter()
