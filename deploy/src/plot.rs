@@ -300,11 +300,12 @@ pub fn group_label(run: &Run, spec: &PlotSpec, several_tasks: bool) -> String {
     });
     for k in &spec.label_keys {
         let omitted = || {
-            let key = k.strip_prefix("learner.")?;
-            soil_learner::OMITTED_AT_DEFAULT
-                .iter()
-                .find(|(name, _)| *name == key)
-                .map(|(_, v)| *v)
+            let (table, key) = match k.split_once('.')? {
+                ("learner", key) => (soil_learner::OMITTED_AT_DEFAULT, key),
+                ("inverse", key) => (soil_inverse::INVERSE_OMITTED_AT_DEFAULT, key),
+                _ => return None,
+            };
+            table.iter().find(|(name, _)| *name == key).map(|(_, v)| *v)
         };
         parts.push(format!(
             "{}={}",

@@ -30,14 +30,75 @@ use std::path::Path;
 
 /// File magic.
 pub const MAGIC: &[u8; 8] = b"SOILINV\0";
-/// Current format version.
-pub const FORMAT_VERSION: u32 = 1;
+/// Current format version (2: the config as JSON, so that new keys with defaults do not change
+/// the layout; 1, the config as postcard fields, is still read).
+pub const FORMAT_VERSION: u32 = 2;
 
 const PREFIX: usize = 8 + 4 + 8;
 
+/// The config inside a format-2 header: JSON text (self-describing, unlike postcard).
+struct CfgJson(InverseConfig);
+
+impl Serialize for CfgJson {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let text = serde_json::to_string(&self.0).map_err(serde::ser::Error::custom)?;
+        s.serialize_str(&text)
+    }
+}
+
+impl<'de> Deserialize<'de> for CfgJson {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let text = String::deserialize(d)?;
+        serde_json::from_str(&text)
+            .map(CfgJson)
+            .map_err(serde::de::Error::custom)
+    }
+}
+
+/// [`InverseConfig`] as format 1 encoded it (its fields before the input-standardisation keys).
 #[derive(Serialize, Deserialize)]
-struct Header {
-    cfg: InverseConfig,
+struct ConfigV1 {
+    hidden_sizes: Vec<usize>,
+    activation: soil_nn::Activation,
+    input: crate::InputEncoding,
+    std_floor: f64,
+    target: crate::TargetMode,
+    lr: f64,
+    batch_size: usize,
+    n_inv: usize,
+    buffer: crate::BufferKind,
+    buffer_capacity: usize,
+    ensemble: usize,
+    label_clip: bool,
+    grad_shards: usize,
+}
+
+impl From<ConfigV1> for InverseConfig {
+    fn from(c: ConfigV1) -> Self {
+        InverseConfig {
+            hidden_sizes: c.hidden_sizes,
+            activation: c.activation,
+            input: c.input,
+            std_floor: c.std_floor,
+            target: c.target,
+            lr: c.lr,
+            batch_size: c.batch_size,
+            n_inv: c.n_inv,
+            buffer: c.buffer,
+            buffer_capacity: c.buffer_capacity,
+            ensemble: c.ensemble,
+            label_clip: c.label_clip,
+            grad_shards: c.grad_shards,
+            ..InverseConfig::default()
+        }
+    }
+}
+
+type Header = HeaderOf<CfgJson>;
+
+#[derive(Serialize, Deserialize)]
+struct HeaderOf<C> {
+    cfg: C,
     seed: u64,
     obs_dim: u64,
     act_dim: u64,
@@ -53,6 +114,27 @@ struct Header {
     tail: u64,
     /// (first global id, steps) per segment.
     segments: Vec<(u64, u64)>,
+}
+
+impl<C> HeaderOf<C> {
+    fn map_cfg<D>(self, f: impl FnOnce(C) -> D) -> HeaderOf<D> {
+        HeaderOf {
+            cfg: f(self.cfg),
+            seed: self.seed,
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            iterations: self.iterations,
+            train_steps: self.train_steps,
+            norm_mean: self.norm_mean,
+            norm_std: self.norm_std,
+            params: self.params,
+            opts: self.opts,
+            rngs: self.rngs,
+            head: self.head,
+            tail: self.tail,
+            segments: self.segments,
+        }
+    }
 }
 
 /// Streaming xxh64-style hash (4 lanes of 8-byte words); a corruption check, not cryptographic.
@@ -176,7 +258,7 @@ impl InverseTrainer {
     fn header(&self) -> Header {
         let b = &self.buffer;
         Header {
-            cfg: self.cfg.clone(),
+            cfg: CfgJson(self.cfg.clone()),
             seed: self.seed,
             obs_dim: self.obs_dim() as u64,
             act_dim: self.act_dim() as u64,
@@ -255,16 +337,16 @@ impl InverseTrainer {
             ));
         }
         let version = u32::from_le_bytes(bytes[8..12].try_into().unwrap());
-        if version != FORMAT_VERSION {
+        if version != FORMAT_VERSION && version != 1 {
             return Err(corrupt(format!(
-                "format version {version}, this build reads version {FORMAT_VERSION}"
+                "format version {version}, this build reads versions 1 and {FORMAT_VERSION}"
             )));
         }
         let (body, sum) = bytes.split_at(bytes.len() - 8);
         if checksum(body) != u64::from_le_bytes(sum.try_into().unwrap()) {
             return Err(corrupt("checksum mismatch (truncated or damaged)"));
         }
-        decode(body)
+        decode(body, version)
     }
 
     /// Writes the checkpoint to `path` atomically (temporary sibling, fsync, rename).
@@ -313,7 +395,7 @@ impl InverseTrainer {
 }
 
 /// Decodes `body` (the checkpoint without its checksum; magic and version already checked).
-fn decode(body: &[u8]) -> Result<InverseTrainer, InverseError> {
+fn decode(body: &[u8], version: u32) -> Result<InverseTrainer, InverseError> {
     let hlen = u64::from_le_bytes(body[12..20].try_into().unwrap());
     let rest = &body[PREFIX..];
     if hlen > rest.len() as u64 {
@@ -323,8 +405,15 @@ fn decode(body: &[u8]) -> Result<InverseTrainer, InverseError> {
         )));
     }
     let (hbytes, data) = rest.split_at(hlen as usize);
-    let (h, extra): (Header, _) =
-        postcard::take_from_bytes(hbytes).map_err(|e| corrupt(format!("header: {e}")))?;
+    let (h, extra): (HeaderOf<InverseConfig>, _) = if version == 1 {
+        let (h, extra): (HeaderOf<ConfigV1>, _) =
+            postcard::take_from_bytes(hbytes).map_err(|e| corrupt(format!("header: {e}")))?;
+        (h.map_cfg(InverseConfig::from), extra)
+    } else {
+        let (h, extra): (Header, _) =
+            postcard::take_from_bytes(hbytes).map_err(|e| corrupt(format!("header: {e}")))?;
+        (h.map_cfg(|c| c.0), extra)
+    };
     if !extra.is_empty() {
         return Err(corrupt(format!(
             "{} stray bytes after the header",
@@ -507,6 +596,66 @@ mod tests {
         let sum = checksum(&b[..n - 8]);
         b[n - 8..].copy_from_slice(&sum.to_le_bytes());
         assert!(InverseTrainer::from_bytes(&b).is_err());
+    }
+
+    /// Format 2 keeps every config key (the new input-standardisation keys included); a
+    /// format-1 checkpoint (postcard config fields, written before those keys) is still read,
+    /// with the keys at their defaults.
+    #[test]
+    fn new_config_keys_round_trip_and_format_1_is_still_read() {
+        let cfg = InverseConfig {
+            hidden_sizes: vec![4],
+            n_inv: 1,
+            batch_size: 2,
+            norm_stats: crate::NormStats::BufferAndDemos,
+            input_clip: 5.0,
+            state_dims: "0-1".into(),
+            ..Default::default()
+        };
+        let tr = InverseTrainer::new(cfg.clone(), 3, 2, 5).unwrap();
+        let back = InverseTrainer::from_bytes(&tr.to_bytes()).unwrap();
+        assert_eq!(back.config(), &cfg);
+        assert_eq!(back.to_bytes(), tr.to_bytes());
+
+        // The same trainer at the old keys' defaults, as format 1 wrote it.
+        let old = InverseTrainer::new(
+            InverseConfig {
+                hidden_sizes: vec![4],
+                n_inv: 1,
+                batch_size: 2,
+                ..Default::default()
+            },
+            3,
+            2,
+            5,
+        )
+        .unwrap();
+        let h = old.header();
+        let c = h.cfg.0.clone();
+        let v1 = h.map_cfg(|_| ConfigV1 {
+            hidden_sizes: c.hidden_sizes.clone(),
+            activation: c.activation,
+            input: c.input,
+            std_floor: c.std_floor,
+            target: c.target,
+            lr: c.lr,
+            batch_size: c.batch_size,
+            n_inv: c.n_inv,
+            buffer: c.buffer,
+            buffer_capacity: c.buffer_capacity,
+            ensemble: c.ensemble,
+            label_clip: c.label_clip,
+            grad_shards: c.grad_shards,
+        });
+        let header = postcard::to_allocvec(&v1).unwrap();
+        let mut b = MAGIC.to_vec();
+        b.extend(1u32.to_le_bytes());
+        b.extend((header.len() as u64).to_le_bytes());
+        b.extend(&header);
+        let sum = checksum(&b);
+        b.extend(sum.to_le_bytes());
+        let read = InverseTrainer::from_bytes(&b).unwrap();
+        assert_eq!(read.to_bytes(), old.to_bytes());
     }
 
     #[test]

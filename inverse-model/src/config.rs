@@ -67,6 +67,30 @@ pub enum NormStats {
     None,
 }
 
+impl NormStats {
+    fn is_buffer(&self) -> bool {
+        *self == NormStats::Buffer
+    }
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+
+fn is_one(x: &f64) -> bool {
+    *x == 1.0
+}
+
+/// The keys a serialized [`InverseConfig`] leaves out at their default (so that the saved
+/// configs of runs made before the key existed still match), with that default as TOML reads.
+pub const OMITTED_AT_DEFAULT: &[(&str, &str)] = &[
+    ("norm_stats", "buffer"),
+    ("std_floor_rel", "0"),
+    ("input_clip", "0"),
+    ("state_dims", "all"),
+    ("last_layer_scale", "1"),
+];
+
 /// Inverse-model hyperparameters (all [PROPOSAL], §9.2). Unknown keys are rejected.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -80,20 +104,25 @@ pub struct InverseConfig {
     /// Floor on the per-dimension state std of the input standardisation (default 1e-3).
     pub std_floor: f64,
     /// Statistics of the standardisation (default buffer).
+    #[serde(skip_serializing_if = "NormStats::is_buffer")]
     pub norm_stats: NormStats,
     /// A further floor on each dimension's std: this fraction of the dimension's range
     /// (max − min) over the same states (default 0: off). Keeps a dimension that is nearly
     /// constant in the agent's data but not in the demos from being scaled up without bound.
+    #[serde(skip_serializing_if = "is_zero")]
     pub std_floor_rel: f64,
     /// Clip every standardised state entry z to [−c, c] before it is encoded (default 0: off),
     /// in training and labelling alike, so no input lies far outside what the network saw.
+    #[serde(skip_serializing_if = "is_zero")]
     pub input_clip: f64,
     /// The state dimensions the model reads, as inclusive ranges `"0-29"` or `"0-26,29-31"`
     /// (default `""`: all). The SOIL lineage's option to see the hand's joints only: the
     /// action drives the hand, and the object's state is where the agent's data and the demos
     /// differ most.
+    #[serde(skip_serializing_if = "String::is_empty")]
     pub state_dims: String,
     /// Factor on the last layer's initial weights and bias (default 1; the lineage's 1e-2).
+    #[serde(skip_serializing_if = "is_one")]
     pub last_layer_scale: f64,
     /// Regression target (default clip).
     pub target: TargetMode,

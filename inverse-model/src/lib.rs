@@ -26,7 +26,10 @@ pub mod process;
 mod trainer;
 
 pub use buffer::{ReplayBuffer, Transition};
-pub use config::{BufferKind, InputEncoding, InverseConfig, NormStats, TargetMode};
+pub use config::{
+    BufferKind, InputEncoding, InverseConfig, NormStats, TargetMode,
+    OMITTED_AT_DEFAULT as INVERSE_OMITTED_AT_DEFAULT,
+};
 pub use error::InverseError;
 pub use model::{InverseModel, Moments, Normalizer, PredictWorkspace, PREDICT_CHUNK};
 pub use trainer::{member_seed, InverseStats, InverseTrainer, Labels, TrainStats};

@@ -85,8 +85,11 @@ pub struct LearnerConfig {
 
 /// The keys a serialized [`LearnerConfig`] leaves out at their default (so that the saved
 /// configs of runs made before the key existed still match), with that default as TOML reads.
-pub const OMITTED_AT_DEFAULT: &[(&str, &str)] =
-    &[("input_transform", "identity"), ("bc_warm_start", "false")];
+pub const OMITTED_AT_DEFAULT: &[(&str, &str)] = &[
+    ("input_transform", "identity"),
+    ("bc_warm_start", "false"),
+    ("npg.step", "npg"),
+];
 
 /// Where the policy's fixed input transform (§1.3) comes from when BC does not set it.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -224,6 +227,10 @@ pub struct UpdateMetrics {
     pub num_demo_samples: usize,
     /// CG iterations run (NPG).
     pub cg_iters: Option<usize>,
+    /// The TRPO line search's halvings of the accepted step (None: NPG, or no step taken).
+    pub backtracks: Option<usize>,
+    /// The demo term's share of the natural step (Fisher norm; None without a demo term).
+    pub demo_share: Option<f64>,
     /// Seconds for conversion, features, baseline predictions, returns, GAE, normalisation.
     pub time_advantages: f64,
     /// Seconds for the whole update.
@@ -358,10 +365,32 @@ struct ConfigV1 {
     time_limit_terminal: bool,
     success_threshold: usize,
     parallel_value_fit: bool,
-    npg: NpgConfig,
+    npg: NpgConfigV1,
     baseline: BaselineConfig,
     ppo: PpoConfig,
     bc: BcConfig,
+}
+
+/// [`NpgConfig`] as format 1 encoded it (before the TRPO step).
+#[derive(Deserialize)]
+#[cfg_attr(test, derive(Serialize))]
+struct NpgConfigV1 {
+    delta: f64,
+    cg_iters: usize,
+    damping: f64,
+    cg_tol: f64,
+}
+
+impl From<NpgConfigV1> for NpgConfig {
+    fn from(c: NpgConfigV1) -> Self {
+        NpgConfig {
+            delta: c.delta,
+            cg_iters: c.cg_iters,
+            damping: c.damping,
+            cg_tol: c.cg_tol,
+            ..NpgConfig::default()
+        }
+    }
 }
 
 impl<C> StateOf<C> {
@@ -426,7 +455,7 @@ impl From<ConfigV1> for LearnerConfig {
             time_limit_terminal,
             success_threshold,
             parallel_value_fit,
-            npg,
+            npg: npg.into(),
             baseline,
             ppo,
             bc,
@@ -752,6 +781,8 @@ impl Learner {
             k: self.k,
             num_demo_samples: 0,
             cg_iters: None,
+            backtracks: None,
+            demo_share: None,
             time_advantages,
             time_update: 0.0,
         };
@@ -802,6 +833,8 @@ impl Learner {
                 m.time_vpg = Some(s.time_vpg);
                 m.time_npg = Some(s.time_npg);
                 m.cg_iters = Some(s.cg_iters);
+                m.backtracks = s.backtracks;
+                m.demo_share = s.demo_share;
                 m.kl_dist = s.kl_dist;
                 m.surr_improvement = s.surr_improvement;
                 m.demo_weight = w.demo_weight;
@@ -1032,7 +1065,12 @@ mod tests {
                 time_limit_terminal,
                 success_threshold,
                 parallel_value_fit,
-                npg,
+                npg: NpgConfigV1 {
+                    delta: npg.delta,
+                    cg_iters: npg.cg_iters,
+                    damping: npg.damping,
+                    cg_tol: npg.cg_tol,
+                },
                 baseline,
                 ppo,
                 bc,

@@ -9,7 +9,29 @@ use crate::cg;
 use crate::demo_term::GradientWeights;
 use crate::gauss::{cpi_surrogate, mean_kl, Samples, Snapshot};
 
-/// NPG constants (hand_dapg, §5.3–5.4 / §6.4).
+/// How θ moves along the natural direction x = (F + βI)⁻¹g.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StepRule {
+    /// mjrl's normalised step θ + sqrt(δ/gᵀx)·x, no line search (§5.4; hand_dapg, default).
+    #[default]
+    Npg,
+    /// The SOIL lineage's default (`soil-lineage.md` §1): x scaled to ½sᵀFs = `max_kl`, then
+    /// up to `backtracks` halvings until the surrogate improves by more than `accept_ratio` ×
+    /// its linear prediction and the realised KL is within `kl_tolerance` × `max_kl`; else no
+    /// step. The surrogate is the one whose gradient g is: the policy samples' likelihood
+    /// ratios weighted by w_i plus the demo samples' log-likelihoods weighted by w_d (§6.1), so
+    /// a step the demo term asks for counts as an improvement.
+    Trpo,
+}
+
+impl StepRule {
+    fn is_npg(&self) -> bool {
+        *self == StepRule::Npg
+    }
+}
+
+/// NPG constants (hand_dapg, §5.3–5.4 / §6.4) and the TRPO-style alternative.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct NpgConfig {
@@ -21,6 +43,38 @@ pub struct NpgConfig {
     pub damping: f64,
     /// Absolute CG tolerance on rᵀr (1e-10).
     pub cg_tol: f64,
+    /// The step rule (default npg). The keys below apply to `trpo` only.
+    #[serde(skip_serializing_if = "StepRule::is_npg")]
+    pub step: StepRule,
+    /// TRPO: ½sᵀFs of the full step (the lineage's 0.01).
+    #[serde(skip_serializing_if = "is_default_max_kl")]
+    pub max_kl: f64,
+    /// TRPO: halvings tried (10).
+    #[serde(skip_serializing_if = "is_default_backtracks")]
+    pub backtracks: usize,
+    /// TRPO: accepted improvement / linear prediction (0.1).
+    #[serde(skip_serializing_if = "is_default_accept_ratio")]
+    pub accept_ratio: f64,
+    /// TRPO: accepted realised KL / max_kl (1.5).
+    #[serde(skip_serializing_if = "is_default_kl_tolerance")]
+    pub kl_tolerance: f64,
+}
+
+const DEFAULT_MAX_KL: f64 = 0.01;
+const DEFAULT_BACKTRACKS: usize = 10;
+const DEFAULT_ACCEPT_RATIO: f64 = 0.1;
+const DEFAULT_KL_TOLERANCE: f64 = 1.5;
+fn is_default_max_kl(x: &f64) -> bool {
+    *x == DEFAULT_MAX_KL
+}
+fn is_default_backtracks(x: &usize) -> bool {
+    *x == DEFAULT_BACKTRACKS
+}
+fn is_default_accept_ratio(x: &f64) -> bool {
+    *x == DEFAULT_ACCEPT_RATIO
+}
+fn is_default_kl_tolerance(x: &f64) -> bool {
+    *x == DEFAULT_KL_TOLERANCE
 }
 
 impl Default for NpgConfig {
@@ -30,6 +84,11 @@ impl Default for NpgConfig {
             cg_iters: 10,
             damping: 1e-4,
             cg_tol: 1e-10,
+            step: StepRule::Npg,
+            max_kl: DEFAULT_MAX_KL,
+            backtracks: DEFAULT_BACKTRACKS,
+            accept_ratio: DEFAULT_ACCEPT_RATIO,
+            kl_tolerance: DEFAULT_KL_TOLERANCE,
         }
     }
 }
@@ -51,6 +110,12 @@ pub struct NpgStats {
     pub time_npg: f64,
     /// CG iterations run.
     pub cg_iters: usize,
+    /// TRPO: the halvings of the accepted step (0: the full step), None when none was
+    /// accepted (θ unchanged); None under NPG.
+    pub backtracks: Option<usize>,
+    /// With a demo term: ‖x_demo‖_F / ‖x‖_F, the demo term's share of the natural step in
+    /// the Fisher norm (x_demo = (F + βI)⁻¹ g_demo, one more CG solve); None without one.
+    pub demo_share: Option<f64>,
 }
 
 /// Vanilla gradient of the CPI surrogate at θ_old (§5.1, §6.1): the policy and demo samples are
@@ -153,19 +218,75 @@ pub fn npg_step(
         cfg.cg_iters,
         cfg.cg_tol,
     );
+    let gx = cg::dot(&g, &x);
+    // The demo term's share of the step: its own gradient through the same solve.
+    let demo_share = match (weights.demo, demo) {
+        (Some(w_demo), Some(d)) => {
+            let md = d.len(m);
+            let mut gd = vec![0.0; g.len()];
+            policy.accumulate_grad_log_likelihood(d.obs, d.actions, &vec![w_demo; md], &mut gd);
+            let scale = weights.sample_coef / (n + md) as f64;
+            gd.iter_mut().for_each(|v| *v *= scale);
+            let (xd, _) = cg::solve(
+                |v, out| damped_fvp(&mut fisher, cfg.damping, v, out),
+                &gd,
+                cfg.cg_iters,
+                cfg.cg_tol,
+            );
+            Some((cg::dot(&gd, &xd).abs() / (gx.abs() + 1e-300)).sqrt())
+        }
+        _ => None,
+    };
     drop(fisher);
-    let alpha = (cfg.delta / (cg::dot(&g, &x) + 1e-20)).abs().sqrt();
     let time_npg = t.elapsed().as_secs_f64();
 
-    let theta: Vec<f64> = policy
-        .params()
-        .iter()
-        .zip(&x)
-        .map(|(p, xi)| p + alpha * xi)
-        .collect();
-    policy.set_params(&theta); // clamps ℓ ≥ min_log_std (§1.6)
-
-    let new = Snapshot::take(policy, pol);
+    let theta_old = policy.params().to_vec();
+    let step_to = |policy: &mut GaussianPolicy, alpha: f64| {
+        let theta: Vec<f64> = theta_old
+            .iter()
+            .zip(&x)
+            .map(|(p, xi)| p + alpha * xi)
+            .collect();
+        policy.set_params(&theta); // clamps ℓ ≥ min_log_std (§1.6)
+    };
+    let (alpha, backtracks, new) = match cfg.step {
+        StepRule::Npg => {
+            let alpha = (cfg.delta / (gx + 1e-20)).abs().sqrt();
+            step_to(policy, alpha);
+            (alpha, None, Snapshot::take(policy, pol))
+        }
+        StepRule::Trpo => {
+            // ½ α² xᵀFx = max_kl, with gᵀx standing for xᵀFx as in the NPG step.
+            let full = (2.0 * cfg.max_kl / (gx.abs() + 1e-20)).sqrt();
+            let objective = |policy: &GaussianPolicy, snap: &Snapshot| {
+                surrogate(policy, snap, &old, weights, demo, n)
+            };
+            let before = objective(policy, &old);
+            let mut accepted = None;
+            for j in 0..cfg.backtracks.max(1) {
+                let alpha = full * 0.5f64.powi(j as i32);
+                step_to(policy, alpha);
+                let snap = Snapshot::take(policy, pol);
+                let improvement = objective(policy, &snap) - before;
+                let expected = alpha * gx;
+                let kl = mean_kl(&old, &snap);
+                if improvement > 0.0
+                    && improvement > cfg.accept_ratio * expected
+                    && kl <= cfg.kl_tolerance * cfg.max_kl
+                {
+                    accepted = Some((alpha, j, snap));
+                    break;
+                }
+            }
+            match accepted {
+                Some((alpha, j, snap)) => (alpha, Some(j), snap),
+                None => {
+                    policy.set_params(&theta_old);
+                    (0.0, None, Snapshot::take(policy, pol))
+                }
+            }
+        }
+    };
     NpgStats {
         alpha,
         delta: cfg.delta,
@@ -174,5 +295,33 @@ pub fn npg_step(
         time_vpg,
         time_npg,
         cg_iters,
+        backtracks,
+        demo_share,
     }
+}
+
+/// The objective whose gradient at θ_old is [`vanilla_gradient`]'s g (§6.1):
+/// `(1/N)[Σ_pol w_i π_θ(a_i|s_i)/π_old(a_i|s_i) + Σ_demo w_d log π_θ(a_j|s_j)]`, with `new`
+/// the policy samples' snapshot at θ (the TRPO line search's improvement check).
+fn surrogate(
+    policy: &GaussianPolicy,
+    new: &Snapshot,
+    old: &Snapshot,
+    weights: &GradientWeights,
+    demo: Option<Samples<'_>>,
+    n: usize,
+) -> f64 {
+    let pol: f64 = (old.log_lik.iter().zip(&new.log_lik).zip(&weights.policy))
+        .map(|((lo, ln), w)| w * (ln - lo).exp())
+        .sum();
+    let dem = match (weights.demo, demo) {
+        (Some(w_demo), Some(d)) => {
+            w_demo * policy.log_likelihood(d.obs, d.actions).iter().sum::<f64>()
+        }
+        _ => 0.0,
+    };
+    // sample_coef/(N+M) = 1/N with demos, and 1/N (coef 1, no demos) without.
+    let md = demo.map_or(0, |d| d.len(policy.act_dim()));
+    let total = if weights.demo.is_some() { n + md } else { n };
+    weights.sample_coef / total as f64 * (pol + dem)
 }

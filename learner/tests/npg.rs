@@ -4,7 +4,9 @@ mod common;
 
 use common::{policy_batch, small_policy};
 use soil_learner::demo_term::gradient_weights;
-use soil_learner::npg::{damped_fvp, natural_direction, npg_step, vanilla_gradient, NpgConfig};
+use soil_learner::npg::{
+    damped_fvp, natural_direction, npg_step, vanilla_gradient, NpgConfig, StepRule,
+};
 use soil_learner::returns::mean_std;
 use soil_learner::Samples;
 use soil_nn::GaussianPolicy;
@@ -19,6 +21,7 @@ fn one_npg_step_realizes_kl_of_half_delta() {
         let w = gradient_weights(&adv, with_demos.then_some(300), 0.1, 0.95, &mut k);
         let demo = with_demos.then(|| Samples::new(&dobs, &dact));
         let cfg = NpgConfig::default();
+        let p_old = p.clone();
         let s = npg_step(&mut p, Samples::new(&obs, &act), &adv, &w, demo, &cfg);
         assert!(s.cg_iters <= 10);
         eprintln!(
@@ -35,9 +38,116 @@ fn one_npg_step_realizes_kl_of_half_delta() {
             "the step improves the surrogate: {}",
             s.surr_improvement
         );
-        // the logged KL is the policy's own KL(old‖new)
+        // the logged KL is the policy's own KL(old‖new) on the policy samples
+        let kl = p.mean_kl(&p_old, &obs);
+        assert!(
+            (s.kl_dist - kl).abs() < 1e-12 * kl.max(1e-12),
+            "logged KL {} vs the policy's {kl}",
+            s.kl_dist
+        );
         assert!(s.alpha > 0.0 && s.alpha.is_finite());
+        assert_eq!(s.backtracks, None, "no line search under NPG");
+        assert_eq!(s.demo_share.is_some(), with_demos);
     }
+}
+
+fn trpo() -> NpgConfig {
+    NpgConfig {
+        step: StepRule::Trpo,
+        ..NpgConfig::default()
+    }
+}
+
+/// The lineage's TRPO step on a fixed batch: the full step realises KL ≈ max_kl (½sᵀFs =
+/// max_kl), the surrogate improves, and the realised KL never exceeds kl_tolerance × max_kl.
+#[test]
+fn a_trpo_step_realises_max_kl_and_improves_the_surrogate() {
+    for (seed, with_demos) in [(1u64, false), (2, false), (3, true)] {
+        let mut p = small_policy(4, 2, &[16, 16], seed);
+        let p_old = p.clone();
+        let (obs, act, adv) = policy_batch(&p, 4000, seed + 10);
+        let (dobs, dact, _) = policy_batch(&p, 300, seed + 20);
+        let mut k = 0;
+        let w = gradient_weights(&adv, with_demos.then_some(300), 0.1, 0.95, &mut k);
+        let demo = with_demos.then(|| Samples::new(&dobs, &dact));
+        let cfg = trpo();
+        let s = npg_step(&mut p, Samples::new(&obs, &act), &adv, &w, demo, &cfg);
+        eprintln!(
+            "seed {seed} demos {with_demos}: KL {:.5} α {:.4} backtracks {:?}",
+            s.kl_dist, s.alpha, s.backtracks
+        );
+        assert_eq!(s.backtracks, Some(0), "a small step is accepted whole");
+        assert!(
+            (s.kl_dist - 0.01).abs() < 0.2 * 0.01,
+            "KL {} should be ≈ max_kl = 0.01",
+            s.kl_dist
+        );
+        assert!((s.kl_dist - p.mean_kl(&p_old, &obs)).abs() < 1e-12);
+        if !with_demos {
+            assert!(s.surr_improvement > 0.0, "{}", s.surr_improvement);
+        }
+    }
+}
+
+/// A demo term far from the policy's states (the hammer case: labels on states the agent never
+/// visits) dominates the step, and a long step overshoots its predicted KL; TRPO's
+/// backtracking keeps the realised KL within kl_tolerance × max_kl. An impossible improvement
+/// ratio takes no step at all.
+#[test]
+fn trpo_backtracks_where_npg_overshoots_and_refuses_a_step_that_does_not_improve() {
+    let p0 = small_policy(4, 2, &[16, 16], 5);
+    let (obs, act, adv) = policy_batch(&p0, 2000, 6);
+    let (mut dobs, mut dact, _) = policy_batch(&p0, 2000, 7);
+    dobs.iter_mut().for_each(|x| *x *= 25.0);
+    dact.iter_mut().for_each(|a| *a = 3.0 * a.signum());
+    let mut k = 0;
+    let w = gradient_weights(&adv, Some(2000), 1.0, 1.0, &mut k);
+    let demo = Some(Samples::new(&dobs, &dact));
+    let pol = Samples::new(&obs, &act);
+
+    // A large max_kl puts the full step far outside the quadratic model (measured here:
+    // realised KL 3.8 for a predicted 2): the line search must halve it.
+    let max_kl = 2.0;
+    let mut p = p0.clone();
+    let npg = npg_step(
+        &mut p,
+        pol,
+        &adv,
+        &w,
+        demo,
+        &NpgConfig {
+            delta: 2.0 * max_kl,
+            ..NpgConfig::default()
+        },
+    );
+    let mut q = p0.clone();
+    let cfg = NpgConfig { max_kl, ..trpo() };
+    let t = npg_step(&mut q, pol, &adv, &w, demo, &cfg);
+    assert!(
+        npg.kl_dist > cfg.kl_tolerance * max_kl,
+        "the fixture must make the full step overshoot: {}",
+        npg.kl_dist
+    );
+    assert!(t.backtracks.is_some_and(|j| j > 0), "{:?}", t.backtracks);
+    assert!(
+        t.kl_dist <= cfg.kl_tolerance * cfg.max_kl,
+        "TRPO KL {}",
+        t.kl_dist
+    );
+    assert!(
+        npg.demo_share.unwrap() > 0.5,
+        "the demo term dominates the step"
+    );
+
+    let mut r = p0.clone();
+    let never = NpgConfig {
+        accept_ratio: 1e9,
+        ..trpo()
+    };
+    let s = npg_step(&mut r, pol, &adv, &w, demo, &never);
+    assert_eq!(s.backtracks, None);
+    assert_eq!(r.params(), p0.params(), "no step: θ unchanged");
+    assert_eq!((s.kl_dist, s.alpha), (0.0, 0.0));
 }
 
 /// J_i = ∂μ(s_i)/∂θ_net by central differences.

@@ -85,6 +85,18 @@ impl TaskId {
         }
     }
 
+    /// The observation's hand joint positions as inclusive ranges (`inverse.state_dims =
+    /// "hand"`): relocate qpos[0:30] (arm + hand), door qpos[1:28] (ARTz is not observed),
+    /// pen's 24 hand joints, hammer ARRx, ARRy and the 24 hand joints (spec §2–§5 tables).
+    pub fn hand_dims(self) -> &'static str {
+        match self {
+            TaskId::Relocate => "0-29",
+            TaskId::Door => "0-26",
+            TaskId::Pen => "0-23",
+            TaskId::Hammer => "0-25",
+        }
+    }
+
     pub fn obs_dim(self) -> usize {
         match self {
             TaskId::Relocate | TaskId::Door => 39,

@@ -196,6 +196,13 @@ impl RunConfig {
         };
         let mut base = toml::Table::try_from(RunConfig::defaults(task, method))?;
         merge(&mut base, layered);
+        // `inverse.state_dims = "hand"` names the task's hand joints (TaskId::hand_dims); the
+        // saved config carries the ranges themselves.
+        if let Some(inv) = base.get_mut("inverse").and_then(toml::Value::as_table_mut) {
+            if inv.get("state_dims").and_then(toml::Value::as_str) == Some("hand") {
+                inv.insert("state_dims".into(), task.hand_dims().into());
+            }
+        }
         base.insert("task".into(), toml::Value::String(task.name().into()));
         base.insert("method".into(), toml::Value::String(method.name().into()));
         let cfg: RunConfig = toml::Value::Table(base)
