@@ -94,10 +94,17 @@ impl From<ConfigV1> for InverseConfig {
     }
 }
 
-type Header = HeaderOf<CfgJson>;
+type Header = HeaderOf<CfgJson, Bounds>;
+
+/// The normalizer's clamp bounds (format 2; format 1 had none: `()`, zero bytes).
+#[derive(Serialize, Deserialize)]
+struct Bounds {
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+}
 
 #[derive(Serialize, Deserialize)]
-struct HeaderOf<C> {
+struct HeaderOf<C, B> {
     cfg: C,
     seed: u64,
     obs_dim: u64,
@@ -114,10 +121,11 @@ struct HeaderOf<C> {
     tail: u64,
     /// (first global id, steps) per segment.
     segments: Vec<(u64, u64)>,
+    bounds: B,
 }
 
-impl<C> HeaderOf<C> {
-    fn map_cfg<D>(self, f: impl FnOnce(C) -> D) -> HeaderOf<D> {
+impl<C, B> HeaderOf<C, B> {
+    fn map_cfg<D, E>(self, f: impl FnOnce(C) -> D, g: impl FnOnce(B) -> E) -> HeaderOf<D, E> {
         HeaderOf {
             cfg: f(self.cfg),
             seed: self.seed,
@@ -133,6 +141,7 @@ impl<C> HeaderOf<C> {
             head: self.head,
             tail: self.tail,
             segments: self.segments,
+            bounds: g(self.bounds),
         }
     }
 }
@@ -277,6 +286,10 @@ impl InverseTrainer {
             head: b.head,
             tail: b.tail,
             segments: b.segs.iter().map(|s| (s.first, s.steps as u64)).collect(),
+            bounds: Bounds {
+                lo: self.model.normalizer.lo().to_vec(),
+                hi: self.model.normalizer.hi().to_vec(),
+            },
         }
     }
 
@@ -405,14 +418,14 @@ fn decode(body: &[u8], version: u32) -> Result<InverseTrainer, InverseError> {
         )));
     }
     let (hbytes, data) = rest.split_at(hlen as usize);
-    let (h, extra): (HeaderOf<InverseConfig>, _) = if version == 1 {
-        let (h, extra): (HeaderOf<ConfigV1>, _) =
+    let (h, extra): (HeaderOf<InverseConfig, Option<Bounds>>, _) = if version == 1 {
+        let (h, extra): (HeaderOf<ConfigV1, ()>, _) =
             postcard::take_from_bytes(hbytes).map_err(|e| corrupt(format!("header: {e}")))?;
-        (h.map_cfg(InverseConfig::from), extra)
+        (h.map_cfg(InverseConfig::from, |()| None), extra)
     } else {
         let (h, extra): (Header, _) =
             postcard::take_from_bytes(hbytes).map_err(|e| corrupt(format!("header: {e}")))?;
-        (h.map_cfg(|c| c.0), extra)
+        (h.map_cfg(|c| c.0, Some), extra)
     };
     if !extra.is_empty() {
         return Err(corrupt(format!(
@@ -440,8 +453,13 @@ fn decode(body: &[u8], version: u32) -> Result<InverseTrainer, InverseError> {
             h.rngs.len()
         )));
     }
-    let normalizer = Normalizer::new(h.norm_mean, h.norm_std)
+    let mut normalizer = Normalizer::new(h.norm_mean, h.norm_std)
         .map_err(|e| corrupt(format!("normalizer: {e}")))?;
+    if let Some(b) = h.bounds {
+        normalizer = normalizer
+            .with_bounds(b.lo, b.hi)
+            .map_err(|e| corrupt(format!("normalizer: {e}")))?;
+    }
     if normalizer.dim() != n {
         return Err(corrupt(format!(
             "normalizer has {} dims, states {n}",
@@ -632,7 +650,8 @@ mod tests {
         .unwrap();
         let h = old.header();
         let c = h.cfg.0.clone();
-        let v1 = h.map_cfg(|_| ConfigV1 {
+        let v1 = h.map_cfg(
+            |_| ConfigV1 {
             hidden_sizes: c.hidden_sizes.clone(),
             activation: c.activation,
             input: c.input,
@@ -646,7 +665,9 @@ mod tests {
             ensemble: c.ensemble,
             label_clip: c.label_clip,
             grad_shards: c.grad_shards,
-        });
+            },
+            |_| (),
+        );
         let header = postcard::to_allocvec(&v1).unwrap();
         let mut b = MAGIC.to_vec();
         b.extend(1u32.to_le_bytes());

@@ -87,6 +87,7 @@ pub const OMITTED_AT_DEFAULT: &[(&str, &str)] = &[
     ("norm_stats", "buffer"),
     ("std_floor_rel", "0"),
     ("input_clip", "0"),
+    ("range_margin", "none"),
     ("state_dims", "all"),
     ("last_layer_scale", "1"),
 ];
@@ -115,6 +116,12 @@ pub struct InverseConfig {
     /// in training and labelling alike, so no input lies far outside what the network saw.
     #[serde(skip_serializing_if = "is_zero")]
     pub input_clip: f64,
+    /// Clamp every state entry to the range the buffer holds, widened by this fraction of it
+    /// on each side (default: off). A dimension the agent never moves is then the constant the
+    /// network was trained on, whatever the demo says: its untrained first-layer weights add
+    /// nothing, as if the model had never seen the dimension.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub range_margin: Option<f64>,
     /// The state dimensions the model reads, as inclusive ranges `"0-29"` or `"0-26,29-31"`
     /// (default `""`: all). The SOIL lineage's option to see the hand's joints only: the
     /// action drives the hand, and the object's state is where the agent's data and the demos
@@ -158,6 +165,7 @@ impl Default for InverseConfig {
             norm_stats: NormStats::Buffer,
             std_floor_rel: 0.0,
             input_clip: 0.0,
+            range_margin: None,
             state_dims: String::new(),
             last_layer_scale: 1.0,
             target: TargetMode::Clip,
@@ -206,6 +214,11 @@ impl InverseConfig {
                 "last_layer_scale {} must be positive and finite",
                 self.last_layer_scale
             ));
+        }
+        if let Some(r) = self.range_margin {
+            if !(r.is_finite() && r >= 0.0) {
+                return bad(format!("range_margin {r} must be finite and ≥ 0"));
+            }
         }
         parse_dims(&self.state_dims).map_err(InverseError::Config)?;
         if !(self.lr.is_finite() && self.lr > 0.0) {

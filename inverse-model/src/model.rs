@@ -16,6 +16,9 @@ pub struct Normalizer {
     mean: Vec<f64>,
     /// Already floored.
     std: Vec<f64>,
+    /// Raw-state bounds every entry is clamped to first (±∞: none; `range_margin`).
+    lo: Vec<f64>,
+    hi: Vec<f64>,
 }
 
 impl Normalizer {
@@ -24,6 +27,8 @@ impl Normalizer {
         Self {
             mean: vec![0.0; obs_dim],
             std: vec![1.0; obs_dim],
+            lo: vec![f64::NEG_INFINITY; obs_dim],
+            hi: vec![f64::INFINITY; obs_dim],
         }
     }
 
@@ -41,7 +46,41 @@ impl Normalizer {
                 "normalizer needs finite means and positive finite stds".into(),
             ));
         }
-        Ok(Self { mean, std })
+        let n = mean.len();
+        Ok(Self {
+            mean,
+            std,
+            lo: vec![f64::NEG_INFINITY; n],
+            hi: vec![f64::INFINITY; n],
+        })
+    }
+
+    /// With raw-state bounds `lo ≤ hi` (±∞ allowed) that every entry is clamped to.
+    pub fn with_bounds(mut self, lo: Vec<f64>, hi: Vec<f64>) -> Result<Self, InverseError> {
+        if lo.len() != self.mean.len() || hi.len() != self.mean.len() {
+            return Err(InverseError::Dims(format!(
+                "normalizer bounds have {}/{} dims, mean {}",
+                lo.len(),
+                hi.len(),
+                self.mean.len()
+            )));
+        }
+        if lo.iter().zip(&hi).any(|(l, h)| l.is_nan() || h.is_nan() || l > h) {
+            return Err(InverseError::Config(
+                "normalizer bounds need lo ≤ hi and no NaN".into(),
+            ));
+        }
+        (self.lo, self.hi) = (lo, hi);
+        Ok(self)
+    }
+
+    /// Lower clamp bounds (−∞: none).
+    pub fn lo(&self) -> &[f64] {
+        &self.lo
+    }
+    /// Upper clamp bounds (+∞: none).
+    pub fn hi(&self) -> &[f64] {
+        &self.hi
     }
 
     /// Population mean and std over the buffer's states (each state row once, see
@@ -57,14 +96,23 @@ impl Normalizer {
     /// dimension's range. Identity when there are no states.
     pub fn fit_config(cfg: &InverseConfig, buffer: &ReplayBuffer, demos: Option<&Moments>) -> Self {
         let n = buffer.obs_dim();
-        let moments = match (cfg.norm_stats, demos) {
-            (NormStats::None, _) => return Self::identity(n),
+        let own = Moments::of_buffer(buffer);
+        let mut norm = match (cfg.norm_stats, demos) {
+            (NormStats::None, _) => Self::identity(n),
             (NormStats::Buffer, _) | (NormStats::BufferAndDemos, None) => {
-                Moments::of_buffer(buffer)
+                Self::from_moments(&own, cfg.std_floor, cfg.std_floor_rel)
             }
-            (NormStats::BufferAndDemos, Some(d)) => Moments::of_buffer(buffer).mix(d),
+            (NormStats::BufferAndDemos, Some(d)) => {
+                Self::from_moments(&own.mix(d), cfg.std_floor, cfg.std_floor_rel)
+            }
         };
-        Self::from_moments(&moments, cfg.std_floor, cfg.std_floor_rel)
+        if let (Some(r), true) = (cfg.range_margin, own.count > 0) {
+            for i in 0..n {
+                let w = r * (own.max[i] - own.min[i]);
+                (norm.lo[i], norm.hi[i]) = (own.min[i] - w, own.max[i] + w);
+            }
+        }
+        norm
     }
 
     fn from_moments(m: &Moments, floor: f64, floor_rel: f64) -> Self {
@@ -74,9 +122,12 @@ impl Normalizer {
         let std = (m.var.iter().zip(&m.min).zip(&m.max))
             .map(|((v, lo), hi)| v.sqrt().max(floor).max(floor_rel * (hi - lo)))
             .collect();
+        let n = m.mean.len();
         Self {
             mean: m.mean.clone(),
             std,
+            lo: vec![f64::NEG_INFINITY; n],
+            hi: vec![f64::INFINITY; n],
         }
     }
 
@@ -298,10 +349,10 @@ impl InverseModel {
             s.len() == n && s_next.len() == n && out.len() == self.input_dim(),
             "encode: lengths"
         );
-        let (mean, std) = (&self.normalizer.mean, &self.normalizer.std);
+        let Normalizer { mean, std, lo, hi } = &self.normalizer;
         let c = self.input_clip;
         let z = |x: T, i: usize| {
-            let v = (x.into() - mean[i]) / std[i];
+            let v = (x.into().clamp(lo[i], hi[i]) - mean[i]) / std[i];
             if c > 0.0 {
                 v.clamp(-c, c)
             } else {
