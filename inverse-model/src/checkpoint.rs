@@ -30,9 +30,10 @@ use std::path::Path;
 
 /// File magic.
 pub const MAGIC: &[u8; 8] = b"SOILINV\0";
-/// Current format version (2: the config as JSON, so that new keys with defaults do not change
-/// the layout; 1, the config as postcard fields, is still read).
-pub const FORMAT_VERSION: u32 = 2;
+/// Current format version: 3 adds the normalizer's clamp bounds; 2 stored the config as JSON
+/// (so that new keys with defaults do not change the layout); 1 as postcard fields. 1 and 2
+/// are still read.
+pub const FORMAT_VERSION: u32 = 3;
 
 const PREFIX: usize = 8 + 4 + 8;
 
@@ -96,7 +97,7 @@ impl From<ConfigV1> for InverseConfig {
 
 type Header = HeaderOf<CfgJson, Bounds>;
 
-/// The normalizer's clamp bounds (format 2; format 1 had none: `()`, zero bytes).
+/// The normalizer's clamp bounds (format 3; formats 1 and 2 had none: `()`, zero bytes).
 #[derive(Serialize, Deserialize)]
 struct Bounds {
     lo: Vec<f64>,
@@ -350,9 +351,9 @@ impl InverseTrainer {
             ));
         }
         let version = u32::from_le_bytes(bytes[8..12].try_into().unwrap());
-        if version != FORMAT_VERSION && version != 1 {
+        if !(1..=FORMAT_VERSION).contains(&version) {
             return Err(corrupt(format!(
-                "format version {version}, this build reads versions 1 and {FORMAT_VERSION}"
+                "format version {version}, this build reads versions 1 to {FORMAT_VERSION}"
             )));
         }
         let (body, sum) = bytes.split_at(bytes.len() - 8);
@@ -422,6 +423,10 @@ fn decode(body: &[u8], version: u32) -> Result<InverseTrainer, InverseError> {
         let (h, extra): (HeaderOf<ConfigV1, ()>, _) =
             postcard::take_from_bytes(hbytes).map_err(|e| corrupt(format!("header: {e}")))?;
         (h.map_cfg(InverseConfig::from, |()| None), extra)
+    } else if version == 2 {
+        let (h, extra): (HeaderOf<CfgJson, ()>, _) =
+            postcard::take_from_bytes(hbytes).map_err(|e| corrupt(format!("header: {e}")))?;
+        (h.map_cfg(|c| c.0, |()| None), extra)
     } else {
         let (h, extra): (Header, _) =
             postcard::take_from_bytes(hbytes).map_err(|e| corrupt(format!("header: {e}")))?;
