@@ -222,3 +222,62 @@ fn policy_json_with_wrong_sizes_or_nan() {
         &["pen-v0.json", "45-dim observations", "door has 39-dim"],
     );
 }
+
+#[test]
+fn a_bad_kernel_path_is_refused_and_a_resume_on_another_path_says_so() {
+    let out = Command::new(env!("CARGO_BIN_EXE_soil"))
+        .arg("kernels")
+        .env("SOIL_KERNEL", "sse9")
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{text}");
+    assert!(
+        text.contains("SOIL_KERNEL=\"sse9\" is not a kernel path"),
+        "{text}"
+    );
+
+    // A run made on one path and continued on another (here: the record says another path).
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let train = |iterations: &str, resume: bool| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_soil"));
+        c.args(["train", "--serial", "--task", "door", "--method", "npg"])
+            .args([
+                "--iterations",
+                iterations,
+                "--trajectories",
+                "2",
+                "--eval-episodes",
+                "1",
+            ])
+            .args(["--quiet", "--out", s(&dir)]);
+        if resume {
+            c.arg("--resume");
+        }
+        let out = c.output().unwrap();
+        let text = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(out.status.success(), "{text}");
+        text
+    };
+    train("1", false);
+    let here = std::fs::read_to_string(dir.join("kernel-path.txt")).unwrap();
+    let other = if here.trim() == "portable" {
+        "avx2"
+    } else {
+        "portable"
+    };
+    std::fs::write(dir.join("kernel-path.txt"), format!("{other}\n")).unwrap();
+    let text = train("2", true);
+    assert!(
+        text.contains(&format!(
+            "made on the {other} kernel path, continuing on {}",
+            here.trim()
+        )),
+        "{text}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(dir.join("kernel-path.txt")).unwrap(),
+        here
+    );
+}

@@ -65,7 +65,11 @@ impl Normalizer {
                 self.mean.len()
             )));
         }
-        if lo.iter().zip(&hi).any(|(l, h)| l.is_nan() || h.is_nan() || l > h) {
+        if lo
+            .iter()
+            .zip(&hi)
+            .any(|(l, h)| l.is_nan() || h.is_nan() || l > h)
+        {
             return Err(InverseError::Config(
                 "normalizer bounds need lo ≤ hi and no NaN".into(),
             ));

@@ -109,7 +109,10 @@ fn a_dimension_the_agent_never_moves_leaves_the_labels_as_good_as_without_it() {
         clamped <= 1.05 * never_saw + 1e-3 && mixed <= 1.05 * never_saw + 1e-3,
         "clamped {clamped}, with demo statistics {mixed}, against {never_saw}"
     );
-    assert!(max_clamped < 3.0, "labels stay in the actions' range: {max_clamped}");
+    assert!(
+        max_clamped < 3.0,
+        "labels stay in the actions' range: {max_clamped}"
+    );
     assert!(
         old > 10.0 * never_saw,
         "the buffer's statistics alone must fail here (else the test shows nothing): {old}"
