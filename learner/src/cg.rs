@@ -1,6 +1,7 @@
 //! Conjugate gradient for `A x = b` with A symmetric positive definite, given as a product
 //! (algorithms §5.3: x₀ = 0, at most `iters` iterations, stop when rᵀr < `tol`, no
-//! preconditioner).
+//! preconditioner). As mjrl's `cg_solve`, the tolerance is checked after each iteration, so
+//! at least one runs (unless b is exactly zero, where the first step would divide 0 by 0).
 
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
@@ -20,10 +21,10 @@ pub fn solve(
     let mut z = vec![0.0; n];
     let mut rr = dot(&r, &r);
     let mut done = 0;
+    if rr == 0.0 {
+        return (x, 0);
+    }
     for _ in 0..iters {
-        if rr < tol {
-            break;
-        }
         apply(&p, &mut z);
         let alpha = rr / dot(&p, &z);
         for i in 0..n {
@@ -37,6 +38,9 @@ pub fn solve(
         }
         rr = rr_new;
         done += 1;
+        if rr < tol {
+            break;
+        }
     }
     (x, done)
 }
@@ -44,6 +48,20 @@ pub fn solve(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_tolerance_is_checked_after_an_iteration_as_in_mjrl() {
+        // A tolerance every residual meets: mjrl still takes one step.
+        let a = [2.0, 0.0, 0.0, 3.0];
+        let apply = |v: &[f64], out: &mut [f64]| {
+            out[0] = a[0] * v[0] + a[1] * v[1];
+            out[1] = a[2] * v[0] + a[3] * v[1];
+        };
+        let (x, it) = solve(apply, &[1.0, 1.0], 10, 1e300);
+        assert_eq!(it, 1);
+        assert!(x.iter().all(|v| *v > 0.0));
+        assert_eq!(solve(apply, &[0.0, 0.0], 10, 1e-10), (vec![0.0, 0.0], 0));
+    }
 
     #[test]
     fn matches_a_dense_solve() {
@@ -81,11 +99,17 @@ mod tests {
 
     #[test]
     fn stops_on_the_absolute_tolerance() {
-        let (x, iters) = solve(|v, out| out.copy_from_slice(v), &[1e-6, 0.0], 10, 1e-10);
+        // A = diag(1, 4): the first step leaves a residual, the second solves exactly.
+        let apply = |v: &[f64], out: &mut [f64]| {
+            out[0] = v[0];
+            out[1] = 4.0 * v[1];
+        };
+        let (_, iters) = solve(apply, &[1.0, 1.0], 10, 1e-10);
+        assert_eq!(iters, 2, "stops once rᵀr < 1e-10");
+        let (_, iters) = solve(apply, &[1.0, 1.0], 10, 1e30);
         assert_eq!(
-            iters, 0,
-            "rᵀr = 1e-12 < 1e-10 stops before the first iteration"
+            iters, 1,
+            "a met tolerance still takes the first iteration (mjrl)"
         );
-        assert_eq!(x, vec![0.0, 0.0]);
     }
 }

@@ -333,12 +333,35 @@ fn dapg_weighted_npg_learns_the_bandit() {
         lam_0: 0.1,
         ..cfg(Algorithm::Npg)
     };
-    let mut l = Learner::new(c, OBS, ACT, 1);
+    let mut l = Learner::new(c.clone(), OBS, ACT, 1);
     let m = train(&mut l, 15, 50, Some(&demos), 21);
     let (first, last) = (mean_return(&m[..3]), mean_return(&m[12..]));
     eprintln!("DAPG-weighted NPG: {first:.2} → {last:.2}");
     assert!(last > 0.3 * first, "DAPG return {first:.2} → {last:.2}");
     assert_eq!(l.k(), 15);
+
+    // The demo term itself must act: demos that ask for another action (+0.6 on every entry)
+    // pull the policy's mean on the demo states towards them, against the same run with the
+    // term dropped (λ0 = 0, the plain branch) on the same batches.
+    let mut shifted = bandit_demos(400, 4);
+    shifted.actions.iter_mut().for_each(|a| *a += 0.6);
+    let gap = |lam_0: f64| {
+        let mut l = Learner::new(LearnerConfig { lam_0, ..c.clone() }, OBS, ACT, 1);
+        train(&mut l, 10, 50, Some(&shifted), 21);
+        let mut mu = vec![0.0; shifted.actions.len()];
+        l.policy().means(&shifted.obs, &mut mu);
+        mu.iter()
+            .zip(&shifted.actions)
+            .map(|(m, a)| (m - a) * (m - a))
+            .sum::<f64>()
+            / mu.len() as f64
+    };
+    let (with, without) = (gap(0.1), gap(0.0));
+    eprintln!("mean squared gap to the shifted demo actions: {with:.4} with the term, {without:.4} without");
+    assert!(
+        with < 0.85 * without,
+        "the demo term does not act: {with} vs {without}"
+    );
 }
 
 #[test]

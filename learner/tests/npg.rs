@@ -222,6 +222,56 @@ fn tiny_policy() -> GaussianPolicy {
     p
 }
 
+/// The Fisher is the Hessian of the mean KL at θ_old (spec §13.4), checked without the
+/// Fisher's own formula: vᵀFv against the finite-difference curvature of KL(θ_old ‖ θ_old + tv)
+/// along v, for directions in the network block, in the ℓ block alone, and mixed.
+#[test]
+fn the_fisher_is_the_curvature_of_the_kl() {
+    let p = tiny_policy();
+    let (obs, _, _) = policy_batch(&p, 50, 9);
+    let (d, dt) = (p.num_net_params(), p.num_params());
+    let base = p.params().to_vec();
+    let dirs: Vec<Vec<f64>> = vec![
+        (0..dt)
+            .map(|i| {
+                if i < d {
+                    ((i * 37 % 11) as f64 - 5.0) / 5.0
+                } else {
+                    0.0
+                }
+            })
+            .collect(),
+        (0..dt)
+            .map(|i| {
+                if i >= d {
+                    1.0 - 0.7 * (i - d) as f64
+                } else {
+                    0.0
+                }
+            })
+            .collect(),
+        (0..dt).map(|i| ((i * 13 % 7) as f64 - 3.0) / 3.0).collect(),
+    ];
+    for v in dirs {
+        let kl_at = |t: f64| {
+            let mut q = p.clone();
+            let th: Vec<f64> = base.iter().zip(&v).map(|(b, x)| b + t * x).collect();
+            q.set_params(&th);
+            q.mean_kl(&p, &obs)
+        };
+        let h = 1e-4;
+        let curvature = (kl_at(h) + kl_at(-h) - 2.0 * kl_at(0.0)) / (h * h);
+        let mut fisher = p.fisher(&obs);
+        let mut fv = vec![0.0; dt];
+        fisher.apply(&v, &mut fv);
+        let vfv: f64 = v.iter().zip(&fv).map(|(a, b)| a * b).sum();
+        assert!(
+            (vfv - curvature).abs() < 1e-4 * curvature.abs().max(1e-3),
+            "vᵀFv {vfv} vs KL curvature {curvature}"
+        );
+    }
+}
+
 #[test]
 fn fvp_used_by_npg_matches_explicit_fisher_with_damping() {
     let p = tiny_policy();
