@@ -12,10 +12,11 @@ use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use soil_actor::rollout::RolloutError;
 use soil_actor::runner::LocalRunner;
-use soil_actor::TaskId;
+use soil_actor::{Env, TaskId};
 use soil_inverse::InverseTrainer;
 use soil_learner::Learner;
 use soil_nn::GaussianPolicy;
+use soil_protocol::demos::DemoSet;
 use soil_protocol::seeds::{derive, train_items, Purpose};
 use std::path::{Path, PathBuf};
 
@@ -55,12 +56,31 @@ pub struct LabelRow {
     pub saturated: f64,
 }
 
+/// Label consistency: where actions are not identifiable from observations, what matters is
+/// whether a label *does* what the demonstrator did. Each demo is replayed from its recorded
+/// initial state by its own actions; at every step the label is executed from the true
+/// simulator state and the next observation compared with the demo's own.
+#[derive(Clone, Debug, Serialize)]
+pub struct Consistency {
+    /// Mean ‖obs(step(s_t, a′_t)) − obs_{t+1}‖² over the pairs.
+    pub label: f64,
+    /// The same for the demo's own action: the replay's floor (0 up to set_state's rounding).
+    pub demo_action: f64,
+    /// The same for the mean executed demo action as every label.
+    pub demo_mean: f64,
+    /// The same for the hand's joint dimensions only (`TaskId::hand_dims`): label, demo mean.
+    pub hand_label: f64,
+    pub hand_demo_mean: f64,
+}
+
 #[derive(Clone, Debug, Serialize)]
 pub struct LabelReport {
     pub task: String,
     pub source: Source,
     pub log_std: f64,
     pub rows: Vec<LabelRow>,
+    /// After the last iteration; None where the demos carry no initial states.
+    pub consistency: Option<Consistency>,
 }
 
 /// Runs the diagnostic; the demos must carry actions (to score the labels).
@@ -105,6 +125,7 @@ pub fn labels(a: LabelArgs) -> Result<LabelReport> {
     )?;
     let runner = LocalRunner::new(task, a.assets, a.threads)?;
     let mut rows = Vec::new();
+    let mut last_labels = None;
     let pb = crate::progress::bar(a.iterations, "batches");
     for k in 0..a.iterations {
         let items = train_items(cfg.seed, k, cfg.trajectories);
@@ -127,15 +148,96 @@ pub fn labels(a: LabelArgs) -> Result<LabelReport> {
             inv_err_demo_const: stats.inv_err_demo_const.unwrap_or(f64::NAN),
             saturated: sat as f64 / labels.actions.len().max(1) as f64,
         });
+        last_labels = Some(labels);
         pb.inc(1);
     }
     pb.finish_and_clear();
+    let consistency = match last_labels {
+        Some(l) => consistency(&demos, &l.actions, task, a.assets)?,
+        None => None,
+    };
     Ok(LabelReport {
         task: task.to_string(),
         source: a.source,
         log_std,
         rows,
+        consistency,
     })
+}
+
+/// [`Consistency`] of `labels` (rows as `InverseTrainer::label` orders them) on demos with
+/// actions and initial states; None when an episode lacks its initial state.
+pub fn consistency(
+    demos: &DemoSet,
+    labels: &[f64],
+    task: TaskId,
+    assets: &Path,
+) -> Result<Option<Consistency>> {
+    let (n, m) = (demos.header.obs_dim, demos.header.act_dim);
+    if demos.episodes.iter().any(|e| e.init_state.is_none() || e.actions.is_none()) {
+        return Ok(None);
+    }
+    // The mean executed demo action over the same pairs.
+    let mut mean = vec![0.0; m];
+    let mut pairs = 0usize;
+    for ep in &demos.episodes {
+        let acts = ep.actions.as_ref().expect("checked");
+        for t in 0..ep.len().saturating_sub(1) {
+            for (s, a) in mean.iter_mut().zip(&acts[t * m..(t + 1) * m]) {
+                *s += a.clamp(-1.0, 1.0);
+            }
+            pairs += 1;
+        }
+    }
+    mean.iter_mut().for_each(|s| *s /= pairs.max(1) as f64);
+    let hand: Vec<usize> = soil_inverse::InverseConfig {
+        state_dims: task.hand_dims().into(),
+        ..Default::default()
+    }
+    .selected_dims(n)?;
+    let mut env = Env::new(task, assets)?;
+    let mut sum = [0.0f64; 5]; // label, demo action, demo mean, hand label, hand demo mean
+    let mut row = 0usize;
+    for (i, ep) in demos.episodes.iter().enumerate() {
+        let acts = ep.actions.as_ref().expect("checked");
+        env.reset_to(ep.init_state.as_ref().expect("checked"))
+            .with_context(|| format!("demo {i}: initial state"))?;
+        for t in 0..ep.len().saturating_sub(1) {
+            // qpos and qvel only: the task's set_state rewrites model fields (relocate's v0 ball
+            // position into body_pos, §2 caveat 1), which mid-episode would move the ball twice.
+            let (qpos, qvel) = (env.sim().qpos().to_vec(), env.sim().qvel().to_vec());
+            let next = &ep.observations[(t + 1) * n..(t + 2) * n];
+            let after = |env: &mut Env, a: &[f64]| -> Result<Vec<f64>> {
+                let sim = env.sim_mut();
+                sim.qpos_mut().copy_from_slice(&qpos);
+                sim.qvel_mut().copy_from_slice(&qvel);
+                sim.forward();
+                env.step(a)?;
+                Ok(env.observation().to_vec())
+            };
+            let err = |o: &[f64], dims: &mut dyn Iterator<Item = usize>| {
+                dims.map(|d| (o[d] - next[d]) * (o[d] - next[d])).sum::<f64>()
+            };
+            let o = after(&mut env, &labels[row * m..(row + 1) * m])?;
+            sum[0] += err(&o, &mut (0..n));
+            sum[3] += err(&o, &mut hand.iter().copied());
+            let o = after(&mut env, &mean)?;
+            sum[2] += err(&o, &mut (0..n));
+            sum[4] += err(&o, &mut hand.iter().copied());
+            // Last the demo's own action, which leaves the replay on the demo's path.
+            let o = after(&mut env, &acts[t * m..(t + 1) * m])?;
+            sum[1] += err(&o, &mut (0..n));
+            row += 1;
+        }
+    }
+    let r = row.max(1) as f64;
+    Ok(Some(Consistency {
+        label: sum[0] / r,
+        demo_action: sum[1] / r,
+        demo_mean: sum[2] / r,
+        hand_label: sum[3] / r,
+        hand_demo_mean: sum[4] / r,
+    }))
 }
 
 /// The report as a markdown table.
@@ -156,6 +258,14 @@ pub fn markdown(r: &LabelReport) -> String {
             row.inv_err_demo,
             row.inv_err_demo_const,
             100.0 * row.saturated
+        );
+    }
+    if let Some(c) = &r.consistency {
+        s += &format!(
+            "\nlabel consistency (next-state error from the demo's true state, mean ‖Δobs‖²): \
+             label {:.3e}, demo-mean action {:.3e}, the demo's own action {:.3e}; \
+             hand joints only: label {:.3e}, demo mean {:.3e}\n",
+            c.label, c.demo_mean, c.demo_action, c.hand_label, c.hand_demo_mean
         );
     }
     s
