@@ -174,7 +174,11 @@ pub fn consistency(
     assets: &Path,
 ) -> Result<Option<Consistency>> {
     let (n, m) = (demos.header.obs_dim, demos.header.act_dim);
-    if demos.episodes.iter().any(|e| e.init_state.is_none() || e.actions.is_none()) {
+    if demos
+        .episodes
+        .iter()
+        .any(|e| e.init_state.is_none() || e.actions.is_none())
+    {
         return Ok(None);
     }
     // The mean executed demo action over the same pairs.
@@ -216,7 +220,8 @@ pub fn consistency(
                 Ok(env.observation().to_vec())
             };
             let err = |o: &[f64], dims: &mut dyn Iterator<Item = usize>| {
-                dims.map(|d| (o[d] - next[d]) * (o[d] - next[d])).sum::<f64>()
+                dims.map(|d| (o[d] - next[d]) * (o[d] - next[d]))
+                    .sum::<f64>()
             };
             let o = after(&mut env, &labels[row * m..(row + 1) * m])?;
             sum[0] += err(&o, &mut (0..n));

@@ -58,6 +58,14 @@ pub struct NpgConfig {
     /// TRPO: accepted realised KL / max_kl (1.5).
     #[serde(skip_serializing_if = "is_default_kl_tolerance")]
     pub kl_tolerance: f64,
+    /// Log `demo_share` with a demo term: one more CG solve (10 Fisher-vector products,
+    /// ≈ 10 % of a door-sized update). Default true; changes no number but the log.
+    #[serde(skip_serializing_if = "is_true")]
+    pub demo_share: bool,
+}
+
+fn is_true(b: &bool) -> bool {
+    *b
 }
 
 const DEFAULT_MAX_KL: f64 = 0.01;
@@ -89,6 +97,7 @@ impl Default for NpgConfig {
             backtracks: DEFAULT_BACKTRACKS,
             accept_ratio: DEFAULT_ACCEPT_RATIO,
             kl_tolerance: DEFAULT_KL_TOLERANCE,
+            demo_share: true,
         }
     }
 }
@@ -221,7 +230,7 @@ pub fn npg_step(
     let gx = cg::dot(&g, &x);
     // The demo term's share of the step: its own gradient through the same solve.
     let demo_share = match (weights.demo, demo) {
-        (Some(w_demo), Some(d)) => {
+        (Some(w_demo), Some(d)) if cfg.demo_share => {
             let md = d.len(m);
             let mut gd = vec![0.0; g.len()];
             policy.accumulate_grad_log_likelihood(d.obs, d.actions, &vec![w_demo; md], &mut gd);

@@ -10,8 +10,9 @@
 //! * `avx2`: soil's AVX2+FMA kernels; products larger than 5 in every dimension go to
 //!   matrixmultiply (its AVX2 kernel is better tuned than ours, `crate::mlp`), which picks its
 //!   own micro-kernel at run time.
-//! * `portable`: baseline x86-64 (or any other architecture) code, no FMA, the blocked loops
-//!   for every product, so that no vendor kernel runs either.
+//! * `portable`: baseline x86-64 (or any other architecture's) code, no FMA; products as on
+//!   the AVX2 path (matrixmultiply, whose own run-time detection picks SSE2, AVX2 or NEON, is
+//!   not steered by `SOIL_KERNEL`).
 
 use std::fmt;
 use std::sync::OnceLock;

@@ -181,10 +181,11 @@ fn use_loops(path: MatmulPath, m: usize, k: usize, n: usize) -> bool {
         MatmulPath::Gemm => !(m > 5 && k > 5 && n > 5), // nalgebra's own threshold
         MatmulPath::Loops => true,
         // Measured (mlp module docs): the blocked loops beat matrixmultiply on every product
-        // of the policy and value shapes when AVX-512 is available; on the AVX2 path
-        // matrixmultiply (whose AVX2 kernel is better tuned than ours) is used for all but
-        // tiny products; the portable path runs no vendor kernel (`crate::cpu`).
-        MatmulPath::Auto => kernel_path() != KernelPath::Avx2 || !(m > 5 && k > 5 && n > 5),
+        // of the policy and value shapes when AVX-512 is available; on the other paths
+        // matrixmultiply (whose AVX2, SSE2 and NEON kernels are better tuned than our loops:
+        // the portable loops train the inverse model 7× slower) is used for all but tiny
+        // products, with the micro-kernel it picks itself.
+        MatmulPath::Auto => kernel_path() == KernelPath::Avx512 || !(m > 5 && k > 5 && n > 5),
     }
 }
 

@@ -40,9 +40,9 @@
 //! Choice ([`MatmulPath::Auto`], the default): `Loops` for every product when the CPU has
 //! AVX-512 — it is faster for every operation the training loop runs (the one exception above,
 //! the value-net backward over 40 000 rows, is not used: the baseline is fitted at batch 64);
-//! on the AVX2 path, `Gemm` for products larger than 5 in every dimension (matrixmultiply's
-//! tuned AVX2 kernel); on the portable path, `Loops` again (no vendor kernel). The path is
-//! [`crate::cpu::kernel_path`] (`SOIL_KERNEL` forces one). Results differ in the last bits
+//! on the AVX2 and portable paths, `Gemm` for products larger than 5 in every dimension
+//! (matrixmultiply's tuned kernels). The path is [`crate::cpu::kernel_path`] (`SOIL_KERNEL`
+//! forces one). Results differ in the last bits
 //! between paths, and on the AVX2 path also between a product of ≤ 5 rows and a larger one:
 //! one row predicted alone need not equal the same row inside a batch. Single-output layers (the value head) use dot-product loops, and single
 //! observations ([`MlpLayout::forward_single`], the rollout path) allocation-free
