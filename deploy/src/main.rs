@@ -413,6 +413,7 @@ struct BenchClusterArgs {
 
 impl BenchClusterArgs {
     fn run(&self) -> Result<()> {
+        eprintln!("kernel path: {}", soil_nn::cpu::kernel_path());
         if cfg!(debug_assertions) {
             tracing::warn!(
                 "debug build: numbers are not representative; use `cargo run --release`"
@@ -776,6 +777,7 @@ fn run(cli: Cli) -> Result<()> {
             json,
             common,
         }) => {
+            eprintln!("kernel path: {}", soil_nn::cpu::kernel_path());
             if cfg!(debug_assertions) {
                 tracing::warn!(
                     "debug build: numbers are not representative; use `cargo run --release`"

@@ -318,7 +318,9 @@ fn state_action_methods_refuse_state_only_demos_and_soil_ignores_actions() {
         rows.into_iter()
             .map(|r| {
                 let mut r = untimed(r);
+                // the diagnostics that read the demo actions
                 r.remove("inv_err_demo");
+                r.remove("inv_err_demo_const");
                 r
             })
             .collect()
