@@ -279,3 +279,26 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn state_dims_hand_names_each_tasks_hand_joints() {
+        for task in [TaskId::Door, TaskId::Pen, TaskId::Relocate, TaskId::Hammer] {
+            let sets = ["inverse.state_dims=hand".to_string()];
+            let cfg = RunConfig::resolve(None, Some(task), Some(Method::Npg), &sets).unwrap();
+            assert_eq!(cfg.inverse.state_dims, task.hand_dims(), "{task}");
+            let dims = cfg.inverse.selected_dims(task.obs_dim()).unwrap();
+            // the hand's 24 joints at least, and never the object's or target's dimensions
+            assert!(
+                dims.len() >= 24 && *dims.last().unwrap() < 30,
+                "{task}: {dims:?}"
+            );
+            // the saved config names the ranges, and resolves to itself
+            let again: RunConfig = toml::from_str(&cfg.to_toml()).unwrap();
+            assert_eq!(again.inverse.state_dims, task.hand_dims());
+        }
+    }
+}
