@@ -806,6 +806,9 @@ fn an_interrupted_cluster_grid_stops_cleanly_and_resumes() {
         !tmp.path().join("out/sigint/door-npg-s2").exists(),
         "a run started after the interrupt"
     );
+    // Its `soil cluster` exited 130 (interrupted): a stopped run, not a failed one.
+    let table = experiment::status_table(&st);
+    assert!(!table.contains("failed"), "{table}");
 
     let opts = RunOptions {
         soil_exe: Some(bin.join("soil")),

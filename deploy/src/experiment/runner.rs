@@ -715,6 +715,9 @@ fn poll(a: &mut Active) -> Result<Option<Result<()>>> {
         Exec::Child { child, log } => match child.try_wait().context("waiting for soil cluster")? {
             None => Ok(None),
             Some(s) if s.success() => Ok(Some(Ok(()))),
+            // 130 / 143: `soil cluster` stopped by SIGINT / SIGTERM (ours or a user's), its
+            // checkpoint intact: a stopped run, not a failed one.
+            Some(s) if matches!(s.code(), Some(130 | 143)) => Ok(Some(Ok(()))),
             Some(s) => Ok(Some(Err(anyhow!(
                 "soil cluster exited with {s}; its log ({}) ends with:\n{}",
                 log.display(),
