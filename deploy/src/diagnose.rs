@@ -181,19 +181,9 @@ pub fn consistency(
     {
         return Ok(None);
     }
-    // The mean executed demo action over the same pairs.
-    let mut mean = vec![0.0; m];
-    let mut pairs = 0usize;
-    for ep in &demos.episodes {
-        let acts = ep.actions.as_ref().expect("checked");
-        for t in 0..ep.len().saturating_sub(1) {
-            for (s, a) in mean.iter_mut().zip(&acts[t * m..(t + 1) * m]) {
-                *s += a.clamp(-1.0, 1.0);
-            }
-            pairs += 1;
-        }
-    }
-    mean.iter_mut().for_each(|s| *s /= pairs.max(1) as f64);
+    let Some(mean) = InverseTrainer::demo_mean_action(demos) else {
+        return Ok(None);
+    };
     let hand: Vec<usize> = soil_inverse::InverseConfig {
         state_dims: task.hand_dims().into(),
         ..Default::default()

@@ -87,13 +87,6 @@ impl Normalizer {
         &self.hi
     }
 
-    /// Population mean and std over the buffer's states (each state row once, see
-    /// [`ReplayBuffer::for_each_state`]), two passes in f64, std floored at `floor`.
-    /// Identity for an empty buffer.
-    pub fn fit(buffer: &ReplayBuffer, floor: f64) -> Self {
-        Self::from_moments(&Moments::of_buffer(buffer), floor, 0.0)
-    }
-
     /// The standardisation a config asks for (§9.2 "Input normalisation" and
     /// [`NormStats`]): from the buffer's moments, or their equal-weight mixture with the
     /// demo states' moments, or none; std floored at `std_floor` and at `std_floor_rel` × the

@@ -429,34 +429,37 @@ impl InverseTrainer {
         (row == labels.len()).then(|| total / row as f64)
     }
 
-    /// `inv_err_demo_const`: [`InverseTrainer::demo_error`] of the best constant label, the
-    /// mean executed demo action over the same pairs: the bar a useful inverse model clears.
-    /// None when the demos carry no actions or there are no pairs.
+    /// The mean executed (clipped) demo action over the labelled pairs (t = 0..T_d−2 of every
+    /// demo): the best constant label. None when the demos carry no actions or no pairs.
+    pub fn demo_mean_action(demos: &DemoSet) -> Option<Vec<f64>> {
+        let m = demos.header.act_dim;
+        let (mut sum, mut rows) = (vec![0.0; m], 0usize);
+        for ep in &demos.episodes {
+            let acts = ep.actions.as_ref()?;
+            for t in 0..ep.len().saturating_sub(1) {
+                for (s, x) in sum.iter_mut().zip(acts.get(t * m..(t + 1) * m)?) {
+                    *s += x.clamp(-1.0, 1.0);
+                }
+                rows += 1;
+            }
+        }
+        (rows > 0).then(|| sum.iter().map(|s| s / rows as f64).collect())
+    }
+
+    /// `inv_err_demo_const`: [`InverseTrainer::demo_error`] of the best constant label
+    /// ([`InverseTrainer::demo_mean_action`]) on the same pairs: the bar a useful inverse
+    /// model clears. None when the demos carry no actions or there are no pairs.
     pub fn demo_constant_error(demos: &DemoSet) -> Option<f64> {
         let m = demos.header.act_dim;
-        let mut sum = vec![0.0; m];
-        let mut rows = 0usize;
-        let each = |f: &mut dyn FnMut(&[f64])| -> Option<()> {
-            for ep in &demos.episodes {
-                let acts = ep.actions.as_ref()?;
-                for t in 0..ep.len().saturating_sub(1) {
-                    f(acts.get(t * m..(t + 1) * m)?);
-                }
+        let mean = Self::demo_mean_action(demos)?;
+        let (mut total, mut rows) = (0.0, 0usize);
+        for ep in &demos.episodes {
+            let acts = ep.actions.as_ref()?;
+            for t in 0..ep.len().saturating_sub(1) {
+                total += sq_dist_clipped(&mean, &acts[t * m..(t + 1) * m]);
+                rows += 1;
             }
-            Some(())
-        };
-        each(&mut |a| {
-            for (s, x) in sum.iter_mut().zip(a) {
-                *s += x.clamp(-1.0, 1.0);
-            }
-            rows += 1;
-        })?;
-        if rows == 0 {
-            return None;
         }
-        let mean: Vec<f64> = sum.iter().map(|s| s / rows as f64).collect();
-        let mut total = 0.0;
-        each(&mut |a| total += sq_dist_clipped(&mean, a))?;
         Some(total / rows as f64)
     }
 
