@@ -4,10 +4,11 @@
 
 use crate::assets;
 use crate::tasks::{self, Task, TaskId};
+use crate::variant::{EnvVariant, VariantError};
 use rand::RngCore;
 use soil_mujoco::{MjError, Model, ObjKind, Sim, Warnings};
 use soil_protocol::{EnvState, StateError};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// MuJoCo substeps per environment step (0.01 s).
 pub const FRAME_SKIP: usize = 5;
@@ -18,6 +19,8 @@ pub enum EnvError {
     AssetsMissing { path: String, hint: String },
     #[error(transparent)]
     Mujoco(#[from] MjError),
+    #[error(transparent)]
+    Variant(#[from] VariantError),
     #[error("{task}: {source}")]
     State { task: TaskId, source: StateError },
     #[error("{task} takes {expected}-dim actions, got {found}")]
@@ -40,6 +43,41 @@ pub struct Step {
     pub warnings: Warnings,
 }
 
+/// What an environment is built from: the task, the assets folder and the learner-side
+/// variant (`env.*` keys; the task as specified when default).
+#[derive(Debug, Clone, PartialEq)]
+pub struct EnvSpec {
+    pub task: TaskId,
+    pub assets: PathBuf,
+    pub variant: EnvVariant,
+}
+
+impl EnvSpec {
+    pub fn new(task: TaskId, assets: impl Into<PathBuf>) -> EnvSpec {
+        EnvSpec {
+            task,
+            assets: assets.into(),
+            variant: EnvVariant::default(),
+        }
+    }
+
+    pub fn with_variant(mut self, variant: EnvVariant) -> EnvSpec {
+        self.variant = variant;
+        self
+    }
+
+    pub fn build(&self) -> Result<Env, EnvError> {
+        let path = self.assets.join(self.task.xml_file());
+        if !path.is_file() {
+            return Err(EnvError::AssetsMissing {
+                path: path.display().to_string(),
+                hint: assets::missing_hint(),
+            });
+        }
+        Env::from_model(self.task, self.variant.load(self.task, &self.assets)?)
+    }
+}
+
 pub struct Env {
     sim: Sim,
     task: Box<dyn Task>,
@@ -51,14 +89,7 @@ pub struct Env {
 impl Env {
     /// Loads the task's XML from `assets_dir` and applies the post-load model edits (§1.3).
     pub fn new(id: TaskId, assets_dir: &Path) -> Result<Env, EnvError> {
-        let path = assets_dir.join(id.xml_file());
-        if !path.is_file() {
-            return Err(EnvError::AssetsMissing {
-                path: path.display().to_string(),
-                hint: assets::missing_hint(),
-            });
-        }
-        Env::from_model(id, Model::from_xml_path(&path)?)
+        EnvSpec::new(id, assets_dir).build()
     }
 
     /// As [`Env::new`], from the default assets folder ([`assets::default_dir`]).

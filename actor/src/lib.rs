@@ -8,7 +8,9 @@ pub mod rollout;
 pub mod rotation;
 pub mod runner;
 pub mod tasks;
+pub mod variant;
 pub mod worker;
 
-pub use env::{Env, EnvError, Step};
+pub use env::{Env, EnvError, EnvSpec, Step};
 pub use tasks::TaskId;
+pub use variant::EnvVariant;

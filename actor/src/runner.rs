@@ -3,25 +3,27 @@
 //! depend on the number of threads or on scheduling.
 
 use crate::rollout::{rollout, RolloutError, Scratch};
-use crate::{Env, EnvError, TaskId};
+use crate::{EnvError, EnvSpec, TaskId};
 use soil_nn::GaussianPolicy;
 use soil_protocol::{Trajectory, WorkItem};
-use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
 /// A pool of environments of one task, reused across calls (loading a model costs ~20 ms).
 pub struct LocalRunner {
     task: TaskId,
-    envs: Vec<Mutex<(Env, Scratch)>>,
+    envs: Vec<Mutex<(crate::Env, Scratch)>>,
 }
 
 impl LocalRunner {
-    pub fn new(task: TaskId, assets: &Path, threads: usize) -> Result<LocalRunner, EnvError> {
+    pub fn new(spec: &EnvSpec, threads: usize) -> Result<LocalRunner, EnvError> {
         let envs = (0..threads.max(1))
-            .map(|_| Env::new(task, assets).map(|e| Mutex::new((e, Scratch::default()))))
+            .map(|_| spec.build().map(|e| Mutex::new((e, Scratch::default()))))
             .collect::<Result<_, _>>()?;
-        Ok(LocalRunner { task, envs })
+        Ok(LocalRunner {
+            task: spec.task,
+            envs,
+        })
     }
 
     pub fn task(&self) -> TaskId {

@@ -59,6 +59,8 @@ pub struct WorkerConfig {
     pub actor: u32,
     /// The folder with the ADROIT XML files.
     pub assets: PathBuf,
+    /// The learner-side environment variant (`env.*`; default: the task as specified).
+    pub variant: crate::EnvVariant,
     /// The protocol version spoken ([`wire::PROTOCOL_VERSION`]; another value only to test
     /// that the learner's services refuse it).
     pub protocol: u32,
@@ -178,7 +180,12 @@ impl<S: Service> Worker<S> {
         let trajectories = run.trajectories(&node)?;
         let requests = run.requests(&node)?;
         let slots = (0..cfg.envs)
-            .map(|_| Env::new(cfg.task, &cfg.assets).map(|e| (e, Scratch::default())))
+            .map(|_| {
+                crate::EnvSpec::new(cfg.task, &cfg.assets)
+                    .with_variant(cfg.variant.clone())
+                    .build()
+                    .map(|e| (e, Scratch::default()))
+            })
             .collect::<Result<Vec<_>, _>>()?;
 
         let io = Io {
@@ -578,6 +585,7 @@ mod tests {
             envs: 1,
             actor: 4,
             assets: crate::assets::default_dir(),
+            variant: Default::default(),
             protocol: wire::PROTOCOL_VERSION,
         };
         let mut worker = Worker::<L>::new(&cfg).expect("ADROIT assets (run assets/fetch.sh)");

@@ -213,8 +213,15 @@ pub fn run(cfg: RunConfig, opt: Options) -> Result<()> {
             args: a,
         });
     }
+    // The learner-side variant travels to every actor as its `env.*` keys.
+    let env_args: Vec<String> = cfg
+        .env
+        .to_assignments()
+        .into_iter()
+        .flat_map(|kv| ["--env".to_string(), kv])
+        .collect();
     for i in 0..opt.actors {
-        let a = vec![
+        let mut a = vec![
             "--run".into(),
             run_id.clone(),
             "--task".into(),
@@ -224,6 +231,7 @@ pub fn run(cfg: RunConfig, opt: Options) -> Result<()> {
             "--envs".into(),
             opt.envs.to_string(),
         ];
+        a.extend(env_args.iter().cloned());
         specs.push(Spec {
             name: format!("actor-{i}"),
             role: Role::Actor,
@@ -233,10 +241,18 @@ pub fn run(cfg: RunConfig, opt: Options) -> Result<()> {
     }
     eprintln!("run id {run_id} (run directory {})", opt.out.display());
     eprintln!(
-        "join from another shell with: {} --run {run_id} --task {} --actor-id <N ≥ {}> --envs 1",
+        "join from another shell with: {} --run {run_id} --task {} --actor-id <N ≥ {}> --envs 1{}",
         actor.display(),
         task.name(),
-        opt.actors
+        opt.actors,
+        env_args
+            .iter()
+            .map(|a| if a == "--env" {
+                " --env".to_string()
+            } else {
+                format!(" '{a}'")
+            })
+            .collect::<String>()
     );
     let iterations = if cfg.method == Method::Bc {
         1

@@ -102,6 +102,8 @@ pub struct RecordArgs<'a> {
     pub with_actions: bool,
     pub threads: usize,
     pub assets: &'a Path,
+    /// The environment the demonstrator acts in (`--set env.…`; the task as specified when default).
+    pub variant: &'a soil_actor::EnvVariant,
 }
 
 /// What `record` did besides the set itself.
@@ -113,8 +115,9 @@ pub struct RecordReport {
 /// state-only demonstrations; with `only_successful`, failed episodes are skipped until
 /// `episodes` successful ones are collected (at most 20× as many tries).
 pub fn record(a: RecordArgs) -> Result<(DemoSet, RecordReport)> {
-    let runner = LocalRunner::new(a.task, a.assets, a.threads)?;
-    let mut probe = Env::new(a.task, a.assets)?;
+    let spec = soil_actor::EnvSpec::new(a.task, a.assets).with_variant(a.variant.clone());
+    let runner = LocalRunner::new(&spec, a.threads)?;
+    let mut probe = spec.build()?;
     let threshold = a.task.success_threshold();
     let pb = crate::progress::bar(a.episodes, "demos");
     let mut kept = Vec::new();
@@ -366,6 +369,8 @@ pub fn ensure_standard(path: &Path, task: TaskId, assets: &Path, threads: usize)
             with_actions: true,
             threads,
             assets,
+            // The standard demos: always the demonstrator's own environment.
+            variant: &soil_actor::EnvVariant::default(),
         })
         .map(|(set, _)| set)
     }

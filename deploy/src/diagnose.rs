@@ -12,6 +12,7 @@ use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use soil_actor::rollout::RolloutError;
 use soil_actor::runner::LocalRunner;
+use soil_actor::EnvSpec;
 use soil_actor::{Env, TaskId};
 use soil_inverse::InverseTrainer;
 use soil_learner::Learner;
@@ -123,7 +124,8 @@ pub fn labels(a: LabelArgs) -> Result<LabelReport> {
         m,
         derive(cfg.seed, Purpose::Inverse, 0, 0),
     )?;
-    let runner = LocalRunner::new(task, a.assets, a.threads)?;
+    let spec = EnvSpec::new(task, a.assets).with_variant(cfg.env.clone());
+    let runner = LocalRunner::new(&spec, a.threads)?;
     let mut rows = Vec::new();
     let mut last_labels = None;
     let pb = crate::progress::bar(a.iterations, "batches");

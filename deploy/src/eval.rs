@@ -4,7 +4,7 @@ use crate::progress;
 use anyhow::Result;
 use soil_actor::rollout::{EpisodeStats, RolloutError};
 use soil_actor::runner::LocalRunner;
-use soil_actor::TaskId;
+use soil_actor::{EnvSpec, EnvVariant, TaskId};
 use soil_nn::GaussianPolicy;
 use soil_protocol::{Mode, Trajectory, WorkItem};
 use std::path::Path;
@@ -37,11 +37,14 @@ pub struct EvalArgs<'a> {
     pub mode: Mode,
     pub threads: usize,
     pub assets: &'a Path,
+    /// The environment variant (`--set env.…`).
+    pub variant: &'a EnvVariant,
     pub show_progress: bool,
 }
 
 pub fn run(a: EvalArgs) -> Result<(EvalReport, Vec<Trajectory>)> {
-    let runner = LocalRunner::new(a.task, a.assets, a.threads)?;
+    let spec = EnvSpec::new(a.task, a.assets).with_variant(a.variant.clone());
+    let runner = LocalRunner::new(&spec, a.threads)?;
     let items = eval_items(a.seed, a.episodes, a.mode);
     let pb = progress::bar(items.len(), "episodes");
     if !a.show_progress {

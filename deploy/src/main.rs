@@ -54,6 +54,33 @@ impl Common {
     }
 }
 
+/// `--set env.KEY=VALUE` for the commands that build environments but train nothing.
+#[derive(Args, Clone)]
+struct EnvArgs {
+    /// The learner-side environment variant, e.g. --set env.fingers=10001 --set env.object=box
+    /// (keys: docs/mismatch.md)
+    #[arg(long = "set", value_name = "env.KEY=VALUE")]
+    set: Vec<String>,
+}
+
+impl EnvArgs {
+    fn parse(&self) -> Result<soil_actor::EnvVariant> {
+        if let Some(bad) = self
+            .set
+            .iter()
+            .find(|s| !s.trim_start().starts_with("env."))
+        {
+            anyhow::bail!("--set {bad}: only env.* keys apply to this command");
+        }
+        soil_actor::EnvVariant::from_assignments(&self.set).map_err(anyhow::Error::msg)
+    }
+    fn variant(&self, task: TaskId) -> Result<soil_actor::EnvVariant> {
+        let v = self.parse()?;
+        v.check(task)?;
+        Ok(v)
+    }
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Evaluate a policy: success %, return mean ± std, env steps/s
@@ -73,6 +100,8 @@ enum Command {
         /// Print one JSON object instead of the summary
         #[arg(long)]
         json: bool,
+        #[command(flatten)]
+        env: EnvArgs,
         #[command(flatten)]
         common: Common,
     },
@@ -300,6 +329,8 @@ enum DemosCommand {
         #[arg(long)]
         out: PathBuf,
         #[command(flatten)]
+        env: EnvArgs,
+        #[command(flatten)]
         common: Common,
     },
     /// Convert hand_dapg's <task>-v0_demos.pickle into soil's format
@@ -368,6 +399,8 @@ enum BenchCommand {
         rounds: usize,
         #[arg(long)]
         json: bool,
+        #[command(flatten)]
+        env: EnvArgs,
         #[command(flatten)]
         common: Common,
     },
@@ -511,8 +544,10 @@ fn run(cli: Cli) -> Result<()> {
             seed,
             stochastic,
             json,
+            env,
             common,
         } => {
+            let variant = env.variant(task)?;
             let path = common.policy_path(&policy, task)?;
             let p = data::load_policy_for(&path, task)?;
             let assets = common.assets();
@@ -529,6 +564,7 @@ fn run(cli: Cli) -> Result<()> {
                 mode: if stochastic { Mode::Train } else { Mode::Eval },
                 threads: common.threads(),
                 assets: &assets,
+                variant: &variant,
                 show_progress: !json,
             })?;
             if json {
@@ -545,8 +581,10 @@ fn run(cli: Cli) -> Result<()> {
             keep_failures,
             state_only,
             out,
+            env,
             common,
         }) => {
+            let variant = env.variant(task)?;
             let path = common.policy_path(&policy, task)?;
             let p = data::load_policy_for(&path, task)?;
             let assets = common.assets();
@@ -564,6 +602,7 @@ fn run(cli: Cli) -> Result<()> {
                 with_actions: !state_only,
                 threads: common.threads(),
                 assets: &assets,
+                variant: &variant,
             })?;
             set.write(&out)?;
             println!(
@@ -775,15 +814,17 @@ fn run(cli: Cli) -> Result<()> {
             steps,
             rounds,
             json,
+            env,
             common,
         }) => {
+            let variant = env.parse()?;
             eprintln!("kernel path: {}", soil_nn::cpu::kernel_path());
             if cfg!(debug_assertions) {
                 tracing::warn!(
                     "debug build: numbers are not representative; use `cargo run --release`"
                 );
             }
-            let rows = bench::sim(&tasks, steps, rounds, &common.assets())?;
+            let rows = bench::sim(&tasks, steps, rounds, &common.assets(), &variant)?;
             if json {
                 println!("{}", serde_json::to_string(&rows)?);
             } else {

@@ -185,6 +185,10 @@ impl Model {
     pub fn nsensordata(&self) -> usize {
         self.m().nsensordata as usize
     }
+    /// Explicit contact pairs (`<contact><pair>`).
+    pub fn npair(&self) -> usize {
+        self.m().npair as usize
+    }
     pub fn timestep(&self) -> f64 {
         self.m().opt.timestep
     }
@@ -219,6 +223,8 @@ model_arrays! {
     body_mass, body_mass_mut: f64 = nbody * 1;
     body_inertia, body_inertia_mut: f64 = nbody * 3;
     body_parentid, body_parentid_mut: i32 = nbody * 1;
+    body_geomadr, body_geomadr_mut: i32 = nbody * 1;
+    body_geomnum, body_geomnum_mut: i32 = nbody * 1;
     site_pos, site_pos_mut: f64 = nsite * 3;
     site_bodyid, site_bodyid_mut: i32 = nsite * 1;
     jnt_qposadr, jnt_qposadr_mut: i32 = njnt * 1;
@@ -230,6 +236,11 @@ model_arrays! {
     geom_conaffinity, geom_conaffinity_mut: i32 = ngeom * 1;
     geom_rgba, geom_rgba_mut: f32 = ngeom * 4;
     geom_size, geom_size_mut: f64 = ngeom * 3;
+    geom_type, geom_type_mut: i32 = ngeom * 1;
+    geom_condim, geom_condim_mut: i32 = ngeom * 1;
+    geom_matid, geom_matid_mut: i32 = ngeom * 1;
+    geom_friction, geom_friction_mut: f64 = ngeom * 3;
+    geom_dataid, geom_dataid_mut: i32 = ngeom * 1;
     actuator_ctrlrange, actuator_ctrlrange_mut: f64 = nu * 2;
     actuator_gainprm, actuator_gainprm_mut: f64 = nu * NGAIN;
     actuator_biasprm, actuator_biasprm_mut: f64 = nu * NBIAS;

@@ -128,6 +128,14 @@ impl Sim {
     pub fn nefc(&self) -> usize {
         self.d().nefc as usize
     }
+    /// The geom pairs of the current contacts (after `forward` or `step`).
+    pub fn contact_geoms(&self) -> Vec<(usize, usize)> {
+        // SAFETY: `contact` holds `ncon` valid entries after a forward pass.
+        let c = unsafe { crate::model::slice_or_empty(self.d().contact, self.ncon()) };
+        c.iter()
+            .map(|c| (c.geom1 as usize, c.geom2 as usize))
+            .collect()
+    }
 }
 
 /// Views of data arrays: `field() -> &[f64]` and `field_mut()`, sized from the model.
@@ -159,6 +167,7 @@ data_arrays! {
     xpos, xpos_mut = nbody * 3;
     xquat, xquat_mut = nbody * 4;
     site_xpos, site_xpos_mut = nsite * 3;
+    geom_xpos, geom_xpos_mut = ngeom * 3;
     sensordata, sensordata_mut = nsensordata * 1;
 }
 

@@ -413,3 +413,53 @@ fn a_running_cluster_shows_its_services_types_and_nodes_and_takes_a_hand_started
     let tmp = tempfile::tempdir().unwrap();
     cluster(&soil, &tmp.path().join("inspect"), 6, MidRun::Inspect);
 }
+
+/// A learner-side variant (paper §V-E) reaches every actor: the cluster run with
+/// `--set env.…` gives the serial trainer's policy bytes with the same variant, and another
+/// policy than the standard hand's.
+#[test]
+fn a_variant_reaches_the_actors_and_gives_the_serial_run() {
+    let Some(soil) = soil_binary() else { return };
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |name: &str, serial: bool, variant: &[&str]| {
+        let dir = tmp.path().join(name);
+        let mut cmd = Command::new(&soil);
+        cmd.args([
+            "train",
+            "--task",
+            "relocate",
+            "--method",
+            "npg",
+            "--iterations",
+            "2",
+        ])
+        .args(["--trajectories", "4", "--eval-episodes", "2", "--quiet"])
+        .args(["--actors", "2", "--out"])
+        .arg(&dir);
+        if serial {
+            cmd.arg("--serial");
+        }
+        for v in variant {
+            cmd.args(["--set", v]);
+        }
+        let out = cmd.stdin(Stdio::null()).output().unwrap();
+        let log = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(out.status.success(), "{name}:\n{log}");
+        (std::fs::read(dir.join("policy.json")).unwrap(), log, dir)
+    };
+    let v = ["env.finger_mass_scale=16", "env.fingers=10011"];
+    let (cluster, log, dir) = run("cluster", false, &v);
+    assert!(
+        log.contains("--env finger_mass_scale=16.0") || log.contains("'finger_mass_scale=16.0'"),
+        "the join hint names the variant:\n{log}"
+    );
+    let config = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    assert!(
+        config.contains("[env]") && config.contains("10011"),
+        "{config}"
+    );
+    let (serial, _, _) = run("serial", true, &v);
+    assert_eq!(cluster, serial, "cluster and serial differ under a variant");
+    let (standard, _, _) = run("standard", true, &[]);
+    assert_ne!(standard, serial, "the variant changed nothing");
+}

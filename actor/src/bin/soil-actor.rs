@@ -30,6 +30,9 @@ struct Args {
     /// The ADROIT assets folder [default: $SOIL_ASSETS, else assets/adroit_hand of the checkout].
     #[arg(long)]
     assets: Option<PathBuf>,
+    /// The environment variant, as the run's `env.*` keys (repeatable), e.g. --env fingers=10001
+    #[arg(long = "env", value_name = "KEY=VALUE")]
+    env: Vec<String>,
     /// Speak another wire protocol version (tests of the version check only).
     #[arg(long, hide = true, default_value_t = wire::PROTOCOL_VERSION)]
     protocol: u32,
@@ -38,12 +41,20 @@ struct Args {
 fn main() -> ExitCode {
     wire::init_process_logging();
     let args = Args::parse();
+    let variant = match soil_actor::EnvVariant::from_assignments(&args.env) {
+        Ok(v) => v,
+        Err(e) => {
+            eprintln!("soil-actor: error: {e}");
+            return ExitCode::from(2);
+        }
+    };
     let cfg = WorkerConfig {
         run: args.run,
         task: args.task,
         envs: args.envs,
         actor: args.actor_id,
         assets: args.assets.unwrap_or_else(assets::default_dir),
+        variant,
         protocol: args.protocol,
     };
     let result = Worker::<ipc::Service>::new(&cfg).and_then(|mut worker| {

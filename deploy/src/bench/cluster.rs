@@ -121,7 +121,7 @@ pub fn run(opt: Options) -> Result<Report> {
     std::fs::create_dir_all(opt.out).with_context(|| format!("creating {}", opt.out.display()))?;
 
     eprintln!("[1/4] mj_step and Env::step on {}", cfg.task);
-    let sim = super::sim(&[cfg.task], 3000, 3, opt.assets)?.remove(0);
+    let sim = super::sim(&[cfg.task], 3000, 3, opt.assets, &cfg.env)?.remove(0);
 
     eprintln!(
         "[2/4] serial trainer, 1 thread, {} iterations",

@@ -5,8 +5,8 @@ use anyhow::Result;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use soil_actor::env::FRAME_SKIP;
-use soil_actor::{Env, TaskId};
-use soil_mujoco::{ffi, Model, Sim};
+use soil_actor::{EnvSpec, EnvVariant, TaskId};
+use soil_mujoco::{ffi, Sim};
 use std::path::Path;
 use std::time::Instant;
 
@@ -21,11 +21,19 @@ pub struct SimBench {
     pub ratio: f64,
 }
 
-pub fn sim(tasks: &[TaskId], steps: usize, rounds: usize, assets: &Path) -> Result<Vec<SimBench>> {
+pub fn sim(
+    tasks: &[TaskId],
+    steps: usize,
+    rounds: usize,
+    assets: &Path,
+    variant: &EnvVariant,
+) -> Result<Vec<SimBench>> {
     let mut out = Vec::new();
     for &task in tasks {
-        let mut env = Env::new(task, assets)?;
-        let mut sim = Sim::new(Model::from_xml_path(assets.join(task.xml_file()))?);
+        let spec = EnvSpec::new(task, assets).with_variant(variant.clone());
+        let mut env = spec.build()?;
+        // The same model (variant included) as the env's, stepped bare.
+        let mut sim = Sim::new(variant.load(task, assets)?);
         let nu = env.act_dim();
         let mut rng = Pcg64::seed_from_u64(0);
         let actions: Vec<f64> = (0..steps * nu)

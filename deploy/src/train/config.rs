@@ -3,7 +3,7 @@
 
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
-use soil_actor::TaskId;
+use soil_actor::{EnvVariant, TaskId};
 use soil_inverse::InverseConfig;
 use soil_learner::state_reward::{RewardKind, StateRewardConfig};
 use soil_learner::LearnerConfig;
@@ -114,6 +114,10 @@ pub struct RunConfig {
     /// The §11 baselines' reward model (present for those methods only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub state_reward: Option<StateRewardConfig>,
+    /// The learner's environment when it differs from the demonstrator's (`env.*`, paper
+    /// §V-E); absent from the file for the task as specified.
+    #[serde(default, skip_serializing_if = "EnvVariant::is_default")]
+    pub env: EnvVariant,
 }
 
 impl RunConfig {
@@ -145,6 +149,7 @@ impl RunConfig {
                 kind,
                 ..StateRewardConfig::default()
             }),
+            env: EnvVariant::default(),
         }
     }
 
@@ -222,6 +227,7 @@ impl RunConfig {
         if self.trajectories == 0 || self.iterations == 0 {
             bail!("iterations and trajectories must be positive");
         }
+        self.env.check(self.task)?;
         match (self.method.state_reward(), &self.state_reward) {
             (Some(kind), Some(sr)) if sr.kind == kind => sr.validate()?,
             (Some(_), Some(sr)) => bail!(
@@ -300,5 +306,41 @@ mod tests {
             let again: RunConfig = toml::from_str(&cfg.to_toml()).unwrap();
             assert_eq!(again.inverse.state_dims, task.hand_dims());
         }
+    }
+
+    #[test]
+    fn the_variant_is_recorded_and_a_resume_with_another_is_refused() {
+        let resolve = |sets: &[&str]| {
+            let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+            RunConfig::resolve(None, Some(TaskId::Relocate), Some(Method::Npg), &sets).unwrap()
+        };
+        let plain = resolve(&[]);
+        assert!(
+            !plain.to_toml().contains("[env]"),
+            "no variant, no [env] table"
+        );
+        let heavy = resolve(&["env.finger_mass_scale=16", "env.fingers=10011"]);
+        let text = heavy.to_toml();
+        assert!(
+            text.contains("[env]") && text.contains("fingers = \"10011\""),
+            "{text}"
+        );
+        let again: RunConfig = toml::from_str(&text).unwrap();
+        assert_eq!(again.env, heavy.env);
+        let dir = std::path::Path::new("runs/x");
+        soil_learner::rundir::check_resume(dir, &text, &text).unwrap();
+        let other = resolve(&["env.finger_mass_scale=32", "env.fingers=10011"]).to_toml();
+        let e = soil_learner::rundir::check_resume(dir, &text, &other).unwrap_err();
+        assert!(e.to_string().contains("differs"), "{e}");
+        assert!(soil_learner::rundir::check_resume(dir, &plain.to_toml(), &text).is_err());
+        // keys that cannot apply are refused at resolve time, naming key and task
+        let e = RunConfig::resolve(
+            None,
+            Some(TaskId::Pen),
+            Some(Method::Npg),
+            &["env.object=box".to_string()],
+        )
+        .unwrap_err();
+        assert!(format!("{e:#}").contains("env.object") && format!("{e:#}").contains("pen"));
     }
 }

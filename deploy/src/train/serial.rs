@@ -10,6 +10,7 @@ use anyhow::{bail, Context, Result};
 use serde_json::{json, Map, Value};
 use soil_actor::rollout::{EpisodeStats, RolloutError};
 use soil_actor::runner::LocalRunner;
+use soil_actor::EnvSpec;
 use soil_inverse::InverseTrainer;
 use soil_learner::state_reward::{report_true_returns, shape_into_row, StateReward};
 use soil_learner::{DemoPairs, Learner};
@@ -75,7 +76,8 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
     let config_toml = cfg.to_toml();
     let task = cfg.task;
     let demos = load_demos(&cfg)?;
-    let runner = LocalRunner::new(task, opt.assets, opt.threads)?;
+    let spec = EnvSpec::new(task, opt.assets).with_variant(cfg.env.clone());
+    let runner = LocalRunner::new(&spec, opt.threads)?;
     let (n, m) = (task.obs_dim(), task.act_dim());
 
     // Fresh start or resume.
