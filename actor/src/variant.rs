@@ -312,9 +312,10 @@ impl EnvVariant {
                 return Err(VariantError::NotApplicable { key, task, reason });
             }
         }
-        if let Some(scale) = self.object_scale.filter(|_| {
-            !matches!(self.object, ObjectShape::Banana | ObjectShape::Mesh(_))
-        }) {
+        if let Some(scale) = self
+            .object_scale
+            .filter(|_| !matches!(self.object, ObjectShape::Banana | ObjectShape::Mesh(_)))
+        {
             return Err(VariantError::Invalid {
                 key: "object_scale",
                 value: format!("{scale}"),

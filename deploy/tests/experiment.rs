@@ -34,6 +34,7 @@ fn demo_file(dir: &Path) -> PathBuf {
         with_actions: false,
         threads: 2,
         assets: &assets,
+        variant: &Default::default(),
     })
     .unwrap();
     let p = dir.join("door-random.demos");

@@ -34,6 +34,7 @@ fn experts_reach_their_published_success_over_100_episodes() {
             mode: Mode::Eval,
             threads: 2,
             assets: &assets,
+            variant: &Default::default(),
             show_progress: false,
         })
         .unwrap();
@@ -125,6 +126,7 @@ fn recorded_demos_are_state_only_successes_and_deterministic() {
             with_actions,
             threads,
             assets: &assets,
+            variant: &Default::default(),
         })
         .unwrap()
         .0
