@@ -299,6 +299,10 @@ pub fn group_label(run: &Run, spec: &PlotSpec, several_tasks: bool) -> String {
         GroupBy::Run => run.name(),
     });
     for k in &spec.label_keys {
+        // An environment key left out is the task as specified: nothing to say.
+        if k.starts_with("env.") && !run.config.contains_key(k) {
+            continue;
+        }
         let omitted = || {
             let (table, key) = match k.split_once('.')? {
                 ("learner", key) => (soil_learner::OMITTED_AT_DEFAULT, key),
@@ -487,15 +491,15 @@ pub fn plot_runs(run_dirs: &[PathBuf], spec: &PlotSpec) -> Result<Vec<PathBuf>> 
         .iter()
         .map(|d| load_run(d))
         .collect::<Result<Vec<_>>>()?;
-    let mut panels = vec![(spec.metric.clone(), curves(&runs, spec, &spec.metric)?)];
+    let mut panels = vec![Panel::new(&spec.metric, curves(&runs, spec, &spec.metric)?)];
     if let Some(m) = &spec.second {
-        panels.push((m.clone(), curves(&runs, spec, m)?));
+        panels.push(Panel::new(m, curves(&runs, spec, m)?));
     }
     let tasks: BTreeSet<&str> = runs.iter().map(Run::task).collect();
     let title = spec.title.clone().unwrap_or_else(|| {
         let what = panels
             .iter()
-            .map(|p| p.0.as_str())
+            .map(|p| p.metric.as_str())
             .collect::<Vec<_>>()
             .join(" and ");
         format!(
@@ -503,9 +507,33 @@ pub fn plot_runs(run_dirs: &[PathBuf], spec: &PlotSpec) -> Result<Vec<PathBuf>> 
             tasks.into_iter().collect::<Vec<_>>().join(", ")
         )
     });
-    // Colours by label across panels, so one group is one colour in both.
+    draw(spec, title, panels)
+}
+
+/// One metric over several sets of runs, one captioned panel per set side by side (the
+/// paper's mismatch figure: dynamics | morphology | objects).
+pub fn plot_panels(sets: &[(String, Vec<PathBuf>)], spec: &PlotSpec) -> Result<Vec<PathBuf>> {
+    let mut panels = Vec::new();
+    for (caption, dirs) in sets {
+        let runs = dirs
+            .iter()
+            .map(|d| load_run(d))
+            .collect::<Result<Vec<_>>>()?;
+        let mut p = Panel::new(&spec.metric, curves(&runs, spec, &spec.metric)?);
+        p.caption = Some(caption.clone());
+        panels.push(p);
+    }
+    if panels.is_empty() {
+        bail!("no panels to plot");
+    }
+    let title = spec.title.clone().unwrap_or_else(|| spec.metric.clone());
+    draw(spec, title, panels)
+}
+
+fn draw(spec: &PlotSpec, title: String, panels: Vec<Panel>) -> Result<Vec<PathBuf>> {
+    // Colours by label across panels, so one group is one colour in all of them.
     let mut labels: Vec<String> = Vec::new();
-    for c in panels.iter().flat_map(|p| &p.1) {
+    for c in panels.iter().flat_map(|p| &p.curves) {
         if !labels.contains(&c.label) {
             labels.push(c.label.clone());
         }
@@ -558,9 +586,26 @@ fn with_ext(stem: &Path, ext: &str) -> PathBuf {
     PathBuf::from(s)
 }
 
+struct Panel {
+    metric: String,
+    /// Drawn above the panel (several run sets in one figure); none for a metric pair.
+    caption: Option<String>,
+    curves: Vec<Curve>,
+}
+
+impl Panel {
+    fn new(metric: &str, curves: Vec<Curve>) -> Panel {
+        Panel {
+            metric: metric.to_string(),
+            caption: None,
+            curves,
+        }
+    }
+}
+
 struct Figure {
     title: String,
-    panels: Vec<(String, Vec<Curve>)>,
+    panels: Vec<Panel>,
     labels: Vec<String>,
     x: XAxis,
     log_y: bool,
@@ -595,7 +640,7 @@ where
             let runs = fig
                 .panels
                 .iter()
-                .flat_map(|p| &p.1)
+                .flat_map(|p| &p.curves)
                 .filter(|c| c.label == *l)
                 .map(|c| c.runs)
                 .max()
@@ -621,8 +666,11 @@ where
         legend.draw(&Text::new(e.as_str(), (x + 32, y - 8), legend_font.clone()))?;
     }
     let areas = plots.split_evenly((1, fig.panels.len()));
-    for (area, (metric, curves)) in areas.iter().zip(&fig.panels) {
-        panel(area, fig, metric, curves)?;
+    for (area, p) in areas.iter().zip(&fig.panels) {
+        match &p.caption {
+            Some(c) => panel(&area.titled(c, (FONT, 20))?, fig, &p.metric, &p.curves)?,
+            None => panel(area, fig, &p.metric, &p.curves)?,
+        }
     }
     root.present()?;
     Ok(())

@@ -394,3 +394,43 @@ fn the_soil_plot_command() {
         String::from_utf8_lossy(&bad.stderr)
     );
 }
+
+/// The mismatch layout: one captioned panel per run set, one legend, colours by label.
+#[test]
+fn panels_side_by_side_with_captions() {
+    let tmp = tempfile::tempdir().unwrap();
+    let runs = fixture(tmp.path());
+    // an env key in the label: present in one run set, omitted (the standard task) in the other
+    let heavy = runs[2].with_file_name("door-soil-heavy-s1");
+    std::fs::create_dir_all(&heavy).unwrap();
+    std::fs::copy(runs[2].join("metrics.csv"), heavy.join("metrics.csv")).unwrap();
+    let config = std::fs::read_to_string(runs[2].join("config.toml")).unwrap();
+    std::fs::write(
+        heavy.join("config.toml"),
+        config + "\n[env]\nfinger_mass_scale = 16.0\n",
+    )
+    .unwrap();
+    let stem = tmp.path().join("panels");
+    let spec = PlotSpec {
+        out: stem.clone(),
+        label_keys: vec!["env.finger_mass_scale".into()],
+        ..PlotSpec::default()
+    };
+    let sets = vec![
+        ("standard hand".to_string(), runs.clone()),
+        ("heavy hand".to_string(), vec![heavy, runs[0].clone()]),
+    ];
+    let files = soil_deploy::plot::plot_panels(&sets, &spec).unwrap();
+    check_outputs(
+        &files,
+        &stem,
+        (1800, 600),
+        &[
+            "standard hand",
+            "heavy hand",
+            "soil finger_mass_scale=16.0 (1 seed)",
+            "soil (2 seeds)",
+        ],
+    );
+    assert!(soil_deploy::plot::plot_panels(&[], &spec).is_err());
+}

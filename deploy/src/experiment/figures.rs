@@ -3,20 +3,23 @@
 //! into mean ± std, `crate::plot`).
 
 use super::grid::{self, Figure, FigureX, Grid, PlannedRun};
-use crate::plot::{plot_runs, GroupBy, PlotSpec, XAxis};
+use crate::plot::{plot_panels, plot_runs, GroupBy, PlotSpec, XAxis};
 use anyhow::Result;
 use std::path::{Path, PathBuf};
 
-fn selected<'g>(grid: &'g Grid, f: &Figure, task: &str) -> Vec<&'g PlannedRun> {
+fn selected<'g>(
+    grid: &'g Grid,
+    f: &Figure,
+    variants: &Option<Vec<String>>,
+    task: &str,
+) -> Vec<&'g PlannedRun> {
     let keep = |list: &Option<Vec<String>>, v: &str| {
         list.as_ref().is_none_or(|l| l.iter().any(|x| x == v))
     };
     grid.runs
         .iter()
         .filter(|r| r.task.name() == task && keep(&f.methods, r.method.name()))
-        .filter(|r| {
-            f.variants.is_none() || r.variant.as_deref().is_some_and(|v| keep(&f.variants, v))
-        })
+        .filter(|r| variants.is_none() || r.variant.as_deref().is_some_and(|v| keep(variants, v)))
         .filter(|r| has_rows(&r.dir))
         .collect()
 }
@@ -43,9 +46,20 @@ pub fn figures(path: &Path) -> Result<(Vec<PathBuf>, Vec<String>)> {
             .iter()
             .filter(|t| f.tasks.as_ref().is_none_or(|l| l.iter().any(|x| x == *t)))
         {
-            let runs = selected(&grid, f, task);
             let name = format!("{}-{task}", f.name);
-            if runs.is_empty() {
+            let panels: Vec<(String, Vec<PathBuf>)> = f
+                .panels
+                .iter()
+                .map(|p| {
+                    let runs = selected(&grid, f, &Some(p.variants.clone()), task);
+                    (p.name.clone(), runs.iter().map(|r| r.dir.clone()).collect())
+                })
+                .filter(|(_, dirs): &(String, Vec<PathBuf>)| !dirs.is_empty())
+                .collect();
+            let runs = selected(&grid, f, &f.variants, task);
+            if (f.panels.is_empty() && runs.is_empty())
+                || (!f.panels.is_empty() && panels.is_empty())
+            {
                 skipped.push(name);
                 continue;
             }
@@ -64,8 +78,12 @@ pub fn figures(path: &Path) -> Result<(Vec<PathBuf>, Vec<String>)> {
                 out: dir.join(&name),
                 ..PlotSpec::default()
             };
-            let dirs: Vec<PathBuf> = runs.iter().map(|r| r.dir.clone()).collect();
-            written.extend(plot_runs(&dirs, &spec)?);
+            if f.panels.is_empty() {
+                let dirs: Vec<PathBuf> = runs.iter().map(|r| r.dir.clone()).collect();
+                written.extend(plot_runs(&dirs, &spec)?);
+            } else {
+                written.extend(plot_panels(&panels, &spec)?);
+            }
         }
     }
     Ok((written, skipped))

@@ -30,6 +30,8 @@
 //! label = ["learner.lam_1"]    # config keys that join the curve names (variants)
 //! methods = ["soil", "npg"]    # optional filters: methods, tasks, variants
 //! log_y = false
+//! panels = [{ name = "dynamics", variants = ["mass16", "mass32"] }]   # optional: one captioned
+//!                              #   panel per entry, side by side, each with its own variants
 //! ```
 
 use crate::train::{Method, RunConfig};
@@ -129,6 +131,18 @@ pub struct Figure {
     pub tasks: Option<Vec<String>>,
     #[serde(default)]
     pub variants: Option<Vec<String>>,
+    /// Panels side by side, each its own variants (the paper's mismatch layout); the figure's
+    /// `variants` filter does not apply then.
+    #[serde(default)]
+    pub panels: Vec<FigurePanel>,
+}
+
+/// One panel of a multi-panel figure: a caption and the variants whose runs it draws.
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FigurePanel {
+    pub name: String,
+    pub variants: Vec<String>,
 }
 
 fn default_metric() -> String {
@@ -299,6 +313,7 @@ pub fn load(path: &Path) -> Result<Grid> {
             .variants
             .iter()
             .flatten()
+            .chain(f.panels.iter().flat_map(|p| &p.variants))
             .find(|v| !variants.iter().any(|w| &w.name == *v))
         {
             bail!("{file}: figure {}: no variant named {v:?}", f.name);
