@@ -10,6 +10,8 @@ dpkg -s libmujoco-dev >/dev/null 2>&1 || need+=(libmujoco-dev)
 dpkg -s libclang-dev >/dev/null 2>&1 || need+=(libclang-dev)
 # `soil plot` renders text with this font file (read at run time; see deploy/src/plot.rs).
 dpkg -s fonts-dejavu-core >/dev/null 2>&1 || need+=(fonts-dejavu-core)
+# `soil render`: MuJoCo's renderer in an offscreen OSMesa context (loaded at run time).
+dpkg -s libosmesa6-dev >/dev/null 2>&1 || need+=(libosmesa6-dev)
 python3 -m pip --version >/dev/null 2>&1 || need+=(python3-pip)
 if [ ${#need[@]} -gt 0 ]; then
   echo "setup: installing ${need[*]}"

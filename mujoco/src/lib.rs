@@ -13,6 +13,7 @@
 
 pub mod ffi;
 mod model;
+pub mod render;
 mod sim;
 
 pub use model::{Model, ObjKind};

@@ -15,6 +15,7 @@ pub enum ObjKind {
     Site,
     Actuator,
     Sensor,
+    Camera,
 }
 
 impl ObjKind {
@@ -26,6 +27,7 @@ impl ObjKind {
             ObjKind::Site => ffi::mjtObj__mjOBJ_SITE,
             ObjKind::Actuator => ffi::mjtObj__mjOBJ_ACTUATOR,
             ObjKind::Sensor => ffi::mjtObj__mjOBJ_SENSOR,
+            ObjKind::Camera => ffi::mjtObj__mjOBJ_CAMERA,
         }
     }
 }
@@ -39,6 +41,7 @@ impl fmt::Display for ObjKind {
             ObjKind::Site => "site",
             ObjKind::Actuator => "actuator",
             ObjKind::Sensor => "sensor",
+            ObjKind::Camera => "camera",
         })
     }
 }
@@ -184,6 +187,15 @@ impl Model {
     }
     pub fn nsensordata(&self) -> usize {
         self.m().nsensordata as usize
+    }
+    pub fn ncam(&self) -> usize {
+        self.m().ncam as usize
+    }
+    /// The offscreen framebuffer MuJoCo's renderer allocates (`<visual><global offwidth>`).
+    pub fn set_offscreen_size(&mut self, width: u32, height: u32) {
+        let g = &mut self.m_mut().vis.global;
+        g.offwidth = width as i32;
+        g.offheight = height as i32;
     }
     /// Explicit contact pairs (`<contact><pair>`).
     pub fn npair(&self) -> usize {
