@@ -59,6 +59,19 @@ pub fn rollout(
     item: WorkItem,
     scratch: &mut Scratch,
 ) -> Result<Trajectory, RolloutError> {
+    rollout_watched(env, policy, policy_version, item, scratch, &mut |_, _| {})
+}
+
+/// [`rollout`], calling `watch(env, t)` on the state after the reset (t = 0) and after each
+/// step t + 1: what `soil render` draws, the very episode evaluation runs.
+pub fn rollout_watched(
+    env: &mut Env,
+    policy: &GaussianPolicy,
+    policy_version: u32,
+    item: WorkItem,
+    scratch: &mut Scratch,
+    watch: &mut dyn FnMut(&mut Env, usize),
+) -> Result<Trajectory, RolloutError> {
     let (n, m) = (env.obs_dim(), env.act_dim());
     if policy.obs_dim() != n || policy.act_dim() != m {
         return Err(RolloutError::PolicyShape {
@@ -86,6 +99,7 @@ pub fn rollout(
     scratch.obs.resize(n, 0.0);
     scratch.action.resize(m, 0.0);
     scratch.obs.copy_from_slice(env.reset(&mut reset_rng));
+    watch(env, 0);
     traj.observations
         .extend(scratch.obs.iter().map(|&x| x as f32));
     for t in 0..horizon {
@@ -110,6 +124,7 @@ pub fn rollout(
             });
         }
         scratch.obs.copy_from_slice(env.observation());
+        watch(env, t + 1);
         traj.observations
             .extend(scratch.obs.iter().map(|&x| x as f32));
         traj.rewards.push(step.reward as f32);

@@ -12,6 +12,7 @@ pub mod experiment;
 pub mod interrupt;
 pub mod plot;
 pub mod progress;
+pub mod render;
 pub mod report;
 pub mod summarize;
 pub mod train;

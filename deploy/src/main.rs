@@ -105,6 +105,49 @@ enum Command {
         #[command(flatten)]
         common: Common,
     },
+    /// Draw episodes headless (MuJoCo's renderer, OSMesa): PNG frames, a GIF, or MP4 (ffmpeg)
+    Render {
+        #[arg(long)]
+        task: TaskId,
+        /// Policy file, or a run directory (its best_policy.json); default: the task's expert
+        #[arg(long, conflicts_with = "demos")]
+        policy: Option<PathBuf>,
+        /// Play back a demonstration instead (its initial state and recorded actions)
+        #[arg(long)]
+        demos: Option<PathBuf>,
+        /// Which demonstration of --demos
+        #[arg(long, default_value_t = 0, requires = "demos")]
+        episode: usize,
+        #[arg(long, default_value_t = 1)]
+        episodes: usize,
+        /// Episodes are seeded as `soil eval --seed` seeds them
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Sample actions instead of taking the mean
+        #[arg(long)]
+        stochastic: bool,
+        /// `free` (beside the hand, facing it), or a camera of the model: fixed, vil_camera
+        /// (behind the arm), pen also view_1..view_5
+        #[arg(long, default_value = "free")]
+        camera: String,
+        #[arg(long, default_value_t = 640)]
+        width: u32,
+        #[arg(long, default_value_t = 480)]
+        height: u32,
+        /// Output frames per second (simulated time runs at 100 steps per second)
+        #[arg(long, default_value_t = 25.0)]
+        fps: f64,
+        /// X.gif, X.mp4 (needs ffmpeg), or a folder for PNG frames
+        #[arg(long)]
+        out: PathBuf,
+        /// Print one JSON object instead of the summary
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        env: EnvArgs,
+        #[command(flatten)]
+        common: Common,
+    },
     /// Demonstration files: record from a policy, import hand_dapg pickles, inspect
     #[command(subcommand)]
     Demos(DemosCommand),
@@ -571,6 +614,82 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{}", serde_json::to_string(&report)?)
             } else {
                 println!("{report}")
+            }
+        }
+        Command::Render {
+            task,
+            policy,
+            demos,
+            episode,
+            episodes,
+            seed,
+            stochastic,
+            camera,
+            width,
+            height,
+            fps,
+            out,
+            json,
+            env,
+            common,
+        } => {
+            let variant = env.variant(task)?;
+            let assets = common.assets();
+            let camera = match camera.as_str() {
+                "free" => soil_deploy::render::free_camera(task),
+                name => soil_mujoco::render::Camera::Named(name.to_string()),
+            };
+            let (policy_file, set);
+            let source = match &demos {
+                Some(file) => {
+                    set = demos::load(file, task)?;
+                    soil_deploy::render::Source::Demo { set: &set, episode }
+                }
+                None => {
+                    let path = match policy {
+                        Some(p) if p.is_dir() => p.join("best_policy.json"),
+                        p => common.policy_path(&p, task)?,
+                    };
+                    policy_file = data::load_policy_for(&path, task)?;
+                    soil_deploy::render::Source::Policy {
+                        policy: &policy_file,
+                        episodes,
+                        seed,
+                        mode: if stochastic { Mode::Train } else { Mode::Eval },
+                    }
+                }
+            };
+            let report = soil_deploy::render::run(soil_deploy::render::RenderArgs {
+                task,
+                source,
+                assets: &assets,
+                variant: &variant,
+                camera,
+                width,
+                height,
+                fps,
+                out: &out,
+                show_progress: !json,
+            })?;
+            if json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                println!(
+                    "wrote {} frames ({}×{}, {} fps, {}) to {}: {:.1} frames/s rendered",
+                    report.frames,
+                    report.width,
+                    report.height,
+                    report.fps,
+                    report.format,
+                    report.out,
+                    report.render_fps
+                );
+                for (i, (ret, ok)) in report.episodes.iter().enumerate() {
+                    println!(
+                        "  episode {i}: return {ret:.1}, {}",
+                        if *ok { "success" } else { "no success" }
+                    );
+                }
             }
         }
         Command::Demos(DemosCommand::Record {
