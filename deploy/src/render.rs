@@ -217,7 +217,7 @@ pub fn run(a: RenderArgs) -> Result<RenderReport> {
     let mut frames = 0usize;
     let mut failure: Option<anyhow::Error> = None;
     let mut draw = |env: &mut Env, t: usize| {
-        if t % every != 0 || failure.is_some() {
+        if !t.is_multiple_of(every) || failure.is_some() {
             return;
         }
         let r = renderer

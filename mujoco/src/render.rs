@@ -63,6 +63,10 @@ type CreateContextExt =
 type MakeCurrent = unsafe extern "C" fn(*mut c_void, *mut c_void, c_uint, c_int, c_int) -> u8;
 type DestroyContext = unsafe extern "C" fn(*mut c_void);
 
+// SAFETY: plain C function pointers.
+unsafe impl Sync for OsMesaLib {}
+unsafe impl Send for OsMesaLib {}
+
 unsafe extern "C" {
     fn mjv_makeScene(m: *const ffi::mjModel, scn: *mut ffi::mjvScene, maxgeom: c_int);
     fn mjv_freeScene(scn: *mut ffi::mjvScene);
@@ -88,70 +92,103 @@ unsafe extern "C" {
     );
 }
 
-/// An OSMesa context, current on the thread that made it.
+/// libOSMesa's entry points, loaded once and never unloaded: MuJoCo's GL loader keeps
+/// function pointers into the library, so unloading it with the last context would leave
+/// them dangling for the next renderer.
+struct OsMesaLib {
+    create: CreateContextExt,
+    make_current: MakeCurrent,
+    destroy: DestroyContext,
+}
+
+fn osmesa() -> Result<&'static OsMesaLib, RenderError> {
+    static LIB: std::sync::OnceLock<Result<OsMesaLib, String>> = std::sync::OnceLock::new();
+    LIB.get_or_init(|| {
+        use libloading::os::unix::{Library, RTLD_GLOBAL, RTLD_NOW};
+        // Global, so that MuJoCo's GL loader (which dlopens libOSMesa.so itself and asks
+        // OSMesaGetProcAddress) and these contexts share one library.
+        let lib = ["libOSMesa.so", "libOSMesa.so.8"]
+            .iter()
+            .find_map(|n| unsafe { Library::open(Some(n), RTLD_NOW | RTLD_GLOBAL) }.ok())
+            .ok_or_else(|| "libOSMesa.so not found".to_string())?;
+        let sym = |name: &[u8]| -> Result<*mut c_void, String> {
+            unsafe { lib.get::<*mut c_void>(name) }
+                .map(|s| *s)
+                .map_err(|e| e.to_string())
+        };
+        // SAFETY: the symbols have these C signatures (GL/osmesa.h).
+        let l = unsafe {
+            OsMesaLib {
+                create: std::mem::transmute::<*mut c_void, CreateContextExt>(sym(
+                    b"OSMesaCreateContextExt\0",
+                )?),
+                make_current: std::mem::transmute::<*mut c_void, MakeCurrent>(sym(
+                    b"OSMesaMakeCurrent\0",
+                )?),
+                destroy: std::mem::transmute::<*mut c_void, DestroyContext>(sym(
+                    b"OSMesaDestroyContext\0",
+                )?),
+            }
+        };
+        std::mem::forget(lib);
+        Ok(l)
+    })
+    .as_ref()
+    .map_err(|e| RenderError::NoGl(e.clone()))
+}
+
+/// An OSMesa context, made current before every use.
 struct OsMesa {
-    _lib: libloading::os::unix::Library,
     ctx: *mut c_void,
+    make_current: MakeCurrent,
     destroy: DestroyContext,
     /// The default framebuffer OSMesa draws into (MuJoCo renders to its own offscreen one).
-    _buffer: Vec<u8>,
+    buffer: Vec<u8>,
 }
 
 impl OsMesa {
     fn new() -> Result<OsMesa, RenderError> {
-        use libloading::os::unix::{Library, RTLD_GLOBAL, RTLD_NOW};
-        // Global, so that MuJoCo's GL loader (which dlopens libOSMesa.so itself and asks
-        // OSMesaGetProcAddress) and this context share one library.
-        let lib = ["libOSMesa.so", "libOSMesa.so.8"]
-            .iter()
-            .find_map(|n| unsafe { Library::open(Some(n), RTLD_NOW | RTLD_GLOBAL) }.ok())
-            .ok_or_else(|| RenderError::NoGl("libOSMesa.so not found".into()))?;
-        let sym = |name: &[u8]| -> Result<*mut c_void, RenderError> {
-            unsafe { lib.get::<*mut c_void>(name) }
-                .map(|s| *s)
-                .map_err(|e| RenderError::NoGl(e.to_string()))
-        };
-        // SAFETY: the symbols have these C signatures (GL/osmesa.h).
-        let (create, make_current, destroy): (CreateContextExt, MakeCurrent, DestroyContext) = unsafe {
-            (
-                std::mem::transmute::<*mut c_void, CreateContextExt>(sym(
-                    b"OSMesaCreateContextExt\0",
-                )?),
-                std::mem::transmute::<*mut c_void, MakeCurrent>(sym(b"OSMesaMakeCurrent\0")?),
-                std::mem::transmute::<*mut c_void, DestroyContext>(sym(b"OSMesaDestroyContext\0")?),
-            )
-        };
+        let OsMesaLib {
+            create,
+            make_current,
+            destroy,
+        } = *osmesa()?;
         let ctx = unsafe { create(OSMESA_RGBA, 24, 8, 0, std::ptr::null_mut()) };
         if ctx.is_null() {
             return Err(RenderError::NoGl("OSMesaCreateContextExt failed".into()));
         }
-        let (w, h) = (64, 64);
-        let mut buffer = vec![0u8; w * h * 4];
-        if unsafe {
-            make_current(
-                ctx,
-                buffer.as_mut_ptr().cast(),
-                GL_UNSIGNED_BYTE,
-                w as c_int,
-                h as c_int,
-            )
-        } == 0
-        {
-            unsafe { destroy(ctx) };
+        let mut gl = OsMesa {
+            ctx,
+            make_current,
+            destroy,
+            buffer: vec![0u8; 64 * 64 * 4],
+        };
+        if let Err(e) = gl.bind() {
+            gl.free();
+            return Err(e);
+        }
+        Ok(gl)
+    }
+
+    /// Makes this context current on the calling thread. Done before every use, under the
+    /// lock: another renderer may have been made current (on another thread) in between.
+    fn bind(&mut self) -> Result<(), RenderError> {
+        let buf = self.buffer.as_mut_ptr().cast();
+        if unsafe { (self.make_current)(self.ctx, buf, GL_UNSIGNED_BYTE, 64, 64) } == 0 {
             return Err(RenderError::NoGl("OSMesaMakeCurrent failed".into()));
         }
-        Ok(OsMesa {
-            _lib: lib,
-            ctx,
-            destroy,
-            _buffer: buffer,
-        })
+        Ok(())
     }
 }
 
-impl Drop for OsMesa {
-    fn drop(&mut self) {
-        unsafe { (self.destroy)(self.ctx) }
+impl OsMesa {
+    /// Frees the context; called by its owner under the lock (a `Drop` here could not take
+    /// the lock that `Renderer::new` already holds).
+    fn free(&mut self) {
+        if !self.ctx.is_null() {
+            unsafe { (self.destroy)(self.ctx) };
+            self.ctx = std::ptr::null_mut();
+        }
     }
 }
 
@@ -267,6 +304,7 @@ impl Renderer {
         let mut flipped = vec![0u8; w * h * 3];
         let (m, d) = sim.raw_parts();
         let _turn = gl_lock();
+        self.gl.bind()?;
         // SAFETY: model and data belong together; scene and context were made for this model
         // (same sizes), and the context is current on this thread (Renderer is not Send).
         unsafe {
@@ -303,11 +341,11 @@ impl Renderer {
 impl Drop for Renderer {
     fn drop(&mut self) {
         let _turn = gl_lock();
-        // SAFETY: made in `new`, freed once, while the GL context (self.gl) is still alive.
-        unsafe {
-            mjr_freeContext(self.context.as_mut_ptr());
-            mjv_freeScene(self.scene.as_mut_ptr());
+        // SAFETY: made in `new`, freed once, with the GL context still alive and current.
+        if self.gl.bind().is_ok() {
+            unsafe { mjr_freeContext(self.context.as_mut_ptr()) };
         }
-        let _ = &self.gl;
+        unsafe { mjv_freeScene(self.scene.as_mut_ptr()) };
+        self.gl.free();
     }
 }
