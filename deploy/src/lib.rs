@@ -9,6 +9,7 @@ pub mod demos;
 pub mod diagnose;
 pub mod eval;
 pub mod experiment;
+pub mod figure;
 pub mod interrupt;
 pub mod plot;
 pub mod progress;

@@ -137,9 +137,12 @@ enum Command {
         /// Output frames per second (simulated time runs at 100 steps per second)
         #[arg(long, default_value_t = 25.0)]
         fps: f64,
-        /// X.gif, X.mp4 (needs ffmpeg), or a folder for PNG frames
+        /// X.gif, X.mp4 (needs ffmpeg), X.png with --strip, or a folder for PNG frames
         #[arg(long)]
         out: PathBuf,
+        /// One PNG of this many frames at evenly spaced times, side by side
+        #[arg(long)]
+        strip: Option<usize>,
         /// Print one JSON object instead of the summary
         #[arg(long)]
         json: bool,
@@ -148,6 +151,9 @@ enum Command {
         #[command(flatten)]
         common: Common,
     },
+    /// Pictures of rendered episodes: the paper's qualitative figure and variant thumbnails
+    #[command(subcommand)]
+    Figure(FigureCommand),
     /// Demonstration files: record from a policy, import hand_dapg pickles, inspect
     #[command(subcommand)]
     Demos(DemosCommand),
@@ -218,6 +224,56 @@ enum Command {
     /// Diagnostics that decide settings in seconds rather than a training run
     #[command(subcommand)]
     Diagnose(DiagnoseCommand),
+}
+
+#[derive(Subcommand)]
+enum FigureCommand {
+    /// One row per policy: frames at evenly spaced times of one evaluation episode (Fig. 6)
+    Qualitative {
+        #[arg(long)]
+        task: TaskId,
+        /// LABEL=POLICY: a policy file, a run directory (its best_policy.json) or `expert`;
+        /// repeat, one per row
+        #[arg(long = "row", value_name = "LABEL=POLICY", required = true)]
+        rows: Vec<String>,
+        #[arg(long, default_value_t = 5)]
+        frames: usize,
+        /// The evaluation episode drawn (as `soil eval --seed`)
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value_t = 240)]
+        width: u32,
+        #[arg(long, default_value_t = 180)]
+        height: u32,
+        #[arg(long)]
+        out: PathBuf,
+        #[command(flatten)]
+        common: Common,
+    },
+    /// One frame per environment variant, the expert acting in each (Fig. 8's thumbnails)
+    Variants {
+        #[arg(long, default_value = "relocate")]
+        task: TaskId,
+        /// LABEL=KEY=VALUE[,KEY=VALUE...] with env.* keys (`LABEL=` alone: the task as
+        /// specified); repeat, one per thumbnail
+        #[arg(
+            long = "variant",
+            value_name = "LABEL=env.KEY=VALUE,...",
+            required = true
+        )]
+        variants: Vec<String>,
+        /// The environment step drawn
+        #[arg(long, default_value_t = 40)]
+        step: usize,
+        #[arg(long, default_value_t = 240)]
+        width: u32,
+        #[arg(long, default_value_t = 180)]
+        height: u32,
+        #[arg(long)]
+        out: PathBuf,
+        #[command(flatten)]
+        common: Common,
+    },
 }
 
 #[derive(Subcommand)]
@@ -539,6 +595,112 @@ impl BenchClusterArgs {
     }
 }
 
+fn figure(f: FigureCommand) -> Result<()> {
+    use soil_deploy::render::{frames, free_camera, RenderArgs, Source};
+    let episode = |task: TaskId,
+                   policy: &soil_nn::GaussianPolicy,
+                   variant: &soil_actor::EnvVariant,
+                   seed: u64,
+                   (width, height): (u32, u32),
+                   common: &Common| {
+        let assets = common.assets();
+        frames(RenderArgs {
+            task,
+            source: Source::Policy {
+                policy,
+                episodes: 1,
+                seed,
+                mode: Mode::Eval,
+            },
+            assets: &assets,
+            variant,
+            camera: free_camera(task),
+            width,
+            height,
+            fps: soil_deploy::render::STEPS_PER_SECOND,
+            out: None,
+            strip: None,
+            show_progress: true,
+        })
+    };
+    let (out, img) = match f {
+        FigureCommand::Qualitative {
+            task,
+            rows,
+            frames: k,
+            seed,
+            width,
+            height,
+            out,
+            common,
+        } => {
+            let mut drawn = Vec::new();
+            for row in &rows {
+                let (label, what) = row
+                    .split_once('=')
+                    .with_context(|| format!("--row {row}: expected LABEL=POLICY"))?;
+                let path = match what {
+                    "expert" => common.policy_path(&None, task)?,
+                    p if std::path::Path::new(p).is_dir() => {
+                        PathBuf::from(p).join("best_policy.json")
+                    }
+                    p => PathBuf::from(p),
+                };
+                let policy = data::load_policy_for(&path, task)?;
+                let (imgs, rep) = episode(
+                    task,
+                    &policy,
+                    &Default::default(),
+                    seed,
+                    (width, height),
+                    &common,
+                )?;
+                let (ret, ok) = rep.episodes[0];
+                eprintln!("{row}: return {ret:.1}");
+                let label = format!("{label}: {}", if ok { "success" } else { "failure" });
+                drawn.push((label, soil_deploy::figure::strip(&imgs, k)?));
+            }
+            let rows = drawn;
+            let title = format!(
+                "{task}: one evaluation episode (seed {seed}), {k} frames from start to end"
+            );
+            (out, soil_deploy::figure::labelled_rows(&title, &rows)?)
+        }
+        FigureCommand::Variants {
+            task,
+            variants,
+            step,
+            width,
+            height,
+            out,
+            common,
+        } => {
+            let expert = data::load_policy_for(&common.policy_path(&None, task)?, task)?;
+            let mut thumbs = Vec::new();
+            for v in &variants {
+                let (label, keys) = v.split_once('=').unwrap_or((v.as_str(), ""));
+                let keys: Vec<&str> = keys.split(',').filter(|k| !k.is_empty()).collect();
+                let env = EnvArgs {
+                    set: keys.iter().map(|k| k.to_string()).collect(),
+                };
+                let variant = env
+                    .variant(task)
+                    .with_context(|| format!("--variant {v}"))?;
+                let (imgs, _) = episode(task, &expert, &variant, 0, (width, height), &common)?;
+                let img = imgs.get(step).or(imgs.last()).context("no frames")?.clone();
+                thumbs.push((label.to_string(), img));
+            }
+            let title = format!(
+                "{task}: the demonstrator's policy at step {step} in each learner environment"
+            );
+            (out, soil_deploy::figure::captioned_tiles(&title, &thumbs)?)
+        }
+    };
+    soil_deploy::render::write_png(&out, &img)?;
+    println!("wrote {} ({}×{})", out.display(), img.width, img.height);
+    Ok(())
+}
+
 /// `soil experiment figures`, also run after `soil experiment run`.
 fn figures(file: &std::path::Path) -> Result<()> {
     let (written, skipped) = soil_deploy::experiment::figures(file)?;
@@ -629,6 +791,7 @@ fn run(cli: Cli) -> Result<()> {
             height,
             fps,
             out,
+            strip,
             json,
             env,
             common,
@@ -668,7 +831,8 @@ fn run(cli: Cli) -> Result<()> {
                 width,
                 height,
                 fps,
-                out: &out,
+                out: Some(&out),
+                strip,
                 show_progress: !json,
             })?;
             if json {
@@ -692,6 +856,7 @@ fn run(cli: Cli) -> Result<()> {
                 }
             }
         }
+        Command::Figure(f) => figure(f)?,
         Command::Demos(DemosCommand::Record {
             task,
             policy,

@@ -25,7 +25,7 @@ pub const METRICS_CSV: &str = "metrics.csv";
 pub const METRICS_JSONL: &str = "metrics.jsonl";
 /// Debian 12's `fonts-dejavu-core`.
 pub const DEFAULT_FONT: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
-const FONT: &str = "sans-serif";
+pub(crate) const FONT: &str = "sans-serif";
 
 /// `clap::ValueEnum` so the command line takes `--x iterations|env-steps`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -811,7 +811,7 @@ where
 
 /// Registers the font once per process. ab_glyph wants `'static` bytes, hence the leak (one
 /// font file per process).
-fn ensure_font() -> Result<()> {
+pub(crate) fn ensure_font() -> Result<()> {
     static DONE: OnceLock<std::result::Result<(), String>> = OnceLock::new();
     DONE.get_or_init(|| {
         let (path, from_env) = match std::env::var_os("SOIL_FONT") {

@@ -20,14 +20,16 @@ pub const STEPS_PER_SECOND: f64 = 100.0;
 /// The default view: in front of the hand and to its side, so the fingers are not hidden
 /// behind the arm (the models' own cameras look from behind it); door's from further away.
 pub fn free_camera(task: TaskId) -> Camera {
-    let (lookat, distance) = match task {
-        TaskId::Door => ([-0.05, 0.05, 0.25], 1.5),
-        _ => ([0.0, -0.1, 0.2], 0.9),
+    let (lookat, distance, azimuth) = match task {
+        TaskId::Door => ([-0.05, 0.05, 0.25], 1.5, 135.0),
+        // from the target's side, facing the palm: the hand and the object fill the picture
+        TaskId::Relocate => ([0.0, 0.0, 0.12], 0.75, -60.0),
+        _ => ([0.0, -0.1, 0.2], 0.9, 135.0),
     };
     Camera::Free {
         lookat,
         distance,
-        azimuth: 135.0,
+        azimuth,
         elevation: -25.0,
     }
 }
@@ -55,7 +57,10 @@ pub struct RenderArgs<'a> {
     pub height: u32,
     /// Frames per second of the output; every round(100 / fps)-th step is drawn.
     pub fps: f64,
-    pub out: &'a Path,
+    /// `None` writes to memory ([`frames`]).
+    pub out: Option<&'a Path>,
+    /// With `out = X.png`: that many frames, evenly spaced, side by side.
+    pub strip: Option<usize>,
     pub show_progress: bool,
 }
 
@@ -73,16 +78,40 @@ pub struct RenderReport {
     pub episodes: Vec<(f64, bool)>,
 }
 
-/// Where the frames go, chosen by `--out`: `*.gif`, `*.mp4`, else a folder of PNG files.
+/// Where the frames go, chosen by `--out`: `*.gif`, `*.mp4`, `*.png` with a strip of
+/// `strip` frames, else a folder of PNG files; or memory, for the figures.
 enum Sink {
-    Frames { dir: PathBuf, next: usize },
+    Frames {
+        dir: PathBuf,
+        next: usize,
+    },
+    Strip {
+        path: PathBuf,
+        k: usize,
+        frames: Vec<Image>,
+    },
+    Memory(Vec<Image>),
     Gif(Box<gif::Encoder<std::io::BufWriter<std::fs::File>>>, u16),
-    Mp4 { child: Child, path: PathBuf },
+    Mp4 {
+        child: Child,
+        path: PathBuf,
+    },
 }
 
 impl Sink {
-    fn open(out: &Path, w: u32, h: u32, fps: f64) -> Result<Sink> {
+    fn open(out: &Path, w: u32, h: u32, fps: f64, strip: Option<usize>) -> Result<Sink> {
         let ext = out.extension().and_then(|e| e.to_str()).unwrap_or("");
+        if let Some(k) = strip {
+            if ext != "png" {
+                bail!(
+                    "{}: --strip writes one PNG image (--out X.png)",
+                    out.display()
+                );
+            }
+            if k == 0 {
+                bail!("--strip 0: at least one frame");
+            }
+        }
         if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
             std::fs::create_dir_all(parent)
                 .with_context(|| format!("creating {}", parent.display()))?;
@@ -114,8 +143,13 @@ impl Sink {
                     .context("starting ffmpeg")?;
                 Ok(Sink::Mp4 { child, path: out.to_path_buf() })
             }
+            "png" if strip.is_some() => Ok(Sink::Strip {
+                path: out.to_path_buf(),
+                k: strip.unwrap_or(1),
+                frames: Vec::new(),
+            }),
             "png" | "webp" | "jpg" | "jpeg" => bail!(
-                "{}: --out takes a .gif or .mp4 file, or a folder for PNG frames (frame-00000.png, ...)",
+                "{}: --out takes a .gif or .mp4 file, X.png with --strip K, or a folder for PNG frames (frame-00000.png, ...)",
                 out.display()
             ),
             _ => {
@@ -128,6 +162,8 @@ impl Sink {
     fn format(&self) -> &'static str {
         match self {
             Sink::Frames { .. } => "png-frames",
+            Sink::Strip { .. } => "png-strip",
+            Sink::Memory(_) => "memory",
             Sink::Gif(..) => "gif",
             Sink::Mp4 { .. } => "mp4",
         }
@@ -140,6 +176,7 @@ impl Sink {
                 write_png(&path, img)?;
                 *next += 1;
             }
+            Sink::Strip { frames, .. } | Sink::Memory(frames) => frames.push(img.clone()),
             Sink::Gif(e, delay) => {
                 let mut f =
                     gif::Frame::from_rgb_speed(img.width as u16, img.height as u16, &img.rgb, 10);
@@ -158,15 +195,23 @@ impl Sink {
         Ok(())
     }
 
-    fn finish(self) -> Result<()> {
-        if let Sink::Mp4 { mut child, path } = self {
-            drop(child.stdin.take());
-            let status = child.wait()?;
-            if !status.success() {
-                bail!("ffmpeg failed writing {} ({status})", path.display());
+    /// Closes the output; the frames themselves for a memory sink.
+    fn finish(self) -> Result<Vec<Image>> {
+        match self {
+            Sink::Mp4 { mut child, path } => {
+                drop(child.stdin.take());
+                let status = child.wait()?;
+                if !status.success() {
+                    bail!("ffmpeg failed writing {} ({status})", path.display());
+                }
             }
+            Sink::Strip { path, k, frames } => {
+                write_png(&path, &crate::figure::strip(&frames, k)?)?
+            }
+            Sink::Memory(frames) => return Ok(frames),
+            _ => {}
         }
-        Ok(())
+        Ok(Vec::new())
     }
 }
 
@@ -182,6 +227,17 @@ pub fn write_png(path: &Path, img: &Image) -> Result<()> {
 
 /// Draws the source's frames into `out`.
 pub fn run(a: RenderArgs) -> Result<RenderReport> {
+    Ok(draw_all(a)?.0)
+}
+
+/// The source's frames, in memory (`out` is ignored).
+pub fn frames(mut a: RenderArgs) -> Result<(Vec<Image>, RenderReport)> {
+    a.out = None;
+    let (report, images) = draw_all(a)?;
+    Ok((images, report))
+}
+
+fn draw_all(a: RenderArgs) -> Result<(RenderReport, Vec<Image>)> {
     let spec = EnvSpec::new(a.task, a.assets).with_variant(a.variant.clone());
     let mut env = spec.build()?;
     Renderer::check_camera(env.sim().model(), &a.camera)?;
@@ -211,7 +267,13 @@ pub fn run(a: RenderArgs) -> Result<RenderReport> {
     if !a.show_progress {
         pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    let mut sink = Sink::open(a.out, a.width, a.height, fps)?;
+    let mut sink = match a.out {
+        Some(out) => Sink::open(out, a.width, a.height, fps, a.strip)?,
+        None => Sink::Memory(Vec::new()),
+    };
+    let out_name = a
+        .out
+        .map_or("memory".to_string(), |p| p.display().to_string());
     let format = sink.format();
     let t0 = std::time::Instant::now();
     let mut frames = 0usize;
@@ -274,13 +336,13 @@ pub fn run(a: RenderArgs) -> Result<RenderReport> {
         }
     }
     if let Some(e) = failure {
-        return Err(e.context(format!("rendering into {}", a.out.display())));
+        return Err(e.context(format!("rendering into {out_name}")));
     }
-    sink.finish()?;
+    let images = sink.finish()?;
     pb.finish_and_clear();
     let secs = t0.elapsed().as_secs_f64();
-    Ok(RenderReport {
-        out: a.out.display().to_string(),
+    let report = RenderReport {
+        out: out_name,
         format,
         frames,
         width: a.width,
@@ -288,5 +350,6 @@ pub fn run(a: RenderArgs) -> Result<RenderReport> {
         fps,
         render_fps: frames as f64 / secs.max(1e-9),
         episodes,
-    })
+    };
+    Ok((report, images))
 }
