@@ -503,6 +503,21 @@ enum BenchCommand {
         #[command(flatten)]
         common: Common,
     },
+    /// Frames/s of the offscreen renderer beside env steps/s, per task
+    Render {
+        #[arg(long, value_delimiter = ',', default_values_t = TaskId::ALL.to_vec())]
+        tasks: Vec<TaskId>,
+        #[arg(long, default_value_t = 640)]
+        width: u32,
+        #[arg(long, default_value_t = 480)]
+        height: u32,
+        #[arg(long, default_value_t = 100)]
+        frames: usize,
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        common: Common,
+    },
     /// The local cluster with 1..N actors against the serial trainer and mj_step: throughput,
     /// iteration time split, latency, idle CPU, memory (writes OUT/report.json)
     Cluster(BenchClusterArgs),
@@ -1093,6 +1108,48 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Bench(BenchCommand::Cluster(a)) => a.run()?,
+        Command::Bench(BenchCommand::Render {
+            tasks,
+            width,
+            height,
+            frames,
+            json,
+            common,
+        }) => {
+            if cfg!(debug_assertions) {
+                tracing::warn!(
+                    "debug build: numbers are not representative; use `cargo run --release`"
+                );
+            }
+            let mut rows = Vec::new();
+            for task in tasks {
+                rows.push(bench::render::render(
+                    task,
+                    width,
+                    height,
+                    frames,
+                    &common.assets(),
+                )?);
+            }
+            if json {
+                println!("{}", serde_json::to_string(&rows)?);
+            } else {
+                println!(
+                    "{:<9} {:>11} {:>10} {:>13} {:>9}",
+                    "task", "resolution", "frames/s", "env steps/s", "setup s"
+                );
+                for r in rows {
+                    println!(
+                        "{:<9} {:>11} {:>10.1} {:>13.0} {:>9.2}",
+                        r.task,
+                        format!("{}×{}", r.width, r.height),
+                        r.frames_per_s,
+                        r.env_steps_per_s,
+                        r.setup_s
+                    );
+                }
+            }
+        }
         Command::Bench(BenchCommand::Sim {
             tasks,
             steps,

@@ -24,6 +24,8 @@ pub fn free_camera(task: TaskId) -> Camera {
         TaskId::Door => ([-0.05, 0.05, 0.25], 1.5, 135.0),
         // from the target's side, facing the palm: the hand and the object fill the picture
         TaskId::Relocate => ([0.0, 0.0, 0.12], 0.75, -60.0),
+        // close to the palm: the pen is small
+        TaskId::Pen => ([0.0, -0.2, 0.22], 0.45, 135.0),
         _ => ([0.0, -0.1, 0.2], 0.9, 135.0),
     };
     Camera::Free {

@@ -8,6 +8,7 @@
 
 pub mod cluster;
 mod procfs;
+pub mod render;
 mod sim;
 
 pub use sim::{sim, SimBench};
