@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Copies each run's config.toml and metrics (not its checkpoints) from runs/experiments/<grid>/
-# into docs/results/<grid>/, where `soil report docs/results.md` and the figures read them.
+# Copies each run's config.toml, metrics and best policy (not its checkpoints) from
+# runs/experiments/<grid>/ into docs/results/<grid>/, where `soil report docs/results.md`, the
+# figures and `soil render --policy <dir>` / `soil figure qualitative` read them.
 #   deploy/collect-results.sh state-action state-only
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -13,6 +14,7 @@ for grid in "$@"; do
     dst=docs/results/$grid/$(basename "$run")
     mkdir -p "$dst"
     cp "$run/config.toml" "$run/metrics.csv" "$run/metrics.jsonl" "$dst/"
+    [ -f "$run/best_policy.json" ] && cp "$run/best_policy.json" "$dst/"
     echo "$dst ($(wc -l < "$run/metrics.jsonl") iterations)"
   done
 done
