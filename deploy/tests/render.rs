@@ -39,7 +39,8 @@ fn args<'a>(
         width: 96,
         height: 72,
         fps: 10.0,
-        out,
+        out: Some(out),
+        strip: None,
         show_progress: false,
     }
 }
@@ -82,6 +83,24 @@ fn frames_repeat_for_the_same_seed_and_differ_for_another() {
     assert_eq!(render("b", 3), a, "same seed, other pixels");
     let c = render("c", 4);
     assert_ne!(c[1..], a[1..], "another seed, the same pictures");
+
+    // a strip: three of those frames side by side in one PNG, 1 px apart
+    let out = tmp.path().join("strip.png");
+    let src = Source::Policy {
+        policy: &policy,
+        episodes: 1,
+        seed: 3,
+        mode: Mode::Train,
+    };
+    let mut s = args(TaskId::Pen, src, &v, &out, &a_dir);
+    s.strip = Some(3);
+    assert_eq!(run(s).unwrap().format, "png-strip");
+    let png = std::fs::read(&out).unwrap();
+    assert_eq!(
+        u32::from_be_bytes(png[16..20].try_into().unwrap()),
+        3 * 96 + 2
+    );
+    assert_eq!(u32::from_be_bytes(png[20..24].try_into().unwrap()), 72);
 }
 
 #[test]
