@@ -132,6 +132,30 @@ fn mean_std(xs: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
+pub fn markdown(rows: &[RunSummary], threshold: f64) -> String {
+    let mut s = format!(
+        "| run | task | method | seed | iterations | final success % | best success % | final eval return | first iter ≥ {threshold:.0} % | env steps | wall time |\n|---|---|---|---|---|---|---|---|---|---|---|\n"
+    );
+    for r in rows {
+        s += &format!(
+            "| {} | {} | {} | {} | {}/{} | {:.0} | {:.0} | {:.1} | {} | {:.2} M | {:.0} min |\n",
+            r.run,
+            r.task,
+            r.method,
+            r.seed,
+            r.iterations,
+            r.planned,
+            r.final_success,
+            r.best_success,
+            r.final_score,
+            r.first_at_threshold.map_or("—".into(), |i| i.to_string()),
+            r.env_steps as f64 / 1e6,
+            r.wall_seconds / 60.0
+        );
+    }
+    s
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -173,28 +197,4 @@ mod tests {
             "| pen-npg | pen | soil | 1 | 100/100 | 0 | 4 | 1.0 |"
         );
     }
-}
-
-pub fn markdown(rows: &[RunSummary], threshold: f64) -> String {
-    let mut s = format!(
-        "| run | task | method | seed | iterations | final success % | best success % | final eval return | first iter ≥ {threshold:.0} % | env steps | wall time |\n|---|---|---|---|---|---|---|---|---|---|---|\n"
-    );
-    for r in rows {
-        s += &format!(
-            "| {} | {} | {} | {} | {}/{} | {:.0} | {:.0} | {:.1} | {} | {:.2} M | {:.0} min |\n",
-            r.run,
-            r.task,
-            r.method,
-            r.seed,
-            r.iterations,
-            r.planned,
-            r.final_success,
-            r.best_success,
-            r.final_score,
-            r.first_at_threshold.map_or("—".into(), |i| i.to_string()),
-            r.env_steps as f64 / 1e6,
-            r.wall_seconds / 60.0
-        );
-    }
-    s
 }
