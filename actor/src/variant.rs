@@ -574,9 +574,15 @@ impl EnvVariant {
             .map_err(|e: toml::de::Error| format!("env: {}", e.message()))
     }
 
-    /// The changed keys as `key=value` assignments ([`EnvVariant::from_assignments`] reads them).
+    /// The changed keys as `key=value` assignments, sorted by key
+    /// ([`EnvVariant::from_assignments`] reads them).
     pub fn to_assignments(&self) -> Vec<String> {
         let table = toml::Table::try_from(self).expect("a variant serializes");
         table.iter().map(|(k, v)| format!("{k}={v}")).collect()
+    }
+
+    /// The form the actor's `Hello` carries: [`EnvVariant::to_assignments`] joined by `,`.
+    pub fn canonical(&self) -> String {
+        self.to_assignments().join(",")
     }
 }

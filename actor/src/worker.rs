@@ -140,6 +140,8 @@ struct Io<S: Service> {
 struct State {
     actor: u32,
     task: TaskId,
+    /// The variant, as `Hello` carries it ([`crate::EnvVariant::canonical`]).
+    env: String,
     protocol: u32,
     slots: Vec<(Env, Scratch)>,
     policy: Option<(u32, GaussianPolicy)>,
@@ -209,6 +211,7 @@ impl<S: Service> Worker<S> {
         let mut state = State {
             actor: cfg.actor,
             task: cfg.task,
+            env: cfg.variant.canonical(),
             protocol: cfg.protocol,
             slots,
             policy: None,
@@ -359,6 +362,7 @@ fn announce<S: Service>(io: &Io<S>, st: &mut State) -> Result<(), WorkerError> {
         pid: std::process::id(),
         protocol: st.protocol,
         task: st.task.name().to_string(),
+        env: st.env.clone(),
     })?;
     if free > 0 {
         io.req_pub.send(&ActorMsg::Want {
@@ -592,8 +596,9 @@ mod tests {
         let hello = ActorMsg::Hello {
             actor: 4,
             pid: std::process::id(),
-            protocol: 1,
+            protocol: wire::PROTOCOL_VERSION,
             task: "door".into(),
+            env: String::new(),
         };
         assert_eq!(req_sub.receive().unwrap(), Some(hello));
         assert_eq!(

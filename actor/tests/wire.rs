@@ -481,7 +481,8 @@ fn the_actor_process_returns_exactly_the_in_process_rollouts_and_stops_on_reques
             actor: 7,
             pid: actor.pid(),
             protocol: PROTOCOL_VERSION,
-            task: "door".into()
+            task: "door".into(),
+            env: String::new(),
         }
     );
     learner.until(&mut actor, "4 trajectories", EPISODE_TIMEOUT, |l| {

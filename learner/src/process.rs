@@ -33,7 +33,7 @@ use soil_protocol::wire::iceoryx2::service::ipc;
 use soil_protocol::wire::iceoryx2::waitset::WaitSetRunResult;
 use soil_protocol::wire::{self, ActorMsg, Assign, Control, Episode, LabelsHeader, Run, WireError};
 use soil_protocol::{Mode, Trajectory, WorkItem};
-use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -62,9 +62,21 @@ pub struct RunConfigView {
     /// The §11 baselines' reward model (methods chamfer, nearest, dtw, density).
     #[serde(default)]
     pub state_reward: Option<StateRewardConfig>,
+    /// The learner-side environment variant (`env.*`); empty for the task as specified.
+    #[serde(default)]
+    pub env: toml::Table,
 }
 
 impl RunConfigView {
+    /// The variant as an actor's `Hello` names it: sorted `key=value` pairs joined by `,`.
+    pub fn env_canonical(&self) -> String {
+        self.env
+            .iter()
+            .map(|(k, v)| format!("{k}={v}"))
+            .collect::<Vec<_>>()
+            .join(",")
+    }
+
     pub fn parse(text: &str, name: &str) -> Result<RunConfigView> {
         toml::from_str(text).with_context(|| format!("{name}: invalid run config"))
     }
@@ -336,6 +348,9 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
     );
 
     let mut q = Queue::default();
+    // Actors of another task or environment variant: heard, logged once, given no work.
+    let (want_task, want_env) = (rc.task.clone(), rc.env_canonical());
+    let mut refused: BTreeSet<u32> = BTreeSet::new();
     let mut known_policy_subs = usize::MAX;
     let mut train: BTreeMap<(u32, u32), Option<Trajectory>> = BTreeMap::new();
     let mut eval: BTreeMap<u32, Option<Trajectory>> = BTreeMap::new();
@@ -366,7 +381,19 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
         loop {
             match req_sub.receive() {
                 Ok(None) => break,
+                Ok(Some(ActorMsg::Hello {
+                    actor, task, env, ..
+                })) if task != want_task || env != want_env => {
+                    if refused.insert(actor) {
+                        tracing::error!(
+                            "learner: actor {actor} runs {task} [{env}] but this run is {want_task} [{want_env}]; it gets no work (start it with the run's --task and --env keys)"
+                        );
+                    }
+                    q.actors.remove(&actor);
+                }
+                Ok(Some(ActorMsg::Want { actor, .. })) if refused.contains(&actor) => {}
                 Ok(Some(ActorMsg::Hello { actor, pid, .. })) => {
+                    refused.remove(&actor);
                     // A (re)announcing actor: its demand starts over (msg.rs); its Want follows.
                     q.actors.insert(
                         actor,

@@ -197,6 +197,8 @@ fn cluster(soil: &Path, dir: &Path, iterations: usize, mid: MidRun) -> String {
     let mut killed = None;
     let mut inspected = false;
     let mut hand: Option<(std::process::Child, PathBuf)> = None;
+    // An actor of another environment variant: the learner must refuse it work.
+    let mut stranger: Option<std::process::Child> = None;
     let status = loop {
         if let Some(s) = child.try_wait().unwrap() {
             break s;
@@ -256,6 +258,16 @@ fn cluster(soil: &Path, dir: &Path, iterations: usize, mid: MidRun) -> String {
                     .unwrap(),
                 hand_log,
             ));
+            stranger = Some(
+                Command::new(soil.with_file_name("soil-actor"))
+                    .args(["--run", &run, "--task", "door", "--actor-id", "8"])
+                    .args(["--envs", "1", "--env", "fingers=10001"])
+                    .stdin(Stdio::null())
+                    .stdout(Stdio::null())
+                    .stderr(Stdio::null())
+                    .spawn()
+                    .unwrap(),
+            );
         }
         if t0.elapsed() > TIMEOUT {
             let _ = child.kill();
@@ -287,6 +299,14 @@ fn cluster(soil: &Path, dir: &Path, iterations: usize, mid: MidRun) -> String {
         status.success(),
         "soil cluster exited with {status}:\n{text}"
     );
+    if let Some(mut s) = stranger {
+        let _ = s.kill();
+        let _ = s.wait();
+        assert!(
+            text.contains("actor 8 runs door [fingers=\"10001\"] but this run is door []"),
+            "the actor of another variant was not refused:\n{text}"
+        );
+    }
     if let Some((mut child, log)) = hand {
         // It hears the learner's Stop like the others and says what it did.
         let t0 = Instant::now();

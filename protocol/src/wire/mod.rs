@@ -76,7 +76,7 @@ use std::time::Duration;
 
 /// The version of this wire contract: service layout, QoS, header layouts and message
 /// encodings. Bump it (and the `.vN` of a changed header's type name) on any change.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// The largest number of actor processes of one run the services are sized for.
 pub const MAX_ACTORS: usize = 64;

@@ -28,6 +28,10 @@ pub enum ActorMsg {
         pid: u32,
         protocol: u32,
         task: String,
+        /// The learner-side environment variant the actor steps, as sorted `key=value` pairs
+        /// joined by `,` (empty: the task as specified). The learner gives no work to an
+        /// actor whose task or variant differ from the run's.
+        env: String,
     },
     Want {
         actor: u32,

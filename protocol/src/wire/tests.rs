@@ -484,6 +484,7 @@ fn messages_round_trip_and_bad_bytes_are_errors() {
             pid: 1234,
             protocol: PROTOCOL_VERSION,
             task: "door".into(),
+            env: "fingers=\"10011\"".into(),
         },
         ActorMsg::Want { actor: 3, n: 4 },
         ActorMsg::Bye { actor: 3 },
@@ -599,7 +600,7 @@ fn another_protocol_version_or_run_is_refused_with_a_clear_error() {
     let other = super::node::<L>("soil-unit-v2").unwrap();
     let e = run
         .clone()
-        .with_protocol(2)
+        .with_protocol(PROTOCOL_VERSION + 1)
         .policy(&other)
         .err()
         .expect("refused");
@@ -608,17 +609,19 @@ fn another_protocol_version_or_run_is_refused_with_a_clear_error() {
         e,
         WireError::ProtocolMismatch {
             service: service.clone(),
-            expected: 2,
-            found: "1".into()
+            expected: PROTOCOL_VERSION + 1,
+            found: PROTOCOL_VERSION.to_string()
         }
     );
     let text = e.to_string();
     assert!(
-        text.contains(&service) && text.contains("protocol 1") && text.contains("protocol 2"),
+        text.contains(&service)
+            && text.contains(&format!("protocol {PROTOCOL_VERSION}"))
+            && text.contains(&format!("protocol {}", PROTOCOL_VERSION + 1)),
         "{text}"
     );
 
-    // a doorbell created by version 1 refuses version 2 too
+    // a doorbell created by version 1 refuses this version too
     let ev = run.event_name(ServiceKind::Control);
     let key = |k: &str| AttributeKey::try_from(k).unwrap();
     let val = |v: &str| AttributeValue::try_from(v).unwrap();
@@ -636,20 +639,15 @@ fn another_protocol_version_or_run_is_refused_with_a_clear_error() {
         .notifier_dead_event(EventId::new(DEAD_NOTIFIER_EVENT))
         .create_with_attributes(&v1)
         .unwrap();
-    let e = run
-        .clone()
-        .with_protocol(2)
-        .control(&other)
-        .err()
-        .expect("refused");
+    let e = run.clone().control(&other).err().expect("refused");
     assert!(
-        matches!(&e, WireError::ProtocolMismatch { service, expected: 2, found } if *service == ev && found == "1"),
+        matches!(&e, WireError::ProtocolMismatch { service, expected: PROTOCOL_VERSION, found } if *service == ev && found == "1"),
         "{e}"
     );
 
     // a service of another run under this name, and one without attributes
     let foreign = AttributeSpecifier::new()
-        .define(&key(ATTR_PROTOCOL), &val("1"))
+        .define(&key(ATTR_PROTOCOL), &val(&PROTOCOL_VERSION.to_string()))
         .unwrap()
         .define(&key(ATTR_RUN), &val("someone-else"))
         .unwrap();
