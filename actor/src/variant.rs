@@ -348,12 +348,12 @@ impl EnvVariant {
                 e => e,
             })?
         };
-        self.apply_runtime(task, &mut model)?;
+        self.apply_runtime(&mut model)?;
         Ok(model)
     }
 
     /// The run-time edits (soil-lineage §2): masses, masks, friction, the object's mass.
-    fn apply_runtime(&self, task: TaskId, m: &mut Model) -> Result<(), VariantError> {
+    fn apply_runtime(&self, m: &mut Model) -> Result<(), VariantError> {
         if self.finger_mass_scale != 1.0 {
             for name in FINGER_BODIES.iter().flat_map(|b| b.iter()) {
                 let b = m.id(ObjKind::Body, name)?;
@@ -384,7 +384,8 @@ impl EnvVariant {
                 *f *= self.friction_scale;
             }
         }
-        if self.object_mass_scale != 1.0 && task == TaskId::Relocate {
+        // `check` has refused this key on tasks without relocate's Object.
+        if self.object_mass_scale != 1.0 {
             let b = m.id(ObjKind::Body, "Object")?;
             m.body_mass_mut()[b] *= self.object_mass_scale;
             for i in &mut m.body_inertia_mut()[3 * b..3 * b + 3] {
@@ -412,25 +413,19 @@ impl EnvVariant {
             .find(|n| n.has_tag_name("geom"))
             .ok_or_else(|| err("the Object body has no geom".into()))?;
         let k = self.object_size_scale;
-        let (geom_xml, z, asset) = match &self.object {
-            ObjectShape::Ball => (
-                format!(
-                    r#"<geom name="sphere" size="{}" condim="4" material="MatWoodB" />"#,
-                    BALL_RADIUS * k
-                ),
+        // The ball's geom keeps its other attributes (condim, material); these change.
+        let h = (BALL_RADIUS * k).to_string();
+        let (geom_attrs, z, asset): (Vec<(&str, Option<String>)>, f64, _) = match &self.object {
+            ObjectShape::Ball => (vec![("size", Some(h))], BALL_RADIUS * k, None),
+            ObjectShape::Box => (
+                vec![
+                    ("name", Some("object".into())),
+                    ("type", Some("box".into())),
+                    ("size", Some(format!("{h} {h} {h}"))),
+                ],
                 BALL_RADIUS * k,
                 None,
             ),
-            ObjectShape::Box => {
-                let h = BALL_RADIUS * k;
-                (
-                    format!(
-                        r#"<geom name="object" type="box" size="{h} {h} {h}" condim="4" material="MatWoodB" />"#
-                    ),
-                    h,
-                    None,
-                )
-            }
             ObjectShape::Banana | ObjectShape::Mesh(_) => {
                 let file = self.mesh_file()?;
                 let s = self.object_scale.unwrap_or(match self.object {
@@ -438,8 +433,12 @@ impl EnvVariant {
                     _ => 1.0,
                 }) * k;
                 (
-                    r#"<geom name="object" type="mesh" mesh="soil_object" condim="4" material="MatWoodB" />"#
-                        .to_string(),
+                    vec![
+                        ("name", Some("object".into())),
+                        ("type", Some("mesh".into())),
+                        ("mesh", Some("soil_object".into())),
+                        ("size", None),
+                    ],
                     0.0,
                     Some(format!(
                         r#"<asset><mesh name="soil_object" file="{}" scale="{s} {s} {s}" /></asset>"#,
@@ -448,40 +447,23 @@ impl EnvVariant {
                 )
             }
         };
-        // Splice by the parser's byte ranges: the rest of the file stays byte for byte.
-        let start_tag_end = body.range().start
-            + xml[body.range().start..]
-                .find('>')
-                .ok_or_else(|| err("unterminated Object tag".into()))?
-            + 1;
+        let geom_xml = rewrite_tag(geom, &geom_attrs) + " />";
+        // The body keeps everything but its height.
         let pos = body.attribute("pos").unwrap_or("0 0 0");
-        let mut p: Vec<&str> = pos.split_whitespace().collect();
+        let mut p: Vec<String> = pos.split_whitespace().map(str::to_string).collect();
         if p.len() != 3 {
             return Err(err(format!(
                 "the Object body's pos {pos:?} is not three numbers"
             )));
         }
-        let z = z.to_string();
-        p[2] = &z;
-        let mut open_tag = String::from("<body");
-        for a in body.attributes() {
-            let v = if a.name() == "pos" {
-                p.join(" ")
-            } else {
-                a.value().to_string()
-            };
-            open_tag.push_str(&format!(r#" {}="{}""#, a.name(), xml_escape(&v)));
-        }
-        if body.attribute("pos").is_none() {
-            open_tag.push_str(&format!(r#" pos="{}""#, p.join(" ")));
-        }
-        open_tag.push('>');
+        p[2] = z.to_string();
+        let open_tag = rewrite_tag(body, &[("pos", Some(p.join(" ")))]) + ">";
+        // Splice by the parser's byte ranges: the rest of the file stays byte for byte.
+        let start_tag_end =
+            open_tag_end(xml, body).ok_or_else(|| err("unterminated Object tag".into()))?;
         let root = doc.root_element();
-        let root_open_end = root.range().start
-            + xml[root.range().start..]
-                .find('>')
-                .ok_or_else(|| err("unterminated root tag".into()))?
-            + 1;
+        let root_open_end =
+            open_tag_end(xml, root).ok_or_else(|| err("unterminated root tag".into()))?;
         let mut out = String::with_capacity(xml.len() + 512);
         out.push_str(&xml[..root_open_end]);
         if let Some(a) = asset {
@@ -532,6 +514,35 @@ impl EnvVariant {
                 hint,
             })
     }
+}
+
+/// The byte just past `node`'s opening tag (attribute values never hold a raw `>` in these
+/// assets).
+fn open_tag_end(xml: &str, node: roxmltree::Node) -> Option<usize> {
+    let start = node.range().start;
+    xml[start..].find('>').map(|i| start + i + 1)
+}
+
+/// `node`'s opening tag, unterminated, with its attributes in order: each of `changes`
+/// replaces (or, absent, appends) an attribute, or with `None` drops it.
+fn rewrite_tag(node: roxmltree::Node, changes: &[(&str, Option<String>)]) -> String {
+    let mut tag = format!("<{}", node.tag_name().name());
+    let changed = |name: &str| changes.iter().find(|(k, _)| *k == name);
+    for a in node.attributes() {
+        let value = match changed(a.name()) {
+            Some((_, v)) => v.clone(),
+            None => Some(a.value().to_string()),
+        };
+        if let Some(v) = value {
+            tag.push_str(&format!(r#" {}="{}""#, a.name(), xml_escape(&v)));
+        }
+    }
+    for (k, v) in changes {
+        if let (None, Some(v)) = (node.attribute(*k), v) {
+            tag.push_str(&format!(r#" {k}="{}""#, xml_escape(v)));
+        }
+    }
+    tag
 }
 
 fn xml_escape(s: &str) -> String {

@@ -249,6 +249,27 @@ pub fn info(set: &DemoSet, task: TaskId, replay_assets: Option<&Path>) -> Result
     })
 }
 
+/// One demonstration from its initial state by its `m`-dim actions, calling `watch(env, t)`
+/// after the restore (t = 0) and after each step; returns (return, goal steps).
+pub fn replay_episode(
+    env: &mut Env,
+    init: &soil_protocol::EnvState,
+    actions: &[f64],
+    m: usize,
+    watch: &mut dyn FnMut(&mut Env, usize),
+) -> Result<(f64, usize)> {
+    env.reset_to(init).context("initial state")?;
+    watch(env, 0);
+    let (mut ret, mut goals) = (0.0, 0);
+    for (t, a) in actions.chunks(m).enumerate() {
+        let s = env.step(a)?;
+        ret += s.reward;
+        goals += s.goal_achieved as usize;
+        watch(env, t + 1);
+    }
+    Ok((ret, goals))
+}
+
 /// Restores each episode's initial state after a full reset and steps its recorded actions,
 /// for the full recorded length (adroit-tasks §8).
 pub fn replay(set: &DemoSet, task: TaskId, assets: &Path) -> Result<Replay> {
@@ -263,13 +284,9 @@ pub fn replay(set: &DemoSet, task: TaskId, assets: &Path) -> Result<Replay> {
             .init_state
             .as_ref()
             .with_context(|| format!("episode {i} has no initial state"))?;
-        env.reset_to(init).with_context(|| format!("episode {i}"))?;
-        let (mut goals, mut ret) = (0, 0.0);
-        for a in ep.actions.as_ref().expect("has_actions").chunks(m) {
-            let s = env.step(a)?;
-            goals += s.goal_achieved as usize;
-            ret += s.reward;
-        }
+        let actions = ep.actions.as_ref().expect("has_actions");
+        let (ret, goals) = replay_episode(&mut env, init, actions, m, &mut |_, _| {})
+            .with_context(|| format!("episode {i}"))?;
         goal_steps.push(goals);
         returns.push(ret);
     }

@@ -2,9 +2,92 @@
 //! qualitative figures built from strips, one labelled row per policy (Fig. 6) or one labelled
 //! frame per environment variant (Fig. 8's thumbnails).
 
-use anyhow::{bail, Result};
+use crate::render::{frames, free_camera, RenderArgs, Source, STEPS_PER_SECOND};
+use anyhow::{bail, Context, Result};
 use plotters::prelude::*;
+use soil_actor::{EnvVariant, TaskId};
 use soil_mujoco::render::Image;
+use soil_nn::GaussianPolicy;
+use soil_protocol::Mode;
+use std::path::Path;
+
+/// Every step of evaluation episode `seed` (as `soil eval --seed`), from the task's free
+/// camera; with the episode's return and success.
+fn episode(
+    task: TaskId,
+    policy: &GaussianPolicy,
+    variant: &EnvVariant,
+    seed: u64,
+    (width, height): (u32, u32),
+    assets: &Path,
+) -> Result<(Vec<Image>, (f64, bool))> {
+    let (images, report) = frames(RenderArgs {
+        task,
+        source: Source::Policy {
+            policy,
+            episodes: 1,
+            seed,
+            mode: Mode::Eval,
+        },
+        assets,
+        variant,
+        camera: free_camera(task),
+        width,
+        height,
+        fps: STEPS_PER_SECOND,
+        out: None,
+        strip: None,
+        show_progress: true,
+    })?;
+    Ok((images, report.episodes[0]))
+}
+
+/// The paper's Fig. 6 layout: for each labelled policy, `k` frames of one evaluation
+/// episode from start to end, labelled with the episode's outcome.
+pub fn qualitative(
+    task: TaskId,
+    policies: &[(String, GaussianPolicy)],
+    k: usize,
+    seed: u64,
+    size: (u32, u32),
+    assets: &Path,
+) -> Result<Image> {
+    let mut rows = Vec::new();
+    for (label, policy) in policies {
+        let (images, (ret, ok)) =
+            episode(task, policy, &EnvVariant::default(), seed, size, assets)?;
+        eprintln!("{label}: return {ret:.1}");
+        let label = format!("{label}: {}", if ok { "success" } else { "failure" });
+        rows.push((label, strip(&images, k)?));
+    }
+    let title =
+        format!("{task}: one evaluation episode (seed {seed}), {k} frames from start to end");
+    labelled_rows(&title, &rows)
+}
+
+/// Fig. 8's thumbnails: the demonstrator's policy at `step` in each labelled environment.
+pub fn variant_thumbnails(
+    task: TaskId,
+    expert: &GaussianPolicy,
+    variants: &[(String, EnvVariant)],
+    step: usize,
+    size: (u32, u32),
+    assets: &Path,
+) -> Result<Image> {
+    let mut thumbs = Vec::new();
+    for (label, variant) in variants {
+        let (images, _) = episode(task, expert, variant, 0, size, assets)?;
+        let img = images
+            .get(step)
+            .or(images.last())
+            .context("no frames")?
+            .clone();
+        thumbs.push((label.clone(), img));
+    }
+    let title =
+        format!("{task}: the demonstrator's policy at step {step} in each learner environment");
+    captioned_tiles(&title, &thumbs)
+}
 
 /// `k` frames at evenly spaced times (first and last included), side by side.
 pub fn strip(frames: &[Image], k: usize) -> Result<Image> {
@@ -24,6 +107,15 @@ pub fn strip(frames: &[Image], k: usize) -> Result<Image> {
     Ok(tile(&picks, 1))
 }
 
+/// Copies `img` into the RGB canvas `dst` (`dst_width` pixels wide) at (x0, y0).
+fn blit(dst: &mut [u8], dst_width: u32, img: &Image, x0: u32, y0: u32) {
+    let row = (img.width * 3) as usize;
+    for (y, src) in img.rgb.chunks_exact(row).enumerate() {
+        let at = (((y0 + y as u32) * dst_width + x0) * 3) as usize;
+        dst[at..at + row].copy_from_slice(src);
+    }
+}
+
 /// Images of one size side by side in a row, `gap` white pixels between them.
 pub fn tile(images: &[&Image], gap: u32) -> Image {
     let (w, h) = (images[0].width, images[0].height);
@@ -31,12 +123,7 @@ pub fn tile(images: &[&Image], gap: u32) -> Image {
     let width = n * w + (n - 1) * gap;
     let mut rgb = vec![255u8; (width * h * 3) as usize];
     for (j, img) in images.iter().enumerate() {
-        let x0 = j as u32 * (w + gap);
-        for y in 0..h {
-            let src = &img.rgb[(y * w * 3) as usize..((y + 1) * w * 3) as usize];
-            let at = ((y * width + x0) * 3) as usize;
-            rgb[at..at + src.len()].copy_from_slice(src);
-        }
+        blit(&mut rgb, width, img, j as u32 * (w + gap), 0);
     }
     Image {
         width,
@@ -60,12 +147,13 @@ pub fn labelled_rows(title: &str, rows: &[(String, Image)]) -> Result<Image> {
     let height = title_h + rows.len() as u32 * (h + gap);
     let mut rgb = vec![255u8; (width * height * 3) as usize];
     for (r, (_, img)) in rows.iter().enumerate() {
-        let y0 = title_h + r as u32 * (h + gap);
-        for y in 0..h {
-            let src = &img.rgb[(y * w * 3) as usize..((y + 1) * w * 3) as usize];
-            let at = (((y0 + y) * width + label_w) * 3) as usize;
-            rgb[at..at + src.len()].copy_from_slice(src);
-        }
+        blit(
+            &mut rgb,
+            width,
+            img,
+            label_w,
+            title_h + r as u32 * (h + gap),
+        );
     }
     {
         let root = BitMapBackend::with_buffer(&mut rgb, (width, height)).into_drawing_area();
@@ -92,8 +180,7 @@ pub fn captioned_tiles(title: &str, tiles: &[(String, Image)]) -> Result<Image> 
     let (title_h, caption_h) = (40u32, 28u32);
     let (width, height) = (row.width, title_h + caption_h + row.height);
     let mut rgb = vec![255u8; (width * height * 3) as usize];
-    let at = ((title_h + caption_h) * width * 3) as usize;
-    rgb[at..].copy_from_slice(&row.rgb);
+    blit(&mut rgb, width, &row, 0, title_h + caption_h);
     {
         let root = BitMapBackend::with_buffer(&mut rgb, (width, height)).into_drawing_area();
         root.draw_text(

@@ -45,9 +45,11 @@ impl Common {
                 .unwrap_or(1)
         })
     }
-    /// An explicit policy path, or the task's published expert from the data folder.
+    /// An explicit policy path (a run directory: its best_policy.json), or the task's
+    /// published expert from the data folder.
     fn policy_path(&self, policy: &Option<PathBuf>, task: TaskId) -> Result<PathBuf> {
         match policy {
+            Some(p) if p.is_dir() => Ok(p.join("best_policy.json")),
             Some(p) => Ok(p.clone()),
             None => data::expert_policy_path(&data::data_dir(self.data.as_deref())?, task),
         }
@@ -241,14 +243,8 @@ enum FigureCommand {
         /// The evaluation episode drawn (as `soil eval --seed`)
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        #[arg(long, default_value_t = 240)]
-        width: u32,
-        #[arg(long, default_value_t = 180)]
-        height: u32,
-        #[arg(long)]
-        out: PathBuf,
         #[command(flatten)]
-        common: Common,
+        out: FigureOut,
     },
     /// One frame per environment variant, the expert acting in each (Fig. 8's thumbnails)
     Variants {
@@ -265,15 +261,23 @@ enum FigureCommand {
         /// The environment step drawn
         #[arg(long, default_value_t = 40)]
         step: usize,
-        #[arg(long, default_value_t = 240)]
-        width: u32,
-        #[arg(long, default_value_t = 180)]
-        height: u32,
-        #[arg(long)]
-        out: PathBuf,
         #[command(flatten)]
-        common: Common,
+        out: FigureOut,
     },
+}
+
+/// Where a figure goes and the size of each of its frames.
+#[derive(Args)]
+struct FigureOut {
+    #[arg(long, default_value_t = 240)]
+    width: u32,
+    #[arg(long, default_value_t = 180)]
+    height: u32,
+    /// A PNG file
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    common: Common,
 }
 
 #[derive(Subcommand)]
@@ -611,104 +615,64 @@ impl BenchClusterArgs {
 }
 
 fn figure(f: FigureCommand) -> Result<()> {
-    use soil_deploy::render::{frames, free_camera, RenderArgs, Source};
-    let episode = |task: TaskId,
-                   policy: &soil_nn::GaussianPolicy,
-                   variant: &soil_actor::EnvVariant,
-                   seed: u64,
-                   (width, height): (u32, u32),
-                   common: &Common| {
-        let assets = common.assets();
-        frames(RenderArgs {
-            task,
-            source: Source::Policy {
-                policy,
-                episodes: 1,
-                seed,
-                mode: Mode::Eval,
-            },
-            assets: &assets,
-            variant,
-            camera: free_camera(task),
-            width,
-            height,
-            fps: soil_deploy::render::STEPS_PER_SECOND,
-            out: None,
-            strip: None,
-            show_progress: true,
-        })
-    };
     let (out, img) = match f {
         FigureCommand::Qualitative {
             task,
             rows,
-            frames: k,
+            frames,
             seed,
-            width,
-            height,
             out,
-            common,
         } => {
-            let mut drawn = Vec::new();
+            let mut policies = Vec::new();
             for row in &rows {
                 let (label, what) = row
                     .split_once('=')
                     .with_context(|| format!("--row {row}: expected LABEL=POLICY"))?;
-                let path = match what {
-                    "expert" => common.policy_path(&None, task)?,
-                    p if std::path::Path::new(p).is_dir() => {
-                        PathBuf::from(p).join("best_policy.json")
-                    }
-                    p => PathBuf::from(p),
-                };
-                let policy = data::load_policy_for(&path, task)?;
-                let (imgs, rep) = episode(
-                    task,
-                    &policy,
-                    &Default::default(),
-                    seed,
-                    (width, height),
-                    &common,
-                )?;
-                let (ret, ok) = rep.episodes[0];
-                eprintln!("{row}: return {ret:.1}");
-                let label = format!("{label}: {}", if ok { "success" } else { "failure" });
-                drawn.push((label, soil_deploy::figure::strip(&imgs, k)?));
+                let given = (what != "expert").then(|| PathBuf::from(what));
+                let path = out.common.policy_path(&given, task)?;
+                policies.push((label.to_string(), data::load_policy_for(&path, task)?));
             }
-            let rows = drawn;
-            let title = format!(
-                "{task}: one evaluation episode (seed {seed}), {k} frames from start to end"
-            );
-            (out, soil_deploy::figure::labelled_rows(&title, &rows)?)
+            let img = soil_deploy::figure::qualitative(
+                task,
+                &policies,
+                frames,
+                seed,
+                (out.width, out.height),
+                &out.common.assets(),
+            )?;
+            (out.out, img)
         }
         FigureCommand::Variants {
             task,
             variants,
             step,
-            width,
-            height,
             out,
-            common,
         } => {
-            let expert = data::load_policy_for(&common.policy_path(&None, task)?, task)?;
-            let mut thumbs = Vec::new();
+            let expert = data::load_policy_for(&out.common.policy_path(&None, task)?, task)?;
+            let mut envs = Vec::new();
             for v in &variants {
                 let (label, keys) = v.split_once('=').unwrap_or((v.as_str(), ""));
-                let keys: Vec<&str> = keys.split(',').filter(|k| !k.is_empty()).collect();
                 let env = EnvArgs {
-                    set: keys.iter().map(|k| k.to_string()).collect(),
+                    set: keys
+                        .split(',')
+                        .filter(|k| !k.is_empty())
+                        .map(String::from)
+                        .collect(),
                 };
                 let variant = env
                     .variant(task)
                     .with_context(|| format!("--variant {v}"))?;
-                let (imgs, _) = episode(task, &expert, &variant, 0, (width, height), &common)?;
-                let img = imgs.get(step).or(imgs.last()).context("no frames")?.clone();
-                thumbs.push((label.to_string(), img));
+                envs.push((label.to_string(), variant));
             }
-            let title = format!(
-                "{task}: the demonstrator's policy at step {step} in each learner environment"
-            );
-            (out, soil_deploy::figure::captioned_tiles(&title, &thumbs)?)
+            let img = soil_deploy::figure::variant_thumbnails(
+                task,
+                &expert,
+                &envs,
+                step,
+                (out.width, out.height),
+                &out.common.assets(),
+            )?;
+            (out.out, img)
         }
     };
     soil_deploy::render::write_png(&out, &img)?;
@@ -824,10 +788,7 @@ fn run(cli: Cli) -> Result<()> {
                     soil_deploy::render::Source::Demo { set: &set, episode }
                 }
                 None => {
-                    let path = match policy {
-                        Some(p) if p.is_dir() => p.join("best_policy.json"),
-                        p => common.policy_path(&p, task)?,
-                    };
+                    let path = common.policy_path(&policy, task)?;
                     policy_file = data::load_policy_for(&path, task)?;
                     soil_deploy::render::Source::Policy {
                         policy: &policy_file,

@@ -323,18 +323,10 @@ fn draw_all(a: RenderArgs) -> Result<(RenderReport, Vec<Image>)> {
                     if ep.actions.is_some() { " and actions" } else { " and no actions" },
                 );
             };
-            env.reset_to(init)
-                .with_context(|| format!("demo {episode}: initial state"))?;
-            draw(&mut env, 0);
             let m = env.act_dim();
-            let (mut ret, mut goal) = (0.0, 0usize);
-            for (t, act) in actions.chunks(m).enumerate() {
-                let s = env.step(act)?;
-                ret += s.reward;
-                goal += s.goal_achieved as usize;
-                draw(&mut env, t + 1);
-            }
-            episodes.push((ret, goal > a.task.success_threshold()));
+            let (ret, goals) = crate::demos::replay_episode(&mut env, init, actions, m, &mut draw)
+                .with_context(|| format!("demo {episode}"))?;
+            episodes.push((ret, goals > a.task.success_threshold()));
         }
     }
     if let Some(e) = failure {

@@ -7,6 +7,7 @@ use soil_actor::{assets, EnvVariant, TaskId};
 use soil_deploy::render::{free_camera, run, RenderArgs, Source};
 use soil_mujoco::render::{Camera, RenderError, Renderer};
 use soil_nn::GaussianPolicy;
+use soil_protocol::demos::DemoSet;
 use soil_protocol::Mode;
 use std::path::Path;
 
@@ -43,6 +44,17 @@ fn args<'a>(
         strip: None,
         show_progress: false,
     }
+}
+
+/// Door's demo `episode` of `set`, played back into `out`.
+fn demo<'a>(
+    set: &'a DemoSet,
+    episode: usize,
+    out: &'a Path,
+    v: &'a EnvVariant,
+    assets: &'a Path,
+) -> RenderArgs<'a> {
+    args(TaskId::Door, Source::Demo { set, episode }, v, out, assets)
 }
 
 #[test]
@@ -127,17 +139,7 @@ fn a_gif_and_a_demo_played_back() {
     })
     .unwrap();
     let gif = tmp.path().join("demo.gif");
-    let rep = run(args(
-        TaskId::Door,
-        Source::Demo {
-            set: &set,
-            episode: 0,
-        },
-        &v,
-        &gif,
-        &a_dir,
-    ))
-    .unwrap();
+    let rep = run(demo(&set, 0, &gif, &v, &a_dir)).unwrap();
     assert_eq!(rep.format, "gif");
     assert_eq!(rep.frames, 21); // 200 steps at 10 fps, t = 0 included
     let bytes = std::fs::read(&gif).unwrap();
@@ -157,61 +159,25 @@ fn a_gif_and_a_demo_played_back() {
     // a state-only demo cannot be played back, and says why
     let mut state_only = set.clone();
     state_only.episodes[0].actions = None;
-    let e = run(args(
-        TaskId::Door,
-        Source::Demo {
-            set: &state_only,
-            episode: 0,
-        },
-        &v,
-        &tmp.path().join("x.gif"),
-        &a_dir,
-    ))
-    .unwrap_err()
-    .to_string();
+    let e = run(demo(&state_only, 0, &tmp.path().join("x.gif"), &v, &a_dir))
+        .unwrap_err()
+        .to_string();
     assert!(
         e.contains("cannot be played back") && e.contains("no actions"),
         "{e}"
     );
-    let e = run(args(
-        TaskId::Door,
-        Source::Demo {
-            set: &set,
-            episode: 3,
-        },
-        &v,
-        &tmp.path().join("y.gif"),
-        &a_dir,
-    ))
-    .unwrap_err()
-    .to_string();
+    let e = run(demo(&set, 3, &tmp.path().join("y.gif"), &v, &a_dir))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("--episode 3") && e.contains("1 episodes"), "{e}");
     // a bad camera, a bad extension
-    let mut a = args(
-        TaskId::Door,
-        Source::Demo {
-            set: &set,
-            episode: 0,
-        },
-        &v,
-        &gif,
-        &a_dir,
-    );
+    let mut a = demo(&set, 0, &gif, &v, &a_dir);
     a.camera = Camera::Named("view_9".into());
     let e = run(a).unwrap_err().to_string();
     assert!(e.contains("view_9") && e.contains("vil_camera"), "{e}");
     let png = tmp.path().join("one.png");
-    let e = run(args(
-        TaskId::Door,
-        Source::Demo {
-            set: &set,
-            episode: 0,
-        },
-        &v,
-        &png,
-        &a_dir,
-    ))
-    .unwrap_err()
-    .to_string();
+    let e = run(demo(&set, 0, &png, &v, &a_dir))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains(".gif or .mp4"), "{e}");
 }

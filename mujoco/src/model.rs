@@ -252,7 +252,6 @@ model_arrays! {
     geom_condim, geom_condim_mut: i32 = ngeom * 1;
     geom_matid, geom_matid_mut: i32 = ngeom * 1;
     geom_friction, geom_friction_mut: f64 = ngeom * 3;
-    geom_dataid, geom_dataid_mut: i32 = ngeom * 1;
     actuator_ctrlrange, actuator_ctrlrange_mut: f64 = nu * 2;
     actuator_gainprm, actuator_gainprm_mut: f64 = nu * NGAIN;
     actuator_biasprm, actuator_biasprm_mut: f64 = nu * NBIAS;

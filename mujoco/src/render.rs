@@ -47,8 +47,10 @@ pub struct Image {
     pub rgb: Vec<u8>,
 }
 
-/// MuJoCo's GL function table is process-global (glad, filled by `mjr_makeContext`): two
-/// threads making or using contexts at once crash it, so renderers take turns.
+/// MuJoCo's GL function table is process-global (glad, filled by `mjr_makeContext`) and an
+/// OSMesa context is current per thread: renderers take turns rather than rely on both being
+/// thread-safe. (The crash once blamed on concurrency was libOSMesa being unloaded under a
+/// live table; it is now loaded once and never unloaded.)
 static GL_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn gl_lock() -> std::sync::MutexGuard<'static, ()> {
