@@ -78,9 +78,14 @@ pub fn demos_pickle_path(data: &Path, task: TaskId) -> PathBuf {
 pub fn load_policy(path: &Path) -> Result<GaussianPolicy> {
     let bytes =
         std::fs::read(path).with_context(|| format!("reading policy {}", path.display()))?;
+    policy_from_bytes(&bytes, &path.display().to_string())
+}
+
+/// [`load_policy`] on a file's bytes; `name` is the file errors name.
+pub fn policy_from_bytes(bytes: &[u8], name: &str) -> Result<GaussianPolicy> {
     let policy = if bytes.first() == Some(&0x80) {
-        let w = soil_pickle::hand_dapg::read_policy(&bytes)
-            .with_context(|| format!("{}: not a readable mjrl policy pickle", path.display()))?;
+        let w = soil_pickle::hand_dapg::read_policy(bytes)
+            .with_context(|| format!("{name}: not a readable mjrl policy pickle"))?;
         GaussianPolicy::from_parts(
             &layer_sizes(&w),
             w.layers.into_iter().map(|l| (l.weight, l.bias)).collect(),
@@ -91,12 +96,11 @@ pub fn load_policy(path: &Path) -> Result<GaussianPolicy> {
             w.out_shift,
             w.out_scale,
         )
-        .with_context(|| format!("{}: invalid policy", path.display()))?
+        .with_context(|| format!("{name}: invalid policy"))?
     } else {
-        let text = std::str::from_utf8(&bytes)
-            .with_context(|| format!("{}: neither JSON nor a pickle", path.display()))?;
-        GaussianPolicy::from_json_str(text)
-            .with_context(|| format!("{}: invalid policy", path.display()))?
+        let text = std::str::from_utf8(bytes)
+            .with_context(|| format!("{name}: neither JSON nor a pickle"))?;
+        GaussianPolicy::from_json_str(text).with_context(|| format!("{name}: invalid policy"))?
     };
     Ok(policy)
 }

@@ -14,18 +14,28 @@ use std::path::Path;
 /// dimensions against the task.
 pub fn import_pickle(path: &Path, task: TaskId) -> Result<DemoSet> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    let episodes = soil_pickle::hand_dapg::read_demos(&bytes).with_context(|| {
-        format!(
-            "{}: not a readable hand_dapg demonstration pickle",
-            path.display()
-        )
-    })?;
+    let source = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    import_pickle_bytes(&bytes, &path.display().to_string(), &source, task)
+}
+
+/// [`import_pickle`] on a file's bytes: `name` is what errors call the file, `source` what the
+/// set's header records.
+pub fn import_pickle_bytes(
+    bytes: &[u8],
+    name: &str,
+    source: &str,
+    task: TaskId,
+) -> Result<DemoSet> {
+    let episodes = soil_pickle::hand_dapg::read_demos(bytes)
+        .with_context(|| format!("{name}: not a readable hand_dapg demonstration pickle"))?;
     let mut out = Vec::with_capacity(episodes.len());
     for (i, ep) in episodes.into_iter().enumerate() {
         if ep.observations.cols != task.obs_dim() {
             bail!(
-                "{}: episode {i} has {}-dim observations, but {task} has {}",
-                path.display(),
+                "{name}: episode {i} has {}-dim observations, but {task} has {}",
                 ep.observations.cols,
                 task.obs_dim()
             );
@@ -33,8 +43,7 @@ pub fn import_pickle(path: &Path, task: TaskId) -> Result<DemoSet> {
         let actions = match ep.actions {
             Some(a) if a.cols != task.act_dim() => {
                 bail!(
-                    "{}: episode {i} has {}-dim actions, but {task} has {}",
-                    path.display(),
+                    "{name}: episode {i} has {}-dim actions, but {task} has {}",
                     a.cols,
                     task.act_dim()
                 )
@@ -60,32 +69,35 @@ pub fn import_pickle(path: &Path, task: TaskId) -> Result<DemoSet> {
             obs_dim: task.obs_dim(),
             act_dim: task.act_dim(),
             has_actions,
-            source: format!(
-                "hand_dapg {}",
-                path.file_name()
-                    .map(|n| n.to_string_lossy())
-                    .unwrap_or_default()
-            ),
+            source: format!("hand_dapg {source}"),
         },
         episodes: out,
     };
     set.validate()
-        .map_err(|(i, why)| anyhow::anyhow!("{}: episode {i}: {why}", path.display()))?;
+        .map_err(|(i, why)| anyhow::anyhow!("{name}: episode {i}: {why}"))?;
     Ok(set)
 }
 
 /// Reads a demonstration file of either kind (soil's own, or a hand_dapg pickle).
 pub fn load(path: &Path, task: TaskId) -> Result<DemoSet> {
-    let head = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    let set = if head.first() == Some(&0x80) {
-        import_pickle(path, task)?
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let source = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    from_bytes(&bytes, &path.display().to_string(), &source, task)
+}
+
+/// [`load`] on a file's bytes (`name`, `source` as in [`import_pickle_bytes`]).
+pub fn from_bytes(bytes: &[u8], name: &str, source: &str, task: TaskId) -> Result<DemoSet> {
+    let set = if bytes.first() == Some(&0x80) {
+        import_pickle_bytes(bytes, name, source, task)?
     } else {
-        DemoSet::from_bytes(&head, &path.display().to_string())?
+        DemoSet::from_bytes(bytes, name)?
     };
     if set.header.task != task.name() {
         bail!(
-            "{}: demonstrations are for {}, not {task}",
-            path.display(),
+            "{name}: demonstrations are for {}, not {task}",
             set.header.task
         );
     }

@@ -230,7 +230,9 @@ impl Hasher {
     }
 }
 
-fn checksum(bytes: &[u8]) -> u64 {
+/// The checksum that ends a checkpoint, over all bytes before it (public for tools that build
+/// checkpoints byte by byte, such as the fuzz targets, which re-seal what they mutate).
+pub fn checksum(bytes: &[u8]) -> u64 {
     let mut h = Hasher::new();
     h.update(bytes);
     h.finish()

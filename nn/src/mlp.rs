@@ -114,8 +114,9 @@ impl Activation {
 /// Errors building a network.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum MlpError {
-    /// Fewer than two layer sizes, or a zero size.
-    #[error("invalid layer sizes {0:?}: need at least two sizes, all positive")]
+    /// Fewer than two layer sizes, a zero size, one above [`MAX_LAYER_SIZE`], or more
+    /// parameters than memory could hold.
+    #[error("invalid layer sizes {0:?}: need at least two sizes, each in 1..=2^20")]
     InvalidSizes(Vec<usize>),
     /// Parameter vector length does not match the architecture.
     #[error("parameter vector has {got} entries but layer sizes {sizes:?} need {expected}")]
@@ -156,24 +157,30 @@ pub struct MlpLayout {
     path: MatmulPath,
 }
 
+/// The widest layer a network may have: far above any network here, and small enough that a
+/// layer's size products cannot overflow (sizes come from checkpoints and policy files too).
+pub const MAX_LAYER_SIZE: usize = 1 << 20;
+
 impl MlpLayout {
     /// Layout for `sizes = [n_in, h1, …, n_out]`.
     pub fn new(sizes: &[usize], activation: Activation) -> Result<Self, MlpError> {
-        if sizes.len() < 2 || sizes.contains(&0) {
-            return Err(MlpError::InvalidSizes(sizes.to_vec()));
+        let invalid = || MlpError::InvalidSizes(sizes.to_vec());
+        if sizes.len() < 2 || sizes.iter().any(|&n| n == 0 || n > MAX_LAYER_SIZE) {
+            return Err(invalid());
         }
         let mut offsets = Vec::with_capacity(sizes.len() - 1);
-        let mut off = 0;
+        let mut off = 0usize;
         for w in sizes.windows(2) {
             offsets.push(off);
-            off += w[0] * w[1] + w[1];
+            off = off.checked_add(w[0] * w[1] + w[1]).ok_or_else(invalid)?;
         }
         let mut t_offsets = Vec::with_capacity(sizes.len() - 1);
-        let mut t_len = 0;
+        let mut t_len = 0usize;
         for w in sizes.windows(2) {
             t_offsets.push(t_len);
             // whole cache lines, so that every layer's copy starts on one (`AlignedVec`)
-            t_len += kernels::transposed_len(w[1], w[0]).next_multiple_of(8);
+            let len = kernels::transposed_len(w[1], w[0]).next_multiple_of(8);
+            t_len = t_len.checked_add(len).ok_or_else(invalid)?;
         }
         Ok(Self {
             sizes: sizes.to_vec(),

@@ -273,3 +273,22 @@ fn multi_block_batches_match_separate_blocks() {
         }
     }
 }
+
+/// Layer sizes come from checkpoints and policy files: sizes whose products overflow a usize
+/// (found by the fuzzer in a learner checkpoint's baseline) are refused, not wrapped.
+#[test]
+fn layer_sizes_that_overflow_are_refused() {
+    use soil_nn::{Activation, MlpError, MlpLayout};
+    for sizes in [
+        vec![1usize << 33, 1 << 32],
+        vec![usize::MAX, 2],
+        vec![3, (1 << 20) + 1],
+    ] {
+        assert!(matches!(
+            MlpLayout::new(&sizes, Activation::Tanh),
+            Err(MlpError::InvalidSizes(_))
+        ));
+        assert!(soil_nn::Mlp::from_params(&sizes, Activation::Tanh, vec![0.0; 4]).is_err());
+    }
+    assert!(MlpLayout::new(&[1 << 20, 1], Activation::Tanh).is_ok());
+}

@@ -168,9 +168,14 @@ pub fn planned_iterations(cfg: &RunConfig) -> usize {
 
 /// Reads, validates and expands a grid file.
 pub fn load(path: &Path) -> Result<Grid> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading grid file {}", path.display()))?;
+    parse(&text, path)
+}
+
+/// [`load`] on a grid file's text; `path` names it and gives the default name.
+pub fn parse(text: &str, path: &Path) -> Result<Grid> {
     let file = path.display().to_string();
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading grid file {file}"))?;
     let mut table: toml::Table = text
         .parse()
         .with_context(|| format!("{file}: invalid TOML"))?;

@@ -162,13 +162,33 @@ impl RunConfig {
         method: Option<Method>,
         overrides: &[String],
     ) -> Result<RunConfig> {
+        let text = match file {
+            Some(p) => Some(
+                std::fs::read_to_string(p)
+                    .with_context(|| format!("reading config {}", p.display()))?,
+            ),
+            None => None,
+        };
+        let name = file.map(|p| p.display().to_string()).unwrap_or_default();
+        RunConfig::resolve_text(
+            text.as_deref().map(|t| (t, name.as_str())),
+            task,
+            method,
+            overrides,
+        )
+    }
+
+    /// [`RunConfig::resolve`] on a config file's text, named as the file in errors.
+    pub fn resolve_text(
+        file: Option<(&str, &str)>,
+        task: Option<TaskId>,
+        method: Option<Method>,
+        overrides: &[String],
+    ) -> Result<RunConfig> {
         let user: toml::Table = match file {
-            Some(p) => {
-                let text = std::fs::read_to_string(p)
-                    .with_context(|| format!("reading config {}", p.display()))?;
-                text.parse()
-                    .with_context(|| format!("{}: invalid TOML", p.display()))?
-            }
+            Some((text, name)) => text
+                .parse()
+                .with_context(|| format!("{name}: invalid TOML"))?,
             None => toml::Table::new(),
         };
         let mut layered = user.clone();

@@ -50,7 +50,9 @@ mod tests;
 pub use error::WireError;
 pub use headers::{LabelsHeader, MsgHeader, PolicyHeader, TrajHeader, MAX_POLICY_LAYERS};
 pub use labels::{read_labels, send_labels};
-pub use msg::{ActorMsg, Assign, Control, MsgPublisher, MsgSubscriber, MAX_MSG_BYTES};
+pub use msg::{
+    decode as decode_message, ActorMsg, Assign, Control, MsgPublisher, MsgSubscriber, MAX_MSG_BYTES,
+};
 pub use policy::{
     policy_header, policy_payload_len, read_policy, send_policy, write_policy, ACTIVATION_RELU,
     ACTIVATION_TANH,

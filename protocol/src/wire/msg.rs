@@ -157,8 +157,9 @@ impl<S: Service, M: DeserializeOwned> MsgSubscriber<S, M> {
     }
 }
 
-/// Decodes one message; trailing bytes are an error.
-pub(crate) fn decode<M: DeserializeOwned>(bytes: &[u8]) -> Result<M, String> {
+/// Decodes one message sample's payload, as every [`MsgSubscriber`] does; trailing bytes are
+/// an error.
+pub fn decode<M: DeserializeOwned>(bytes: &[u8]) -> Result<M, String> {
     match postcard::take_from_bytes::<M>(bytes) {
         Ok((m, [])) => Ok(m),
         Ok((_, rest)) => Err(format!("{} trailing bytes after the message", rest.len())),

@@ -1,0 +1,20 @@
+//! The inverse trainer's checkpoint (`inverse.bin`; config, replay buffer, ensemble, Adam,
+//! normaliser, RNGs). Its last 8 bytes are a checksum: the target re-seals each mutated body,
+//! so that the decoder behind the check is what gets fuzzed (a plain corruption is caught by
+//! the checksum, which the regression tests cover).
+#![no_main]
+use libfuzzer_sys::fuzz_target;
+use soil_inverse::{checkpoint::checksum, InverseTrainer};
+
+fuzz_target!(|bytes: &[u8]| {
+    let _ = InverseTrainer::from_bytes(bytes);
+    if bytes.len() >= 8 {
+        let body = &bytes[..bytes.len() - 8];
+        let mut sealed = body.to_vec();
+        sealed.extend_from_slice(&checksum(body).to_le_bytes());
+        if let Ok(t) = InverseTrainer::from_bytes(&sealed) {
+            // A restored trainer writes itself back identically.
+            assert_eq!(t.to_bytes(), sealed, "checkpoint does not round-trip");
+        }
+    }
+});
