@@ -25,8 +25,9 @@ use tokio::sync::mpsc;
 
 /// Soil-format copy of pickle demonstrations, in the run directory.
 pub const DEMOS: &str = "demos.soil";
-/// A crashed actor is restarted at most this many times per [`RESTART_WINDOW`].
-const MAX_RESTARTS: usize = 3;
+/// A crashed actor is restarted at most this many times per [`RESTART_WINDOW`] (by default:
+/// an actor that keeps crashing is a bug to show, not to hide).
+pub const MAX_RESTARTS: usize = 3;
 const RESTART_WINDOW: Duration = Duration::from_secs(60);
 /// After the learner finished, the others get this long to see `Stop` and exit.
 const FINISH_GRACE: Duration = Duration::from_secs(15);
@@ -40,6 +41,9 @@ pub struct Options<'a> {
     /// Environments per actor process.
     pub envs: usize,
     pub quiet: bool,
+    /// Restarts of one actor allowed within a minute before the run stops ([`MAX_RESTARTS`];
+    /// `soil bench soak` kills actors on purpose and raises it).
+    pub max_restarts: usize,
 }
 
 /// `--actors`: a number, or `auto` (the machine's cores).
@@ -271,6 +275,7 @@ pub fn run(cfg: RunConfig, opt: Options) -> Result<()> {
         iterations,
         quiet,
         out,
+        opt.max_restarts,
     ))
 }
 
@@ -405,6 +410,7 @@ async fn supervise(
     iterations: usize,
     quiet: bool,
     out_dir: PathBuf,
+    max_restarts: usize,
 ) -> Result<()> {
     let bar = if !quiet && std::io::stderr().is_terminal() {
         let pb = crate::progress::bar(iterations, "iterations");
@@ -493,10 +499,10 @@ async fn supervise(
                             while r.front().is_some_and(|t| now.duration_since(*t) > RESTART_WINDOW) {
                                 r.pop_front();
                             }
-                            if r.len() >= MAX_RESTARTS {
+                            if r.len() >= max_restarts {
                                 failure = Some(format!(
-                                    "soil-{} exited with {} ({MAX_RESTARTS} restarts within {}s already)",
-                                    spec.name, describe(&status), RESTART_WINDOW.as_secs()
+                                    "soil-{} exited with {} ({} restarts within {}s already)",
+                                    spec.name, describe(&status), max_restarts, RESTART_WINDOW.as_secs()
                                 ));
                                 break;
                             }

@@ -365,6 +365,9 @@ struct RunArgs {
     /// Environments per actor process (distributed runs)
     #[arg(long, default_value_t = 1)]
     envs: usize,
+    /// Restarts of one crashed actor allowed within a minute before a distributed run stops
+    #[arg(long, default_value_t = soil_deploy::cluster::MAX_RESTARTS)]
+    max_restarts: usize,
     #[command(flatten)]
     common: Common,
 }
@@ -406,6 +409,7 @@ impl RunArgs {
                 actors: self.actors,
                 envs: self.envs,
                 quiet: self.quiet,
+                max_restarts: self.max_restarts,
             },
         )
     }
@@ -525,6 +529,106 @@ enum BenchCommand {
     /// The local cluster with 1..N actors against the serial trainer and mj_step: throughput,
     /// iteration time split, latency, idle CPU, memory (writes OUT/report.json)
     Cluster(BenchClusterArgs),
+    /// A cluster run under random SIGKILLs (actors every few seconds, the learner and inverse
+    /// trainer now and then, resumed from their checkpoint) against the same run without
+    /// faults: kills, restarts, requeued episodes, memory, /dev/shm, equality of metrics and
+    /// final policy (writes OUT/report.json)
+    Soak(BenchSoakArgs),
+}
+
+#[derive(Args)]
+struct BenchSoakArgs {
+    #[arg(long, default_value = "pen")]
+    task: TaskId,
+    #[arg(long, value_enum, default_value = "soil")]
+    method: train::Method,
+    /// Demonstrations; default runs/<task>-expert.demos (recorded from the expert if missing)
+    #[arg(long)]
+    demos: Option<PathBuf>,
+    #[arg(long, default_value_t = 300)]
+    iterations: usize,
+    #[arg(long, default_value_t = 8)]
+    trajectories: usize,
+    #[arg(long, default_value_t = 2)]
+    eval_episodes: usize,
+    #[arg(long, default_value_t = 4)]
+    actors: usize,
+    /// Mean seconds between SIGKILLs of a random actor (0: never)
+    #[arg(long, default_value_t = 3.0)]
+    kill_actor_every: f64,
+    /// Mean seconds between SIGKILLs of the learner (0: never)
+    #[arg(long, default_value_t = 60.0)]
+    kill_learner_every: f64,
+    /// Mean seconds between SIGKILLs of the inverse trainer (0: never)
+    #[arg(long, default_value_t = 45.0)]
+    kill_inverse_every: f64,
+    /// Seeds the chaos (which process, when)
+    #[arg(long, default_value_t = 1)]
+    chaos_seed: u64,
+    /// Override any config key, as in `soil train`
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
+    /// Output directory (must be new or empty); default runs/bench/soak-<task>-<unix time>
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    common: Common,
+}
+
+impl BenchSoakArgs {
+    fn run(&self) -> Result<()> {
+        let mut o = vec![
+            format!("iterations={}", self.iterations),
+            format!("trajectories={}", self.trajectories),
+            format!("eval_episodes={}", self.eval_episodes),
+            // A replay buffer that is full after warm-up (25 iterations of 8 pen episodes), so
+            // that the inverse trainer's memory can be flat; --set overrides it.
+            "inverse.buffer_capacity=20000".into(),
+        ];
+        if self.method.uses_demos() {
+            let demos = self
+                .demos
+                .clone()
+                .unwrap_or_else(|| PathBuf::from(format!("runs/{}-expert.demos", self.task)));
+            soil_deploy::demos::ensure_standard(&demos, self.task, &self.common.assets(), 2)?;
+            o.push(format!("demos={:?}", demos.display().to_string()));
+        }
+        o.extend(self.overrides.iter().cloned());
+        let cfg = train::RunConfig::resolve(None, Some(self.task), Some(self.method), &o)?;
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        let out = self
+            .out
+            .clone()
+            .unwrap_or_else(|| PathBuf::from(format!("runs/bench/soak-{}-{secs}", self.task)));
+        let report = bench::soak::run(bench::soak::Options {
+            cfg,
+            out: &out,
+            actors: self.actors,
+            actor_every: self.kill_actor_every,
+            learner_every: self.kill_learner_every,
+            inverse_every: self.kill_inverse_every,
+            seed: self.chaos_seed,
+        })?;
+        std::fs::write(
+            out.join("report.json"),
+            serde_json::to_string_pretty(&report)?,
+        )?;
+        if self.json {
+            println!("{}", serde_json::to_string(&report)?);
+        } else {
+            print!("{}", bench::soak::markdown(&report));
+            println!("\n(report: {})", out.join("report.json").display());
+        }
+        if !(report.rows_equal && report.policy_equal) {
+            anyhow::bail!("the run under faults differs from the run without them");
+        }
+        Ok(())
+    }
 }
 
 #[derive(Args)]
@@ -693,6 +797,7 @@ fn figures(file: &std::path::Path) -> Result<()> {
 }
 
 fn main() -> ExitCode {
+    soil_protocol::wire::restrict_file_modes();
     soil_protocol::wire::init_tracing();
     let cli = Cli::parse();
     // A bad SOIL_KERNEL is a clean error here, not a panic inside the first kernel.
@@ -1069,6 +1174,7 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Bench(BenchCommand::Cluster(a)) => a.run()?,
+        Command::Bench(BenchCommand::Soak(a)) => a.run()?,
         Command::Bench(BenchCommand::Render {
             tasks,
             width,

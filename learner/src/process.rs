@@ -394,6 +394,11 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
                 Ok(Some(ActorMsg::Want { actor, .. })) if refused.contains(&actor) => {}
                 Ok(Some(ActorMsg::Hello { actor, pid, .. })) => {
                     refused.remove(&actor);
+                    // The same actor id from a new process (restarted after a crash, maybe
+                    // before its death was noticed): the old process's items go back.
+                    if q.actors.get(&actor).is_some_and(|v| v.pid != pid) {
+                        q.give_back(actor, "restarted");
+                    }
                     // A (re)announcing actor: its demand starts over (msg.rs); its Want follows.
                     q.actors.insert(
                         actor,

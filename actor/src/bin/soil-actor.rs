@@ -39,6 +39,7 @@ struct Args {
 }
 
 fn main() -> ExitCode {
+    wire::restrict_file_modes();
     wire::init_process_logging();
     let args = Args::parse();
     let variant = match soil_actor::EnvVariant::from_assignments(&args.env) {

@@ -162,6 +162,7 @@ pub fn run(opt: Options) -> Result<Report> {
                 actors: n,
                 envs: 1,
                 quiet: true,
+                max_restarts: cluster::MAX_RESTARTS,
             },
         )?;
         let processes = sampler.finish();

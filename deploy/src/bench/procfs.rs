@@ -17,6 +17,8 @@ pub struct Reading {
     pub cpu_s: f64,
     /// VmHWM: the kernel's peak resident set size, bytes.
     pub peak_rss: u64,
+    /// VmRSS: the resident set size now, bytes.
+    pub rss: u64,
     /// Sum of the sizes of the mappings of files under /dev/shm (iceoryx2's segments), bytes.
     pub shm_mapped: u64,
 }
@@ -42,11 +44,14 @@ pub fn read(pid: u32) -> Option<Reading> {
     let utime: f64 = f.get(11)?.parse().ok()?;
     let stime: f64 = f.get(12)?.parse().ok()?;
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let peak_rss = status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmHWM:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
-        .map_or(0, |kb| kb * 1024);
+    let kb = |key: &str| {
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix(key))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+            .map_or(0, |kb| kb * 1024)
+    };
+    let (peak_rss, rss) = (kb("VmHWM:"), kb("VmRSS:"));
     let maps = std::fs::read_to_string(format!("/proc/{pid}/maps")).unwrap_or_default();
     let shm_mapped = maps
         .lines()
@@ -60,8 +65,21 @@ pub fn read(pid: u32) -> Option<Reading> {
         name,
         cpu_s: (utime + stime) / ticks_per_s(),
         peak_rss,
+        rss,
         shm_mapped,
     })
+}
+
+/// The files under /dev/shm that `pid` maps (iceoryx2's segments of the services it uses).
+pub fn shm_files(pid: u32) -> Vec<std::path::PathBuf> {
+    let maps = std::fs::read_to_string(format!("/proc/{pid}/maps")).unwrap_or_default();
+    let mut files: Vec<std::path::PathBuf> = maps
+        .lines()
+        .filter_map(|l| l.find(" /dev/shm/").map(|i| l[i + 1..].trim().into()))
+        .collect();
+    files.sort();
+    files.dedup();
+    files
 }
 
 /// The pids of the direct children of `parent`.

@@ -38,6 +38,7 @@ fn parse_dims(s: &str) -> Result<(usize, usize), String> {
 }
 
 fn main() -> ExitCode {
+    wire::restrict_file_modes();
     wire::init_process_logging();
     let args = Args::parse();
     let result = RunConfigView::read(&args.config).and_then(|view| {

@@ -46,6 +46,7 @@ fn parse_dims(s: &str) -> Result<(usize, usize), String> {
 }
 
 fn main() -> ExitCode {
+    wire::restrict_file_modes();
     wire::init_process_logging();
     let a = Args::parse();
     let cfg = ProcessConfig {

@@ -142,6 +142,17 @@ pub fn init_process_logging() {
     init_logging();
 }
 
+/// Every soil process calls this first: whatever the user's umask, nothing it creates (run
+/// directories, checkpoints, logs, demo files) is group- or world-writable. iceoryx2's own
+/// segments and service files are owner-only already (0600; shared/spec/iceoryx2-notes.md §13).
+pub fn restrict_file_modes() {
+    // SAFETY: umask(2) cannot fail and has no memory effects; called before any thread starts.
+    unsafe {
+        let old = libc::umask(0o022);
+        libc::umask(old | 0o022);
+    }
+}
+
 /// Nanoseconds since the Unix epoch (send timestamps; comparable across processes of a host).
 pub fn now_ns() -> u64 {
     std::time::SystemTime::now()
