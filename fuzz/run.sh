@@ -48,7 +48,10 @@ if [ ! -f corpus/.seeded ]; then
   soil="$root/target/release/soil"
   runs=$(mktemp -d)
   trap 'rm -rf "$runs"' EXIT
-  common=(--serial --task pen --iterations 2 --trajectories 4 --eval-episodes 1 --threads 1 --quiet)
+  # Small networks and batches: the same code paths as a real run's checkpoint, in a few KB,
+  # so that each execution is fast.
+  common=(--serial --task pen --iterations 2 --trajectories 2 --eval-episodes 1 --threads 1 --quiet
+          --set 'learner.policy_hidden=[8]' --set 'learner.baseline.hidden=[8, 8]' --set 'inverse.hidden_sizes=[8, 8]')
   "$soil" train "${common[@]}" --method soil --demos corpus/demo_file/pen.demos --out "$runs/soil" >/dev/null || exit 1
   "$soil" train "${common[@]}" --method chamfer --demos corpus/demo_file/pen.demos --out "$runs/chamfer" >/dev/null || exit 1
   for r in soil chamfer; do
@@ -77,17 +80,20 @@ for t in "${targets[@]}"; do
   mkdir -p "corpus/$t" "artifacts/$t"
   seeds=$(extra "$t")
   args=("${mode[@]}" -rss_limit_mb=2048 -timeout=10 -print_final_stats=1 -artifact_prefix="artifacts/$t/")
-  # Big real files (the door demos pickle is 3.6 MB) need room; small seeds keep the default.
-  [ "$t" = pickle_demos ] && args+=(-max_len=4000000)
+  # The door demos pickle (3.6 MB) enters as its first 64 KB: whole, it would slow every
+  # execution 100-fold; MINI_DEMOS (pickle/tests/common/fixtures.rs) is a whole one.
+  [ "$t" = pickle_demos ] && args+=(-max_len=65536)
   [ -n "$seeds" ] && args+=(-seed_inputs="$seeds")
   log="artifacts/$t/last.log"
+  touch "artifacts/$t/.start"
   cargo fuzz run -s none "$t" "corpus/$t" -- "${args[@]}" >"$log" 2>&1
   rc=$?
   execs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$log" | tail -1)
   cov=$(grep -oE 'cov: [0-9]+ ft: [0-9]+' "$log" | tail -1)
   secs=$(sed -n 's/^Done [0-9]* runs in \([0-9]*\) second.*/\1/p' "$log" | tail -1)
   files=$(find "corpus/$t" -type f ! -name '.seeded' | wc -l)
-  found=$(find "artifacts/$t" -type f \( -name 'crash-*' -o -name 'timeout-*' -o -name 'oom-*' -o -name 'leak-*' \) | wc -l)
+  # Only this run's findings (earlier ones stay in artifacts/ until made regression tests).
+  found=$(find "artifacts/$t" -type f -newer "artifacts/$t/.start" \( -name 'crash-*' -o -name 'timeout-*' -o -name 'oom-*' -o -name 'leak-*' \) | wc -l)
   printf 'fuzz: %-20s %10s execs in %4ss, %-18s corpus %5s, findings %s%s\n' \
     "$t" "${execs:-?}" "${secs:-?}" "${cov:-cov: ?}" "$files" "$found" "$([ $rc -ne 0 ] && echo " (exit $rc: $log)")"
   [ $rc -eq 0 ] && [ "$found" -eq 0 ] || status=1

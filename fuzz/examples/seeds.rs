@@ -19,6 +19,11 @@ use soil_protocol::wire::{
 use soil_protocol::{Mode, Trajectory, WorkItem};
 use std::path::{Path, PathBuf};
 
+/// CPython/numpy pickles captured as byte literals (the pickle crate's test fixtures).
+#[allow(dead_code)]
+#[path = "../../pickle/tests/common/fixtures.rs"]
+mod fixtures;
+
 fn put(root: &Path, target: &str, name: &str, bytes: &[u8]) {
     let dir = root.join(target);
     std::fs::create_dir_all(&dir).unwrap();
@@ -188,6 +193,8 @@ fn main() {
             &set.to_bytes(),
         );
     }
+    put(&root, "pickle_demos", "mini-demos.pickle", fixtures::MINI_DEMOS);
+    put(&root, "pickle_policy", "plain.pickle", fixtures::PLAIN);
     let deep = GaussianPolicy::new(3, 2, &[4, 4, 4], 0.0, &mut rng);
     put(&root, "shm_policy", "deep", &policy_sample(&deep));
     put(

@@ -40,8 +40,11 @@ pub struct Memory {
     pub role: String,
     /// Largest VmRSS of one process of this role over the whole chaos run.
     pub peak_rss_bytes: u64,
-    /// Largest VmRSS of one process of this role in the first sample after warm-up.
+    /// Largest VmRSS of one process of this role in the first sample after warm-up (a quarter
+    /// of the iterations: the replay buffer of the soak's settings is full by then).
     pub warm_rss_bytes: u64,
+    /// The same at half of the iterations.
+    pub half_rss_bytes: u64,
     /// The same in the last sample before the run ended.
     pub final_rss_bytes: u64,
 }
@@ -70,8 +73,10 @@ pub struct Report {
     pub first_difference: Option<String>,
     pub policy_equal: bool,
     pub memory: Vec<Memory>,
-    /// Bytes the run's shared-memory files occupy (tmpfs blocks), after warm-up and at the end.
+    /// Bytes the run's shared-memory files occupy (tmpfs blocks), after warm-up, at half of
+    /// the iterations and at the end.
     pub shm_warm_bytes: u64,
+    pub shm_half_bytes: u64,
     pub shm_final_bytes: u64,
     pub shm_peak_bytes: u64,
 }
@@ -119,6 +124,16 @@ fn cluster(
     if dir.join("checkpoint.bin").is_file() {
         c.arg("--resume");
     }
+    // The cluster must not outlive the soak (Ctrl-C, or the soak itself killed): it gets
+    // SIGTERM when this thread's process dies, and stops its children as on Ctrl-C.
+    // SAFETY: prctl(2) is async-signal-safe; nothing else runs between fork and exec.
+    unsafe {
+        use std::os::unix::process::CommandExt;
+        c.pre_exec(|| {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            Ok(())
+        });
+    }
     let mut child = c.spawn().context("starting soil cluster")?;
     *pid.lock().unwrap() = Some(child.id());
     let status = child.wait();
@@ -163,6 +178,7 @@ struct Chaos {
     kills: BTreeMap<String, usize>,
     memory: BTreeMap<&'static str, Memory>,
     shm_warm: Option<u64>,
+    shm_half: Option<u64>,
     shm_final: u64,
     shm_peak: u64,
 }
@@ -198,6 +214,7 @@ fn chaos(
         {
             let mut s = state.lock().unwrap();
             let warm = done >= warmup;
+            let half = done >= 2 * warmup;
             for (&r, &b) in &rss {
                 let m = s.memory.entry(r).or_insert_with(|| Memory {
                     role: r.into(),
@@ -207,11 +224,17 @@ fn chaos(
                 if warm && m.warm_rss_bytes == 0 {
                     m.warm_rss_bytes = b;
                 }
+                if half && m.half_rss_bytes == 0 {
+                    m.half_rss_bytes = b;
+                }
                 m.final_rss_bytes = b;
             }
             if shm > 0 {
                 if warm && s.shm_warm.is_none() {
                     s.shm_warm = Some(shm);
+                }
+                if half && s.shm_half.is_none() {
+                    s.shm_half = Some(shm);
                 }
                 s.shm_final = shm;
                 s.shm_peak = s.shm_peak.max(shm);
@@ -289,7 +312,7 @@ pub fn run(opt: Options) -> Result<Report> {
     );
     // Anything slower than this is a hang.
     let deadline = Duration::from_secs_f64(clean_wall_s * 20.0 + 300.0);
-    let warmup = (cfg.iterations / 10).clamp(1, 10);
+    let warmup = (cfg.iterations / 4).max(1);
     let stop = AtomicBool::new(false);
     let state = Mutex::new(Chaos::default());
     let log = opt.out.join("chaos.log");
@@ -363,6 +386,7 @@ pub fn run(opt: Options) -> Result<Report> {
         policy_equal,
         memory: s.memory.values().cloned().collect(),
         shm_warm_bytes: s.shm_warm.unwrap_or(0),
+        shm_half_bytes: s.shm_half.unwrap_or(0),
         shm_final_bytes: s.shm_final,
         shm_peak_bytes: s.shm_peak,
     })
@@ -381,7 +405,7 @@ pub fn markdown(r: &Report) -> String {
 \
          | metrics rows equal to the fault-free run's | {} of {}{} |\n\
          | final policy.json identical | {} |\n\
-         | /dev/shm after warm-up / end / peak (MiB) | {} / {} / {} |\n",
+         | /dev/shm at 1/4, 1/2, end of the run / peak (MiB) | {} / {} / {} / {} |\n",
         r.task,
         r.method,
         r.iterations,
@@ -403,15 +427,17 @@ pub fn markdown(r: &Report) -> String {
             .unwrap_or_default(),
         if r.policy_equal { "yes" } else { "NO" },
         mib(r.shm_warm_bytes),
+        mib(r.shm_half_bytes),
         mib(r.shm_final_bytes),
         mib(r.shm_peak_bytes),
     );
-    s.push_str("\n| process | RSS after warm-up (MiB) | final | peak |\n|---|---:|---:|---:|\n");
+    s.push_str("\n| process (largest of its kind) | RSS at 1/4 of the run (MiB) | at 1/2 | at the end | peak |\n|---|---:|---:|---:|---:|\n");
     for m in &r.memory {
         s.push_str(&format!(
-            "| {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} |\n",
             m.role,
             mib(m.warm_rss_bytes),
+            mib(m.half_rss_bytes),
             mib(m.final_rss_bytes),
             mib(m.peak_rss_bytes)
         ));
