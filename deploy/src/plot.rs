@@ -649,21 +649,50 @@ where
         })
         .collect();
     let legend_font: TextStyle = (FONT, 15).into();
+    let width = body.dim_in_pixel().0;
+    // At most half the figure; a longer entry wraps at spaces rather than running off the edge.
     let mut text_w = 0;
     for e in &entries {
         text_w = text_w.max(body.estimate_text_size(e, &legend_font)?.0);
     }
-    let width = body.dim_in_pixel().0;
     let legend_w = (text_w + 60).min(width / 2);
+    let room = legend_w.saturating_sub(42);
+    let mut wrapped: Vec<Vec<String>> = vec![];
+    for e in &entries {
+        let mut lines: Vec<String> = vec![];
+        for word in e.split(' ') {
+            match lines.last_mut() {
+                Some(line)
+                    if body
+                        .estimate_text_size(&format!("{line} {word}"), &legend_font)?
+                        .0
+                        <= room =>
+                {
+                    line.push(' ');
+                    line.push_str(word);
+                }
+                _ => lines.push(word.to_string()),
+            }
+        }
+        wrapped.push(lines);
+    }
     let (plots, legend) = body.split_horizontally(width - legend_w);
-    for (i, e) in entries.iter().enumerate() {
-        let (x, y) = (10, 50 + 24 * i as i32);
+    let mut y = 50;
+    for (i, lines) in wrapped.iter().enumerate() {
+        let x = 10;
         let colour = COLOURS[i % COLOURS.len()];
         legend.draw(&PathElement::new(
             vec![(x, y), (x + 24, y)],
             colour.stroke_width(3),
         ))?;
-        legend.draw(&Text::new(e.as_str(), (x + 32, y - 8), legend_font.clone()))?;
+        for (j, line) in lines.iter().enumerate() {
+            legend.draw(&Text::new(
+                line.as_str(),
+                (x + 32, y - 8 + 18 * j as i32),
+                legend_font.clone(),
+            ))?;
+        }
+        y += 24 + 18 * (lines.len() as i32 - 1);
     }
     let areas = plots.split_evenly((1, fig.panels.len()));
     for (area, p) in areas.iter().zip(&fig.panels) {
