@@ -577,6 +577,15 @@ struct BenchSoakArgs {
     common: Common,
 }
 
+/// `runs/bench/<kind>-<task>-<unix time>`: a new folder for each benchmark run.
+fn default_bench_out(kind: &str, task: TaskId) -> PathBuf {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    PathBuf::from(format!("runs/bench/{kind}-{task}-{secs}"))
+}
+
 impl BenchSoakArgs {
     fn run(&self) -> Result<()> {
         let mut o = vec![
@@ -597,14 +606,10 @@ impl BenchSoakArgs {
         }
         o.extend(self.overrides.iter().cloned());
         let cfg = train::RunConfig::resolve(None, Some(self.task), Some(self.method), &o)?;
-        let secs = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_secs())
-            .unwrap_or(0);
         let out = self
             .out
             .clone()
-            .unwrap_or_else(|| PathBuf::from(format!("runs/bench/soak-{}-{secs}", self.task)));
+            .unwrap_or_else(|| default_bench_out("soak", self.task));
         let report = bench::soak::run(bench::soak::Options {
             cfg,
             out: &out,
@@ -692,14 +697,10 @@ impl BenchClusterArgs {
         }
         o.extend(self.overrides.iter().cloned());
         let cfg = train::RunConfig::resolve(None, Some(self.task), Some(self.method), &o)?;
-        let secs = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_secs())
-            .unwrap_or(0);
         let out = self
             .out
             .clone()
-            .unwrap_or_else(|| PathBuf::from(format!("runs/bench/cluster-{}-{secs}", self.task)));
+            .unwrap_or_else(|| default_bench_out("cluster", self.task));
         let assets = self.common.assets();
         let report = bench::cluster::run(bench::cluster::Options {
             cfg,
