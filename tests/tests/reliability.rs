@@ -148,12 +148,20 @@ fn mapped_shm(pid: u32) -> Vec<PathBuf> {
     v
 }
 
-fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
+/// Every file below `dir` with its permission bits and modification time, read as it is
+/// found: a live run renames and removes files (checkpoint temporaries) all the time, and one
+/// gone by the time it is read is skipped.
+fn walk(dir: &Path, out: &mut Vec<(PathBuf, u32, SystemTime)>) {
     for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
         let p = e.path();
         match e.file_type() {
             Ok(t) if t.is_dir() => walk(&p, out),
-            Ok(_) => out.push(p),
+            Ok(_) => {
+                if let Ok(m) = std::fs::metadata(&p) {
+                    let t = m.modified().unwrap_or(SystemTime::UNIX_EPOCH);
+                    out.push((p, m.permissions().mode() & 0o777, t));
+                }
+            }
             Err(_) => {}
         }
     }
@@ -191,15 +199,22 @@ fn a_live_runs_shared_memory_is_the_owners_only_and_its_files_not_writable_by_ot
     // Shared memory the run's processes map; iceoryx2's files made since the run started.
     let procs = children(child.id());
     assert!(procs.len() >= 3, "learner and two actors: {procs:?}");
+    let mode = |p: &Path| std::fs::metadata(p).map(|m| m.permissions().mode() & 0o777);
     let mut shm: Vec<PathBuf> = procs.iter().flat_map(|&p| mapped_shm(p)).collect();
     shm.sort();
     shm.dedup();
+    // iceoryx2's one domain-wide management file (16 bytes, `<prefix><hash>_node…global_mgmt`)
+    // is world-rw by iceoryx2's design and holds no run data; every segment of the run is not.
+    shm.retain(|p| !p.to_string_lossy().ends_with(".global_mgmt"));
+    let shm: Vec<(PathBuf, u32)> = shm
+        .into_iter()
+        .filter_map(|p| Some((p.clone(), mode(&p).ok()?)))
+        .collect();
     let mut iox = vec![];
     walk(Path::new("/tmp/iceoryx2"), &mut iox);
-    iox.retain(|p| std::fs::metadata(p).is_ok_and(|m| m.modified().is_ok_and(|t| t >= started)));
+    iox.retain(|f| f.2 >= started);
     let mut run_files = vec![];
     walk(&dir, &mut run_files);
-    let mode = |p: &Path| std::fs::metadata(p).map(|m| m.permissions().mode() & 0o777);
     // SAFETY: kill(2) on our own child; SIGINT stops the cluster cleanly.
     unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
     let status = child.wait().unwrap();
@@ -209,33 +224,25 @@ fn a_live_runs_shared_memory_is_the_owners_only_and_its_files_not_writable_by_ot
         !shm.is_empty(),
         "the run's processes map no /dev/shm segment"
     );
-    // iceoryx2's one domain-wide management file (16 bytes, `<prefix><hash>_node…global_mgmt`)
-    // is world-rw by iceoryx2's design and holds no run data; every segment of the run is not.
-    shm.retain(|p| !p.to_string_lossy().ends_with(".global_mgmt"));
-    for p in &shm {
-        if let Ok(m) = mode(p) {
-            assert_eq!(
-                m & 0o077,
-                0,
-                "{}: mode {m:o}, not the owner's only",
-                p.display()
-            );
-        }
+    for (p, m) in &shm {
+        assert_eq!(
+            m & 0o077,
+            0,
+            "{}: mode {m:o}, not the owner's only",
+            p.display()
+        );
     }
     assert!(!iox.is_empty(), "no iceoryx2 file made under /tmp/iceoryx2");
-    for p in &iox {
-        if let Ok(m) = mode(p) {
-            assert_eq!(
-                m & 0o077,
-                0,
-                "{}: mode {m:o}, not the owner's only",
-                p.display()
-            );
-        }
+    for (p, m, _) in &iox {
+        assert_eq!(
+            m & 0o077,
+            0,
+            "{}: mode {m:o}, not the owner's only",
+            p.display()
+        );
     }
-    assert!(run_files.iter().any(|p| p.ends_with("checkpoint.bin")));
-    for p in &run_files {
-        let m = mode(p).unwrap();
+    assert!(run_files.iter().any(|f| f.0.ends_with("checkpoint.bin")));
+    for (p, m, _) in &run_files {
         assert_eq!(
             m & 0o022,
             0,
