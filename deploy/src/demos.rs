@@ -13,12 +13,19 @@ use std::path::Path;
 /// Reads hand_dapg's `<task>-v0_demos.pickle` into a [`DemoSet`] (with actions), checking the
 /// dimensions against the task.
 pub fn import_pickle(path: &Path, task: TaskId) -> Result<DemoSet> {
+    let (bytes, name, source) = read_named(path)?;
+    import_pickle_bytes(&bytes, &name, &source, task)
+}
+
+/// A demo file's bytes, the name errors call it by (its path) and the one a set's header
+/// records (its file name).
+fn read_named(path: &Path) -> Result<(Vec<u8>, String, String)> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     let source = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    import_pickle_bytes(&bytes, &path.display().to_string(), &source, task)
+    Ok((bytes, path.display().to_string(), source))
 }
 
 /// [`import_pickle`] on a file's bytes: `name` is what errors call the file, `source` what the
@@ -80,12 +87,8 @@ pub fn import_pickle_bytes(
 
 /// Reads a demonstration file of either kind (soil's own, or a hand_dapg pickle).
 pub fn load(path: &Path, task: TaskId) -> Result<DemoSet> {
-    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    let source = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    from_bytes(&bytes, &path.display().to_string(), &source, task)
+    let (bytes, name, source) = read_named(path)?;
+    from_bytes(&bytes, &name, &source, task)
 }
 
 /// [`load`] on a file's bytes (`name`, `source` as in [`import_pickle_bytes`]).
