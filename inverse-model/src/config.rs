@@ -73,6 +73,25 @@ impl NormStats {
     }
 }
 
+/// The arithmetic of the inverse model's training pass (issue 18).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Precision {
+    /// f64 throughout (default; the runs made before the key existed).
+    #[default]
+    F64,
+    /// The minibatch forward/backward in f32 (`soil_nn::mse_grad_f32`), Adam and the master
+    /// weights in f64: 1.9× faster at 256 × 256, 1.2× at 64 × 64 (`bench_mse32`). Labels and
+    /// errors are still predicted in f64 from the master weights.
+    F32,
+}
+
+impl Precision {
+    fn is_f64(&self) -> bool {
+        *self == Precision::F64
+    }
+}
+
 fn is_zero(x: &f64) -> bool {
     *x == 0.0
 }
@@ -90,6 +109,7 @@ pub const OMITTED_AT_DEFAULT: &[(&str, &str)] = &[
     ("range_margin", "none"),
     ("state_dims", "all"),
     ("last_layer_scale", "1"),
+    ("precision", "f64"),
 ];
 
 /// Inverse-model hyperparameters (all [PROPOSAL], §9.2). Unknown keys are rejected.
@@ -153,6 +173,9 @@ pub struct InverseConfig {
     /// combined in a fixed order (default 2: the inverse trainer runs while the actors wait,
     /// so a second core is free). Part of the numerics: 1 reproduces runs made before it.
     pub grad_shards: usize,
+    /// The training pass's arithmetic (default f64).
+    #[serde(skip_serializing_if = "Precision::is_f64")]
+    pub precision: Precision,
 }
 
 impl Default for InverseConfig {
@@ -177,6 +200,7 @@ impl Default for InverseConfig {
             ensemble: 1,
             label_clip: true,
             grad_shards: 2,
+            precision: Precision::F64,
         }
     }
 }

@@ -27,7 +27,7 @@ mod trainer;
 
 pub use buffer::{ReplayBuffer, Transition};
 pub use config::{
-    BufferKind, InputEncoding, InverseConfig, NormStats, TargetMode,
+    BufferKind, InputEncoding, InverseConfig, NormStats, Precision, TargetMode,
     OMITTED_AT_DEFAULT as INVERSE_OMITTED_AT_DEFAULT,
 };
 pub use error::InverseError;

@@ -2,13 +2,13 @@
 //! with one method per step of algorithms spec §9.5 (steps 2–4).
 
 use crate::buffer::ReplayBuffer;
-use crate::config::{InverseConfig, TargetMode};
+use crate::config::{InverseConfig, Precision, TargetMode};
 use crate::model::{InverseModel, Moments, Normalizer, PredictWorkspace, PREDICT_CHUNK};
 use crate::InverseError;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
-use soil_nn::{mse_grad, mse_step, Adam, MseReduction, MseWorkspace};
+use soil_nn::{mse_grad, mse_grad_f32, Adam, Mlp, MseReduction, MseWorkspace, MseWorkspaceF32};
 use soil_protocol::demos::DemoSet;
 use soil_protocol::seeds::mix;
 use soil_protocol::Trajectory;
@@ -74,14 +74,37 @@ pub struct InverseStats {
 /// Scratch buffers (not state: never checkpointed).
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Scratch {
-    mse: MseWorkspace,
+    mse: GradWorkspace,
     /// One workspace per extra gradient shard (shards 1..S; shard 0 uses `mse`).
-    shard_ws: Vec<MseWorkspace>,
+    shard_ws: Vec<GradWorkspace>,
     grad: Vec<f64>,
     pred: PredictWorkspace,
     x: Vec<f64>,
     y: Vec<f64>,
     out: Vec<f64>,
+}
+
+/// A minibatch gradient's buffers in either [`Precision`].
+#[derive(Clone, Debug, Default)]
+struct GradWorkspace {
+    f64: MseWorkspace,
+    f32: MseWorkspaceF32,
+}
+
+impl GradWorkspace {
+    /// L_inv of `net` on (x, y) and its gradient (into [`GradWorkspace::grad`]).
+    fn loss_and_grad(&mut self, p: Precision, net: &Mlp, x: &[f64], y: &[f64]) -> f64 {
+        match p {
+            Precision::F64 => mse_grad(net, x, y, MseReduction::MeanOverBatch, &mut self.f64),
+            Precision::F32 => mse_grad_f32(net, x, y, MseReduction::MeanOverBatch, &mut self.f32),
+        }
+    }
+    fn grad(&self, p: Precision) -> &[f64] {
+        match p {
+            Precision::F64 => self.f64.grad(),
+            Precision::F32 => self.f32.grad(),
+        }
+    }
 }
 
 /// The inverse-model trainer: owns the config, the replay buffer, the K members with their Adam
@@ -323,7 +346,8 @@ impl InverseTrainer {
         } = &mut self.scratch;
         x.resize(bsz * d, 0.0);
         y.resize(bsz * m, 0.0);
-        shard_ws.resize_with(shards - 1, MseWorkspace::default);
+        shard_ws.resize_with(shards - 1, GradWorkspace::default);
+        let precision = self.cfg.precision;
         let mut loss_sum = 0.0;
         let model = &mut self.model;
         for k in 0..model.members.len() {
@@ -337,17 +361,12 @@ impl InverseTrainer {
                     }
                 }
                 loss_sum += if shards == 1 {
-                    mse_step(
-                        &mut model.members[k],
-                        &mut self.opts[k],
-                        x,
-                        y,
-                        MseReduction::MeanOverBatch,
-                        mse,
-                    )
+                    let loss = mse.loss_and_grad(precision, &model.members[k], x, y);
+                    self.opts[k].step(model.members[k].params_mut(), mse.grad(precision));
+                    loss
                 } else {
-                    let loss =
-                        sharded_grad(&model.members[k], x, y, bsz, shards, mse, shard_ws, grad);
+                    let net = &model.members[k];
+                    let loss = sharded_grad(precision, net, x, y, bsz, shards, mse, shard_ws, grad);
                     self.opts[k].step(model.members[k].params_mut(), grad);
                     loss
                 };
@@ -563,13 +582,14 @@ fn check_demos(demos: &DemoSet, n: usize, m: usize) -> Result<(), InverseError> 
 /// same numbers whatever the machine (`grad_shards` is part of the config, not a thread count).
 #[allow(clippy::too_many_arguments)]
 fn sharded_grad(
-    net: &soil_nn::Mlp,
+    precision: Precision,
+    net: &Mlp,
     x: &[f64],
     y: &[f64],
     bsz: usize,
     shards: usize,
-    ws0: &mut MseWorkspace,
-    rest: &mut [MseWorkspace],
+    ws0: &mut GradWorkspace,
+    rest: &mut [GradWorkspace],
     grad: &mut Vec<f64>,
 ) -> f64 {
     let (d, m) = (x.len() / bsz, y.len() / bsz);
@@ -587,20 +607,20 @@ fn sharded_grad(
             .enumerate()
             .map(|(i, ws)| {
                 let (xs, ys) = part(i + 1);
-                scope.spawn(move || mse_grad(net, xs, ys, MseReduction::MeanOverBatch, ws))
+                scope.spawn(move || ws.loss_and_grad(precision, net, xs, ys))
             })
             .collect();
         let (xs, ys) = part(0);
-        losses[0] = mse_grad(net, xs, ys, MseReduction::MeanOverBatch, ws0);
+        losses[0] = ws0.loss_and_grad(precision, net, xs, ys);
         for (i, h) in handles.into_iter().enumerate() {
             losses[i + 1] = h.join().expect("inverse-model gradient shard panicked");
         }
     });
     let w = |s: usize| (bounds[s + 1] - bounds[s]) as f64 / bsz as f64;
     grad.clear();
-    grad.extend(ws0.grad().iter().map(|g| w(0) * g));
+    grad.extend(ws0.grad(precision).iter().map(|g| w(0) * g));
     for (s, ws) in rest.iter().enumerate() {
-        for (a, g) in grad.iter_mut().zip(ws.grad()) {
+        for (a, g) in grad.iter_mut().zip(ws.grad(precision)) {
             *a += w(s + 1) * g;
         }
     }
@@ -619,34 +639,46 @@ mod tests {
         let bsz = 37; // uneven shards
         let x: Vec<f64> = (0..bsz * 6).map(|_| rng.random_range(-1.0..1.0)).collect();
         let y: Vec<f64> = (0..bsz * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let mut ws = MseWorkspace::default();
-        let full_loss = mse_grad(&net, &x, &y, MseReduction::MeanOverBatch, &mut ws);
-        let full = ws.grad().to_vec();
-        for shards in [2, 3, 5] {
-            let (mut ws0, mut rest, mut grad) = (
-                MseWorkspace::default(),
-                vec![MseWorkspace::default(); shards - 1],
-                vec![],
-            );
-            let loss = sharded_grad(&net, &x, &y, bsz, shards, &mut ws0, &mut rest, &mut grad);
-            assert!(
-                (loss - full_loss).abs() < 1e-12 * full_loss.abs().max(1.0),
-                "{shards} shards: loss {loss} vs {full_loss}"
-            );
-            let err = grad
-                .iter()
-                .zip(&full)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0.0, f64::max);
-            let scale = full.iter().map(|g| g.abs()).fold(0.0, f64::max);
-            assert!(
-                err < 1e-12 * scale,
-                "{shards} shards: max gradient difference {err} (scale {scale})"
-            );
-            // and the same bits every time
-            let mut again = vec![];
-            sharded_grad(&net, &x, &y, bsz, shards, &mut ws0, &mut rest, &mut again);
-            assert_eq!(grad, again);
+        for precision in [Precision::F64, Precision::F32] {
+            let mut ws = GradWorkspace::default();
+            let full_loss = ws.loss_and_grad(precision, &net, &x, &y);
+            let full = ws.grad(precision).to_vec();
+            for shards in [2, 3, 5] {
+                let (mut ws0, mut rest, mut grad) = (
+                    GradWorkspace::default(),
+                    vec![GradWorkspace::default(); shards - 1],
+                    vec![],
+                );
+                let loss = sharded_grad(
+                    precision, &net, &x, &y, bsz, shards, &mut ws0, &mut rest, &mut grad,
+                );
+                // f32 shards sum their rows in another order than the whole batch
+                let tol = if precision == Precision::F64 {
+                    1e-12
+                } else {
+                    1e-5
+                };
+                assert!(
+                    (loss - full_loss).abs() < tol * full_loss.abs().max(1.0),
+                    "{shards} shards: loss {loss} vs {full_loss}"
+                );
+                let err = grad
+                    .iter()
+                    .zip(&full)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0, f64::max);
+                let scale = full.iter().map(|g| g.abs()).fold(0.0, f64::max);
+                assert!(
+                    err < tol * scale,
+                    "{shards} shards: max gradient difference {err} (scale {scale})"
+                );
+                // and the same bits every time
+                let mut again = vec![];
+                sharded_grad(
+                    precision, &net, &x, &y, bsz, shards, &mut ws0, &mut rest, &mut again,
+                );
+                assert_eq!(grad, again);
+            }
         }
     }
 }

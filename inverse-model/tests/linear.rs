@@ -2,15 +2,26 @@
 
 mod common;
 use common::LinearSystem;
-use soil_inverse::{InverseConfig, InverseTrainer};
+use soil_inverse::{InverseConfig, InverseTrainer, Precision};
 
 #[test]
 fn recovers_the_inverse_of_a_linear_system() {
+    recovers(Precision::F64);
+}
+
+/// The f32 training pass (issue 18) learns the same inverse to the same accuracy.
+#[test]
+fn recovers_the_inverse_of_a_linear_system_in_f32() {
+    recovers(Precision::F32);
+}
+
+fn recovers(precision: Precision) {
     let sys = LinearSystem::new(8, 4, 11);
     let cfg = InverseConfig {
         hidden_sizes: vec![64, 64],
         n_inv: 600,
         batch_size: 128,
+        precision,
         ..Default::default()
     };
     let mut tr = InverseTrainer::new(cfg, 8, 4, 1).unwrap();

@@ -4,7 +4,7 @@ mod common;
 use common::LinearSystem;
 use soil_inverse::{
     BufferKind, InputEncoding, InverseConfig, InverseError, InverseStats, InverseTrainer, Labels,
-    TargetMode,
+    Precision, TargetMode,
 };
 use soil_protocol::demos::DemoSet;
 
@@ -59,6 +59,10 @@ fn same_seed_is_bit_identical_and_different_seeds_differ() {
         small_cfg(),
         InverseConfig {
             ensemble: 3,
+            ..small_cfg()
+        },
+        InverseConfig {
+            precision: Precision::F32,
             ..small_cfg()
         },
     ] {

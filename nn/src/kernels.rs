@@ -1458,3 +1458,98 @@ mod tests {
         }
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// f32 (the inverse model's training, `crate::mse32`).
+
+/// `C (m×n) = [C +] A (m×k) · B (k×n)` in f32 through `matrixmultiply::sgemm` (packed,
+/// register-blocked; its micro-kernel — AVX-512, AVX2+FMA, AVX or portable — is chosen by the
+/// crate from the CPU's features, not by `SOIL_KERNEL`, as for the f64 `Gemm` path). A element
+/// (r, p) is `a[r*rsa + p*csa]`, B element (p, c) is `b[p*rsb + c*csb]`, C is row-major with
+/// row stride `rsc`.
+/// Measured against the f64 products (`nn/examples/bench_mse32.rs`): a tiled f32 version of
+/// this crate's `Loops` kernels ran at half the f64 speed, sgemm at 1.2–1.8× it.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn gemm32(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f32],
+    (rsa, csa): (usize, usize),
+    b: &[f32],
+    (rsb, csb): (usize, usize),
+    c: &mut [f32],
+    rsc: usize,
+    accumulate: bool,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(rsc >= n, "gemm32: row stride of C");
+    assert!(
+        k == 0 || a.len() > (m - 1) * rsa + (k - 1) * csa,
+        "gemm32: A too short"
+    );
+    assert!(
+        k == 0 || b.len() > (k - 1) * rsb + (n - 1) * csb,
+        "gemm32: B too short"
+    );
+    assert!(c.len() >= (m - 1) * rsc + n, "gemm32: C too short");
+    // SAFETY: every element sgemm reads or writes lies inside the slices (checked above).
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.as_ptr(),
+            rsa as isize,
+            csa as isize,
+            b.as_ptr(),
+            rsb as isize,
+            csb as isize,
+            if accumulate { 1.0 } else { 0.0 },
+            c.as_mut_ptr(),
+            rsc as isize,
+            1,
+        )
+    };
+}
+
+dispatch! {
+    /// `x ← tanh(x)` elementwise in f32, through the f64 approximation (exact to f32 rounding).
+    pub(crate) fn tanh_inplace_f32(xs: &mut [f32]) {
+        for x in xs.iter_mut() {
+            *x = tanh_generic::<FMA>(*x as f64) as f32;
+        }
+    }
+}
+
+dispatch! {
+    /// `x ← max(x, 0)` elementwise in f32 (NaN stays NaN).
+    pub(crate) fn relu_inplace_f32(xs: &mut [f32]) {
+        for x in xs.iter_mut() {
+            *x = if *x < 0.0 { 0.0 } else { *x };
+        }
+    }
+}
+
+dispatch! {
+    /// `d ← d ⊙ (1 − h²)` in f32.
+    pub(crate) fn mul_tanh_deriv_f32(h: &[f32], d: &mut [f32]) {
+        debug_assert_eq!(h.len(), d.len());
+        for (d, &h) in d.iter_mut().zip(h) {
+            *d *= 1.0 - h * h;
+        }
+    }
+}
+
+dispatch! {
+    /// `d ← d ⊙ [h > 0]` in f32.
+    pub(crate) fn mul_relu_deriv_f32(h: &[f32], d: &mut [f32]) {
+        debug_assert_eq!(h.len(), d.len());
+        for (d, &h) in d.iter_mut().zip(h) {
+            *d = if h > 0.0 { *d } else { 0.0 };
+        }
+    }
+}

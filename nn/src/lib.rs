@@ -4,9 +4,9 @@
 //! * [`adam`]: [`Adam`] with optional L2 weight decay.
 //! * [`policy`]: [`GaussianPolicy`] (§1), likelihoods, KL, ∇ log π, Fisher-vector product (§5.2),
 //!   BC gradients (§6.2), the expert JSON format.
-//! * [`value`]: an MSE regression step for an [`Mlp`].
+//! * [`value`]: an MSE regression step for an [`Mlp`]; [`mse32`]: its gradient in f32.
 //!
-//! All numbers are f64; batches are row-major (samples × features).
+//! All numbers are f64 (but [`mse32`]'s pass); batches are row-major (samples × features).
 //!
 //! ```
 //! use rand::SeedableRng;
@@ -34,11 +34,13 @@ mod aligned;
 pub mod cpu;
 mod kernels;
 pub mod mlp;
+pub mod mse32;
 pub mod policy;
 pub mod value;
 
 pub use adam::Adam;
 pub use mlp::{Activation, LayerView, MatmulPath, Mlp, MlpError, MlpLayout, MlpWorkspace};
+pub use mse32::{mse_grad_f32, MseWorkspaceF32};
 pub use policy::{FisherOperator, GaussianPolicy, LayerJson, LayerParts, PolicyError, PolicyJson};
 pub use value::{mse_grad, mse_step, MseReduction, MseWorkspace};
 

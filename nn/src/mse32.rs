@@ -1,0 +1,154 @@
+//! The MSE regression gradient of an [`Mlp`] computed in f32 (the inverse model, algorithms
+//! spec §9.2: it needs no f64, issue 18). Mixed precision: the f64 parameters are rounded to
+//! f32 for the pass, the products and activations run in f32 (twice the lanes of the f64
+//! kernels, half the bytes), and the loss and gradient come back in f64 for Adam's f64 master
+//! weights, so checkpoints and the optimiser are those of the f64 path. The products are
+//! `matrixmultiply::sgemm` (its micro-kernel is the crate's choice from the CPU's features);
+//! the activations are this crate's vectorised kernels on the `SOIL_KERNEL` path.
+
+use crate::kernels::{
+    gemm32, mul_relu_deriv_f32, mul_tanh_deriv_f32, relu_inplace_f32, tanh_inplace_f32,
+};
+use crate::mlp::{Activation, Mlp};
+use crate::value::MseReduction;
+
+/// Reusable buffers for [`mse_grad_f32`] (they only grow).
+#[derive(Clone, Debug, Default)]
+pub struct MseWorkspaceF32 {
+    params: Vec<f32>,
+    /// acts[0] = the input, acts[l + 1] = layer l's output (after its activation).
+    acts: Vec<Vec<f32>>,
+    delta: Vec<f32>,
+    dprev: Vec<f32>,
+    grad32: Vec<f32>,
+    grad: Vec<f64>,
+}
+
+impl MseWorkspaceF32 {
+    /// Empty workspace.
+    pub fn new() -> Self {
+        Self::default()
+    }
+    /// Gradient of the last [`mse_grad_f32`] call.
+    pub fn grad(&self) -> &[f64] {
+        &self.grad
+    }
+}
+
+/// [`crate::mse_grad`] in f32: the loss of `net` on (`input` batch × n_in, `targets` batch ×
+/// n_out) and its gradient, written (not accumulated) into `ws.grad()`. The loss is summed in
+/// f64 from the f32 outputs.
+pub fn mse_grad_f32(
+    net: &Mlp,
+    input: &[f64],
+    targets: &[f64],
+    reduction: MseReduction,
+    ws: &mut MseWorkspaceF32,
+) -> f64 {
+    let layout = net.layout();
+    let sizes = layout.sizes();
+    let nl = layout.num_layers();
+    let (n0, nout) = (layout.input_dim(), layout.output_dim());
+    assert_eq!(input.len() % n0.max(1), 0, "input length");
+    let bsz = input.len() / n0.max(1);
+    assert_eq!(targets.len(), bsz * nout, "target length");
+    ws.grad.clear();
+    ws.grad.resize(net.num_params(), 0.0);
+    if bsz == 0 {
+        return 0.0;
+    }
+    let act = layout.activation();
+
+    ws.params.clear();
+    ws.params.extend(net.params().iter().map(|&p| p as f32));
+    let p = &ws.params;
+    ws.acts.resize_with(nl + 1, Vec::new);
+    ws.acts[0].clear();
+    ws.acts[0].extend(input.iter().map(|&x| x as f32));
+
+    // Forward: zˡ = hˡ Wˡᵀ + bˡ, hˡ⁺¹ = act(zˡ) but for the last layer.
+    for l in 0..nl {
+        let (n_in, n_out) = (sizes[l], sizes[l + 1]);
+        let w = &p[layout.weight_range(l)];
+        let b = &p[layout.bias_range(l)];
+        let (prev, rest) = ws.acts.split_at_mut(l + 1);
+        let (h, z) = (&prev[l], &mut rest[0]);
+        z.clear();
+        for _ in 0..bsz {
+            z.extend_from_slice(b);
+        }
+        // B = Wᵀ: element (i, o) is w[o·n_in + i].
+        gemm32(bsz, n_in, n_out, h, (n_in, 1), w, (1, n_in), z, n_out, true);
+        if l + 1 < nl {
+            match act {
+                Activation::Tanh => tanh_inplace_f32(z),
+                Activation::Relu => relu_inplace_f32(z),
+            }
+        }
+    }
+
+    // dL/d(output) = 2 (y − t) / denom.
+    let denom = match reduction {
+        MseReduction::MeanOverElements => targets.len() as f64,
+        MseReduction::MeanOverBatch => bsz as f64,
+    };
+    let mut loss = 0.0f64;
+    ws.delta.clear();
+    for (&y, &t) in ws.acts[nl].iter().zip(targets) {
+        let d = y as f64 - t;
+        loss += d * d;
+        ws.delta.push((2.0 * d / denom) as f32);
+    }
+
+    // Backward: dWˡ = δᵀ hˡ, dbˡ = Σ_rows δ, δ ← (δ Wˡ) ⊙ act'(hˡ).
+    ws.grad32.clear();
+    ws.grad32.resize(net.num_params(), 0.0);
+    for l in (0..nl).rev() {
+        let (n_in, n_out) = (sizes[l], sizes[l + 1]);
+        let h = &ws.acts[l];
+        let wr = layout.weight_range(l);
+        gemm32(
+            n_out,
+            bsz,
+            n_in,
+            &ws.delta,
+            (1, n_out),
+            h,
+            (n_in, 1),
+            &mut ws.grad32[wr.clone()],
+            n_in,
+            false,
+        );
+        let db = &mut ws.grad32[layout.bias_range(l)];
+        for row in ws.delta.chunks_exact(n_out) {
+            for (g, &d) in db.iter_mut().zip(row) {
+                *g += d;
+            }
+        }
+        if l > 0 {
+            ws.dprev.clear();
+            ws.dprev.resize(bsz * n_in, 0.0);
+            gemm32(
+                bsz,
+                n_out,
+                n_in,
+                &ws.delta,
+                (n_out, 1),
+                &p[wr],
+                (n_in, 1),
+                &mut ws.dprev,
+                n_in,
+                false,
+            );
+            match act {
+                Activation::Tanh => mul_tanh_deriv_f32(h, &mut ws.dprev),
+                Activation::Relu => mul_relu_deriv_f32(h, &mut ws.dprev),
+            }
+            std::mem::swap(&mut ws.delta, &mut ws.dprev);
+        }
+    }
+    for (g, &x) in ws.grad.iter_mut().zip(&ws.grad32) {
+        *g = x as f64;
+    }
+    loss / denom
+}
