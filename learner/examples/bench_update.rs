@@ -2,7 +2,8 @@
 //! steps, obs 39, act 28, single thread; without demos and with 6 729 demo pairs (DAPG/SOIL
 //! weighting). Several updates each, to show the time stays flat (no denormal slowdown).
 //!
-//! `cargo run --release -p soil-learner --example bench_update [-- UPDATES] [--parallel] [--ppo]`
+//! `cargo run --release -p soil-learner --example bench_update [-- UPDATES] [--parallel] [--ppo] [--fvp-shards]`
+//! (`--fvp-shards` adds runs with `npg.fvp_shards = 2`: the step's Fisher products on two threads.)
 //! (`--ppo`: the PPO update instead of NPG; its `t_opt` is shown in the cg/npg column.)
 //! (`--parallel` adds runs with `parallel_value_fit`: the value fit on a second thread; there
 //! the value-fit column overlaps the vpg/npg columns, so only `total` is wall-clock time).
@@ -110,23 +111,29 @@ fn main() {
     );
     let parallel = std::env::args().any(|a| a == "--parallel");
     let ppo = std::env::args().any(|a| a == "--ppo");
-    let mut variants = vec![(false, false), (true, false)];
+    let shards = std::env::args().any(|a| a == "--fvp-shards");
+    let mut variants = vec![(false, false, 1), (true, false, 1)];
     if parallel {
-        variants.extend([(false, true), (true, true)]);
+        variants.extend([(false, true, 1), (true, true, 1)]);
+    }
+    if shards {
+        variants.extend([(false, false, 2), (true, false, 2)]);
     }
     let algorithm = if ppo { Algorithm::Ppo } else { Algorithm::Npg };
-    for (with_demos, par) in variants {
-        let cfg = LearnerConfig {
+    for (with_demos, par, fvp_shards) in variants {
+        let mut cfg = LearnerConfig {
             parallel_value_fit: par,
             algorithm,
             ..LearnerConfig::default()
         };
+        cfg.npg.fvp_shards = fvp_shards;
         let mut learner = Learner::new(cfg, N_OBS, N_ACT, 123);
         let name = if ppo { "PPO" } else { "NPG" };
         let label = format!(
-            "{name}{}{}",
+            "{name}{}{}{}",
             if with_demos { "+demos" } else { "" },
-            if par { " ‖VF" } else { "" }
+            if par { " ‖VF" } else { "" },
+            if fvp_shards > 1 { " 2sh" } else { "" }
         );
         let label = label.as_str();
         let mut totals = Vec::new();

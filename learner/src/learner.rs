@@ -155,6 +155,9 @@ impl LearnerConfig {
         {
             return bad("npg.delta must be positive and npg.damping non-negative");
         }
+        if self.npg.fvp_shards == 0 {
+            return bad("npg.fvp_shards must be at least 1");
+        }
         if self.baseline.batch_size == 0
             || self.ppo.batch_size == 0
             || self.ppo.demo_batch_size == 0

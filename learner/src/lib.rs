@@ -25,6 +25,7 @@ pub mod bc;
 pub mod cg;
 pub mod checkpoint;
 pub mod demo_term;
+mod fisher;
 pub mod gauss;
 mod learner;
 pub mod npg;

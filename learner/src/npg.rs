@@ -7,6 +7,7 @@ use std::time::Instant;
 
 use crate::cg;
 use crate::demo_term::GradientWeights;
+use crate::fisher::ShardedFisher;
 use crate::gauss::{cpi_surrogate, mean_kl, Samples, Snapshot};
 
 /// How θ moves along the natural direction x = (F + βI)⁻¹g.
@@ -58,10 +59,20 @@ pub struct NpgConfig {
     /// TRPO: accepted realised KL / max_kl (1.5).
     #[serde(skip_serializing_if = "is_default_kl_tolerance")]
     pub kl_tolerance: f64,
-    /// Log `demo_share` with a demo term: one more CG solve (10 Fisher-vector products,
-    /// ≈ 10 % of a door-sized update). Default true; changes no number but the log.
+    /// Log `demo_share` with a demo term: one more CG solve (10 Fisher-vector products), on a
+    /// second thread beside the step's own (off the critical path where a core is free).
+    /// Default true; changes no number but the log.
     #[serde(skip_serializing_if = "is_true")]
     pub demo_share: bool,
+    /// The policy samples' Fisher-vector products and gradient as this many row shards, each
+    /// on its own thread (`crate::fisher`; default 1). Part of the numerics: 1 reproduces runs
+    /// made before the key existed; 2 halves the step's CG time on the 2-core cluster.
+    #[serde(skip_serializing_if = "is_one_shard")]
+    pub fvp_shards: usize,
+}
+
+fn is_one_shard(n: &usize) -> bool {
+    *n == 1
 }
 
 fn is_true(b: &bool) -> bool {
@@ -98,6 +109,7 @@ impl Default for NpgConfig {
             accept_ratio: DEFAULT_ACCEPT_RATIO,
             kl_tolerance: DEFAULT_KL_TOLERANCE,
             demo_share: true,
+            fvp_shards: 1,
         }
     }
 }
@@ -209,43 +221,56 @@ pub fn npg_step(
     // One forward pass at θ_old serves the old-policy log, g and F (the Fisher operator caches
     // it); the numbers are those of `vanilla_gradient` and `natural_direction`.
     let t = Instant::now();
-    let mut fisher = policy.fisher(pol.obs);
+    let mut fisher = ShardedFisher::new(policy, pol.obs, cfg.fvp_shards);
     let mut old = Snapshot::default();
     old.means.resize(n * m, 0.0);
-    fisher.means_into(&mut old.means);
+    fisher.means_into(m, &mut old.means);
     old.fill_from_means(policy.log_std(), pol.actions);
     let surr_before = cpi_surrogate(&old, &old, adv_hat);
     let mut g = vec![0.0; policy.num_params()];
-    fisher.accumulate_grad_log_likelihood(pol.actions, &weights.policy, &mut g);
+    fisher.accumulate_grad_log_likelihood(m, pol.actions, &weights.policy, &mut g);
     add_demo_term_and_scale(policy, n, weights, demo, &mut g);
     let time_vpg = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
-    let (x, cg_iters) = cg::solve(
-        |v, out| damped_fvp(&mut fisher, cfg.damping, v, out),
-        &g,
-        cfg.cg_iters,
-        cfg.cg_tol,
-    );
-    let gx = cg::dot(&g, &x);
-    // The demo term's share of the step: its own gradient through the same solve.
-    let demo_share = match (weights.demo, demo) {
-        (Some(w_demo), Some(d)) if cfg.demo_share => {
-            let md = d.len(m);
-            let mut gd = vec![0.0; g.len()];
-            policy.accumulate_grad_log_likelihood(d.obs, d.actions, &vec![w_demo; md], &mut gd);
-            let scale = weights.sample_coef / (n + md) as f64;
-            gd.iter_mut().for_each(|v| *v *= scale);
-            let (xd, _) = cg::solve(
-                |v, out| damped_fvp(&mut fisher, cfg.damping, v, out),
-                &gd,
-                cfg.cg_iters,
-                cfg.cg_tol,
-            );
-            Some((cg::dot(&gd, &xd).abs() / (gx.abs() + 1e-300)).sqrt())
-        }
-        _ => None,
+    // The demo term's share of the step: its own gradient through the same solve, on a second
+    // thread with a Fisher operator of its own (same numbers), as the step's critical path has
+    // the machine to itself: actors and inverse trainer wait for the next policy.
+    let share_solve = || -> Option<f64> {
+        let (Some(w_demo), Some(d), true) = (weights.demo, demo, cfg.demo_share) else {
+            return None;
+        };
+        let md = d.len(m);
+        let mut gd = vec![0.0; g.len()];
+        policy.accumulate_grad_log_likelihood(d.obs, d.actions, &vec![w_demo; md], &mut gd);
+        let scale = weights.sample_coef / (n + md) as f64;
+        gd.iter_mut().for_each(|v| *v *= scale);
+        let mut fisher_d = policy.fisher(pol.obs);
+        let (xd, _) = cg::solve(
+            |v, out| damped_fvp(&mut fisher_d, cfg.damping, v, out),
+            &gd,
+            cfg.cg_iters,
+            cfg.cg_tol,
+        );
+        Some(cg::dot(&gd, &xd).abs())
     };
+    let ((x, cg_iters), gd_xd) = std::thread::scope(|scope| {
+        let share = scope.spawn(share_solve);
+        let main = cg::solve(
+            |v, out| {
+                fisher.apply(v, out);
+                for (o, vi) in out.iter_mut().zip(v) {
+                    *o += cfg.damping * vi;
+                }
+            },
+            &g,
+            cfg.cg_iters,
+            cfg.cg_tol,
+        );
+        (main, share.join().expect("the demo_share solve panicked"))
+    });
+    let gx = cg::dot(&g, &x);
+    let demo_share = gd_xd.map(|gdx| (gdx / (gx.abs() + 1e-300)).sqrt());
     drop(fisher);
     let time_npg = t.elapsed().as_secs_f64();
 

@@ -471,3 +471,56 @@ fn the_shared_forward_pass_changes_no_bit() {
         assert!((s.kl_dist - q.mean_kl(&p0, &obs)).abs() < 1e-12);
     }
 }
+
+/// `npg.fvp_shards` (issue 18): the step on row shards in parallel threads is the one-shard
+/// step up to summation order, the same bits every time, and so is demo_share (its second
+/// solve runs on a thread of its own).
+#[test]
+fn a_step_on_fisher_shards_is_the_one_shard_step_to_rounding() {
+    let p0 = small_policy(5, 3, &[16, 16], 51);
+    let (obs, act, adv) = policy_batch(&p0, 3001, 52); // uneven shards
+    let (dobs, dact, _) = policy_batch(&p0, 200, 53);
+    let mut k = 0;
+    let w = gradient_weights(&adv, Some(200), 0.1, 0.95, &mut k);
+    let demo = Some(Samples::new(&dobs, &dact));
+    let step = |shards: usize| {
+        let cfg = NpgConfig {
+            fvp_shards: shards,
+            ..NpgConfig::default()
+        };
+        let mut p = p0.clone();
+        let s = npg_step(&mut p, Samples::new(&obs, &act), &adv, &w, demo, &cfg);
+        (p, s)
+    };
+    let (p1, s1) = step(1);
+    for shards in [2, 3, 7] {
+        let (p, s) = step(shards);
+        let (q, _) = step(shards);
+        assert!(
+            p.params()
+                .iter()
+                .zip(q.params())
+                .all(|(a, b)| a.to_bits() == b.to_bits()),
+            "{shards} shards: two runs differ"
+        );
+        let scale = p1.params().iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        let diff = p
+            .params()
+            .iter()
+            .zip(p1.params())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        // CG with damping 1e-4 amplifies the rounding of F v: 1.6e-8 of the scale measured
+        assert!(diff < 1e-6 * scale, "{shards} shards: θ off by {diff:e}");
+        assert!(
+            diff > 0.0 || shards == 1,
+            "{shards} shards: expected other rounding"
+        );
+        assert!((s.kl_dist - s1.kl_dist).abs() < 1e-9, "{shards}: KL");
+        let (a, b) = (s.demo_share.unwrap(), s1.demo_share.unwrap());
+        assert!(
+            (a - b).abs() < 1e-6 * b,
+            "{shards} shards: demo_share {a} against {b}"
+        );
+    }
+}

@@ -1,0 +1,125 @@
+//! The policy samples' Fisher operator (algorithms spec §5.2) over S contiguous row shards,
+//! each on its own thread (`learner.npg.fvp_shards`, issue 18): the learner's step is the
+//! cluster's critical path, and while it runs actors and inverse trainer wait, so the other
+//! cores are free. `F v = Σ_s (N_s/N) F_s v` combined in shard order: the same numbers on
+//! every machine for a given S, but not the bits of S = 1 (another summation order), hence a
+//! config key whose default 1 keeps earlier runs reproducible.
+
+use soil_nn::{FisherOperator, GaussianPolicy};
+
+pub struct ShardedFisher<'p> {
+    ops: Vec<FisherOperator<'p>>,
+    /// N_s / N.
+    weights: Vec<f64>,
+    /// Row ranges of the shards.
+    rows: Vec<(usize, usize)>,
+    /// One output buffer per shard but the first.
+    outs: Vec<Vec<f64>>,
+}
+
+impl<'p> ShardedFisher<'p> {
+    /// The operators on `obs` (N × n) cut into `shards` contiguous parts (at most N), their
+    /// forward passes run in parallel.
+    pub fn new(policy: &'p GaussianPolicy, obs: &[f64], shards: usize) -> Self {
+        let n_obs = policy.obs_dim();
+        let n = obs.len() / n_obs.max(1);
+        let s = shards.clamp(1, n.max(1));
+        let rows: Vec<(usize, usize)> = (0..s).map(|i| (i * n / s, (i + 1) * n / s)).collect();
+        let ops = if s == 1 {
+            vec![policy.fisher(obs)]
+        } else {
+            std::thread::scope(|scope| {
+                let hs: Vec<_> = rows
+                    .iter()
+                    .map(|&(a, b)| scope.spawn(move || policy.fisher(&obs[a * n_obs..b * n_obs])))
+                    .collect();
+                hs.into_iter()
+                    .map(|h| h.join().expect("a Fisher shard's forward pass panicked"))
+                    .collect()
+            })
+        };
+        let weights = rows
+            .iter()
+            .map(|&(a, b)| (b - a) as f64 / n.max(1) as f64)
+            .collect();
+        let outs = vec![vec![0.0; policy.num_params()]; s - 1];
+        Self {
+            ops,
+            weights,
+            rows,
+            outs,
+        }
+    }
+
+    /// The means μ(s_i) at θ of every sample (N × m), from the cached forward passes.
+    pub fn means_into(&self, m: usize, out: &mut [f64]) {
+        for (op, &(a, b)) in self.ops.iter().zip(&self.rows) {
+            op.means_into(&mut out[a * m..b * m]);
+        }
+    }
+
+    /// ADDS Σ_i w_i ∇θ log π(a_i|s_i) over every sample into `grad` (actions N × m, weights N),
+    /// each shard's part on its own thread, summed in shard order.
+    pub fn accumulate_grad_log_likelihood(
+        &mut self,
+        m: usize,
+        act: &[f64],
+        w: &[f64],
+        grad: &mut [f64],
+    ) {
+        if self.ops.len() == 1 {
+            return self.ops[0].accumulate_grad_log_likelihood(act, w, grad);
+        }
+        let rows = &self.rows;
+        let (first, rest) = self.ops.split_at_mut(1);
+        std::thread::scope(|scope| {
+            let hs: Vec<_> = rest
+                .iter_mut()
+                .zip(self.outs.iter_mut())
+                .zip(&rows[1..])
+                .map(|((op, out), &(a, b))| {
+                    scope.spawn(move || {
+                        out.fill(0.0);
+                        op.accumulate_grad_log_likelihood(&act[a * m..b * m], &w[a..b], out);
+                    })
+                })
+                .collect();
+            let (a, b) = rows[0];
+            first[0].accumulate_grad_log_likelihood(&act[a * m..b * m], &w[a..b], grad);
+            for h in hs {
+                h.join().expect("a gradient shard panicked");
+            }
+        });
+        for out in &self.outs {
+            for (g, x) in grad.iter_mut().zip(out) {
+                *g += x;
+            }
+        }
+    }
+
+    /// `out = F v`.
+    pub fn apply(&mut self, v: &[f64], out: &mut [f64]) {
+        if self.ops.len() == 1 {
+            return self.ops[0].apply(v, out);
+        }
+        let (first, rest) = self.ops.split_at_mut(1);
+        std::thread::scope(|scope| {
+            let hs: Vec<_> = rest
+                .iter_mut()
+                .zip(self.outs.iter_mut())
+                .map(|(op, o)| scope.spawn(move || op.apply(v, o)))
+                .collect();
+            first[0].apply(v, out);
+            for h in hs {
+                h.join().expect("a Fisher-vector shard panicked");
+            }
+        });
+        let w0 = self.weights[0];
+        out.iter_mut().for_each(|o| *o *= w0);
+        for (o_s, &w) in self.outs.iter().zip(&self.weights[1..]) {
+            for (o, x) in out.iter_mut().zip(o_s) {
+                *o += w * x;
+            }
+        }
+    }
+}
