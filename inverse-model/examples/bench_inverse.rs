@@ -1,13 +1,14 @@
 //! Timing of one inverse-model iteration at the spec's defaults (algorithms spec §9.2):
 //! 256×256 ReLU, batch 256, N_inv = 500, a 39/28 task (door), 200 × 200 = 40 000 new
-//! transitions per iteration, 25 demos of 6 729 states (M′ = 6 704), single thread.
+//! transitions per iteration, 25 demos of 6 729 states (M′ = 6 704); f64 and f32
+//! (`precision`), one and two gradient shards.
 //! Also the memory of a 1 M-transition buffer and the checkpoint time of a full buffer.
 //!
 //! `cargo run --release -p soil-inverse --example bench_inverse [-- --iters N] [-- --no-1m]`
 
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
-use soil_inverse::{InverseConfig, InverseTrainer, ReplayBuffer};
+use soil_inverse::{InverseConfig, InverseTrainer, Precision, ReplayBuffer};
 use soil_protocol::demos::{DemoEpisode, DemoHeader, DemoSet};
 use soil_protocol::{Mode, Trajectory, WorkItem};
 use std::time::Instant;
@@ -92,11 +93,18 @@ fn main() {
         demos.total_steps()
     );
 
-    // grad_shards 1 (one thread) and the default 2 (two threads), same data, in one run.
+    // grad_shards 1 (one thread) and the default 2 (two threads), in f64 and f32, same data,
+    // in one run.
     let mut tr = InverseTrainer::new(InverseConfig::default(), N, M, 1).unwrap();
-    for shards in [1, 2] {
+    for (shards, precision) in [
+        (1, Precision::F64),
+        (2, Precision::F64),
+        (1, Precision::F32),
+        (2, Precision::F32),
+    ] {
         let cfg = InverseConfig {
             grad_shards: shards,
+            precision,
             ..Default::default()
         };
         tr = InverseTrainer::new(cfg, N, M, 1).unwrap();
@@ -107,7 +115,7 @@ fn main() {
             let (labels, s) = tr.iteration(&batch, &demos).unwrap();
             let total = t.elapsed().as_secs_f64();
             println!(
-                "grad_shards {shards}, iteration {it}: {total:.3} s total (inv_err_new on 40k {:.3} s, train {} steps {:.3} s, \
+                "{precision:?} grad_shards {shards}, iteration {it}: {total:.3} s total (inv_err_new on 40k {:.3} s, train {} steps {:.3} s, \
                  label {} pairs {:.4} s); buffer {} transitions; loss {:.4}",
                 s.observe_seconds,
                 tr.config().n_inv,
