@@ -16,7 +16,7 @@
 //! trainer's `train_seconds`/`label_seconds`, `time_update`, and `time_policy_published`,
 //! whose differences are the iteration periods.
 
-use super::procfs::{self, Peak, Sampler};
+use super::procfs::{self, Peak, Phases, Sampler};
 use crate::cluster;
 use crate::train::rundir::{RunDir, CONFIG};
 use crate::train::{serial, RunConfig};
@@ -80,6 +80,8 @@ pub struct ClusterResult {
     pub latency_p50_us: f64,
     pub latency_max_us: f64,
     pub processes: Vec<Peak>,
+    /// CPU per process while the actors sampled and while they waited, machine idle time.
+    pub phases: Phases,
 }
 
 /// Mean seconds per iteration on the critical path; `learner_update` leaves out the baseline
@@ -165,8 +167,10 @@ pub fn run(opt: Options) -> Result<Report> {
                 max_restarts: cluster::MAX_RESTARTS,
             },
         )?;
-        let processes = sampler.finish();
-        clusters.push(summarize_cluster(n, &rows(&dir)?, serial_rate, processes)?);
+        let (processes, phases) = sampler.finish();
+        let mut c = summarize_cluster(n, &rows(&dir)?, serial_rate, processes)?;
+        c.phases = phases;
+        clusters.push(c);
     }
     let one = clusters
         .iter()
@@ -259,6 +263,7 @@ fn summarize_cluster(
         latency_p50_us: p50s.get(p50s.len() / 2).copied().unwrap_or(f64::NAN),
         latency_max_us: lat_max,
         processes,
+        phases: Phases::default(),
     })
 }
 
@@ -424,6 +429,28 @@ pub fn markdown(r: &Report) -> String {
             c.latency_p50_us,
             c.latency_max_us
         );
+    }
+    s += "\nWhere the CPU went (core-seconds over the whole run; \"sampling\" = intervals in which \
+          the actors used more than half a core):\n\n\
+          | actors | phase | wall s | soil-actor | soil-learner | soil-inverse | machine idle |\n\
+          |---:|---|---:|---:|---:|---:|---:|\n";
+    for c in &r.clusters {
+        let p = &c.phases;
+        let cpu = |m: &std::collections::BTreeMap<String, f64>, k: &str| {
+            m.get(k).copied().unwrap_or(0.0)
+        };
+        for (phase, wall, m, idle) in [
+            ("sampling", p.sampling_s, &p.sampling_cpu_s, p.sampling_idle_core_s),
+            ("waiting", p.waiting_s, &p.waiting_cpu_s, p.waiting_idle_core_s),
+        ] {
+            s += &format!(
+                "| {} | {phase} | {wall:.1} | {:.2} | {:.2} | {:.2} | {idle:.2} |\n",
+                c.actors,
+                cpu(m, "soil-actor"),
+                cpu(m, "soil-learner"),
+                cpu(m, "soil-inverse"),
+            );
+        }
     }
     s +=
         "\n| actors | process | peak RSS MB | shm mapped MB | CPU s |\n|---:|---|---:|---:|---:|\n";

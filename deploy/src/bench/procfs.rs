@@ -112,10 +112,38 @@ pub struct Peak {
     pub cpu_s: f64,
 }
 
+/// The machine's idle time so far (idle + iowait of every core), seconds; None off Linux.
+pub fn machine_idle_s() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    let f: Vec<f64> = stat
+        .lines()
+        .next()?
+        .split_whitespace()
+        .skip(1)
+        .filter_map(|x| x.parse().ok())
+        .collect();
+    Some((f.get(3)? + f.get(4)?) / ticks_per_s())
+}
+
+/// Where the CPU went while the actors sampled and while they waited (the critical path):
+/// a polling interval counts as sampling when the actors together used more than half a core
+/// in it. Per process name, core-seconds; `idle_core_s` the machine's idle cores over the same
+/// intervals (what training beside the actors could use for free).
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct Phases {
+    pub sampling_s: f64,
+    pub waiting_s: f64,
+    pub sampling_cpu_s: BTreeMap<String, f64>,
+    pub waiting_cpu_s: BTreeMap<String, f64>,
+    pub sampling_idle_core_s: f64,
+    pub waiting_idle_core_s: f64,
+}
+
 /// Polls the children of this process every `period` until dropped or [`Sampler::finish`]ed.
 pub struct Sampler {
     stop: Arc<AtomicBool>,
     peaks: Arc<Mutex<BTreeMap<u32, Peak>>>,
+    phases: Arc<Mutex<Phases>>,
     handle: Option<JoinHandle<()>>,
 }
 
@@ -123,12 +151,19 @@ impl Sampler {
     pub fn start(period: Duration) -> Sampler {
         let stop = Arc::new(AtomicBool::new(false));
         let peaks: Arc<Mutex<BTreeMap<u32, Peak>>> = Arc::default();
-        let (s, p) = (stop.clone(), peaks.clone());
+        let phases: Arc<Mutex<Phases>> = Arc::default();
+        let (s, p, ph) = (stop.clone(), peaks.clone(), phases.clone());
         let me = std::process::id();
         let handle = std::thread::spawn(move || {
+            let mut last: BTreeMap<u32, f64> = BTreeMap::new();
+            let (mut t_last, mut idle_last) = (std::time::Instant::now(), machine_idle_s());
             while !s.load(Ordering::Relaxed) {
+                let mut delta: BTreeMap<String, f64> = BTreeMap::new();
                 for pid in children(me) {
                     if let Some(r) = read(pid) {
+                        if let Some(prev) = last.insert(pid, r.cpu_s) {
+                            *delta.entry(r.name.clone()).or_default() += r.cpu_s - prev;
+                        }
                         let mut map = p.lock().expect("sampler lock");
                         let e = map.entry(pid).or_insert_with(|| Peak {
                             pid,
@@ -141,28 +176,53 @@ impl Sampler {
                         e.cpu_s = e.cpu_s.max(r.cpu_s);
                     }
                 }
+                let (now, idle) = (std::time::Instant::now(), machine_idle_s());
+                let dt = now.duration_since(t_last).as_secs_f64();
+                if !delta.is_empty() {
+                    let mut guard = ph.lock().expect("sampler lock");
+                    let f = &mut *guard;
+                    let sampling = delta.get("soil-actor").copied().unwrap_or(0.0) > 0.5 * dt;
+                    let idle_d = match (idle, idle_last) {
+                        (Some(a), Some(b)) => a - b,
+                        _ => 0.0,
+                    };
+                    let (wall, cpu, idle_sum) = if sampling {
+                        (&mut f.sampling_s, &mut f.sampling_cpu_s, &mut f.sampling_idle_core_s)
+                    } else {
+                        (&mut f.waiting_s, &mut f.waiting_cpu_s, &mut f.waiting_idle_core_s)
+                    };
+                    *wall += dt;
+                    *idle_sum += idle_d;
+                    for (name, d) in delta {
+                        *cpu.entry(name).or_default() += d;
+                    }
+                }
+                (t_last, idle_last) = (now, idle);
                 std::thread::sleep(period);
             }
         });
         Sampler {
             stop,
             peaks,
+            phases,
             handle: Some(handle),
         }
     }
 
-    /// Stops polling; every child seen, by pid.
-    pub fn finish(mut self) -> Vec<Peak> {
+    /// Stops polling; every child seen, by pid, and where the CPU went ([`Phases`]).
+    pub fn finish(mut self) -> (Vec<Peak>, Phases) {
         self.stop.store(true, Ordering::Relaxed);
         if let Some(h) = self.handle.take() {
             let _ = h.join();
         }
-        self.peaks
+        let peaks = self
+            .peaks
             .lock()
             .expect("sampler lock")
             .values()
             .cloned()
-            .collect()
+            .collect();
+        (peaks, self.phases.lock().expect("sampler lock").clone())
     }
 }
 
@@ -200,12 +260,17 @@ mod tests {
             .unwrap();
         let pid = child.id();
         child.wait().unwrap();
-        let peaks = sampler.finish();
+        let (peaks, phases) = sampler.finish();
         let p = peaks
             .iter()
             .find(|p| p.pid == pid)
             .expect("the child was sampled");
         assert_eq!(p.name, "sh");
         assert!(p.peak_rss_bytes > 0);
+        // No actor ran: every interval is "waiting", and the shell's CPU is counted there.
+        assert_eq!(phases.sampling_s, 0.0);
+        assert!(phases.waiting_s > 0.0, "{phases:?}");
+        let sh = phases.waiting_cpu_s.get("sh").copied().unwrap_or(0.0);
+        assert!(sh > 0.0 && sh <= p.cpu_s + 1e-9, "{phases:?} against {}", p.cpu_s);
     }
 }
