@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# Issue 18's measurements in one sitting (stop other runs first): `soil bench cluster` on door
+# with 2 actors for NPG and for SOIL at the spec's 256 x 256 ReLU and the fidelity setting's
+# 64 x 64 tanh hand-joint model, each in f64 and with the fast settings
+# (inverse.precision = f32, learner.npg.fvp_shards = 2); then the single-thread kernel benches.
+#   deploy/bench-inverse-share.sh [OUT]        (default runs/bench/inverse-share-<time>)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+B=target/release/soil
+OUT=${1:-runs/bench/inverse-share-$(date +%s)}
+ITER=${ITER:-4}
+mkdir -p "$OUT"
+fast=(--set inverse.precision=f32 --set learner.npg.fvp_shards=2)
+small=(--set 'inverse.hidden_sizes=[64, 64]' --set inverse.activation=tanh
+       --set inverse.state_dims=hand --set inverse.input=history_delta)
+run() { # name method args...
+  local name=$1 method=$2; shift 2
+  echo "== $name"
+  $B bench cluster --task door --method "$method" --actors 2 --iterations "$ITER" \
+     --demos runs/door-human.demos --out "$OUT/$name" "$@" > "$OUT/$name.md"
+}
+run npg npg
+run npg-fvp2 npg --set learner.npg.fvp_shards=2
+run soil-256-f64 soil
+run soil-256-f32 soil "${fast[@]}"
+run soil-64-f64 soil "${small[@]}"
+run soil-64-f32 soil "${small[@]}" "${fast[@]}"
+cargo run --release -q -p soil-inverse --example bench_inverse -- --no-1m --iters 2 > "$OUT/bench_inverse.txt"
+cargo run --release -q -p soil-learner --example bench_update -- 3 --fvp-shards > "$OUT/bench_update.txt"
+cargo run --release -q -p soil-nn --example bench_mse32 > "$OUT/bench_mse32.txt"
+echo "reports in $OUT"
