@@ -584,6 +584,7 @@ fn decode(body: &[u8], version: u32) -> Result<InverseTrainer, InverseError> {
         iterations: h.iterations,
         train_steps: h.train_steps,
         scratch: Scratch::default(),
+        stream: None,
     })
 }
 

@@ -86,6 +86,26 @@ pub enum Precision {
     F32,
 }
 
+/// When iteration k's N_inv updates run (issue 18; `crate::streaming`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Schedule {
+    /// All after the batch is in, on the full buffer (§9.5 step 3; default).
+    #[default]
+    Batch,
+    /// Spread over the batch's trajectories as they arrive, in j order: update u once
+    /// τ_0..τ_⌊u·n/N_inv⌋ are in the buffer; only the last slots' updates are left for the
+    /// critical path. In `soil-inverse` they run on a thread at nice 19, in the CPU the actors
+    /// leave idle.
+    Streaming,
+}
+
+impl Schedule {
+    fn is_batch(&self) -> bool {
+        *self == Schedule::Batch
+    }
+}
+
 impl Precision {
     fn is_f64(&self) -> bool {
         *self == Precision::F64
@@ -110,6 +130,7 @@ pub const OMITTED_AT_DEFAULT: &[(&str, &str)] = &[
     ("state_dims", "all"),
     ("last_layer_scale", "1"),
     ("precision", "f64"),
+    ("schedule", "batch"),
 ];
 
 /// Inverse-model hyperparameters (all [PROPOSAL], §9.2). Unknown keys are rejected.
@@ -176,6 +197,9 @@ pub struct InverseConfig {
     /// The training pass's arithmetic (default f64).
     #[serde(skip_serializing_if = "Precision::is_f64")]
     pub precision: Precision,
+    /// When the N_inv updates run (default batch).
+    #[serde(skip_serializing_if = "Schedule::is_batch")]
+    pub schedule: Schedule,
 }
 
 impl Default for InverseConfig {
@@ -201,6 +225,7 @@ impl Default for InverseConfig {
             label_clip: true,
             grad_shards: 2,
             precision: Precision::F64,
+            schedule: Schedule::Batch,
         }
     }
 }

@@ -23,11 +23,13 @@ mod config;
 mod error;
 mod model;
 pub mod process;
+mod stream_worker;
+mod streaming;
 mod trainer;
 
 pub use buffer::{ReplayBuffer, Transition};
 pub use config::{
-    BufferKind, InputEncoding, InverseConfig, NormStats, Precision, TargetMode,
+    BufferKind, InputEncoding, InverseConfig, NormStats, Precision, Schedule, TargetMode,
     OMITTED_AT_DEFAULT as INVERSE_OMITTED_AT_DEFAULT,
 };
 pub use error::InverseError;

@@ -6,6 +6,7 @@
 //! and keeps the last labels to republish them when the learner asks for k again (a learner
 //! restart, "Crash consistency" in the design).
 
+use crate::stream_worker::{self, StreamWorker};
 use crate::{InverseConfig, InverseStats, InverseTrainer};
 use serde::{Deserialize, Serialize};
 use soil_protocol::demos::DemoSet;
@@ -38,6 +39,8 @@ pub type Error = Box<dyn std::error::Error + Send + Sync>;
 #[derive(Debug, Clone, Deserialize)]
 pub struct RunConfigView {
     pub seed: u64,
+    /// Trajectories per iteration (the streamed schedule's n).
+    pub trajectories: usize,
     pub demos: Option<PathBuf>,
     #[serde(default)]
     pub inverse: InverseConfig,
@@ -60,6 +63,8 @@ pub struct ProcessConfig {
     /// Demonstrations in soil's format (`DemoSet::read`).
     pub demos: PathBuf,
     pub seed: u64,
+    /// Trajectories per iteration (the learner announces the same n).
+    pub trajectories: usize,
     pub inverse: InverseConfig,
 }
 
@@ -158,12 +163,18 @@ pub fn stats_of(h: &LabelsHeader) -> InverseStats {
     }
 }
 
+/// The trainer of the batch schedule (the streamed one's lives on its thread).
+fn batch_trainer(t: &mut Option<InverseTrainer>) -> Result<&mut InverseTrainer, Error> {
+    t.as_mut()
+        .ok_or_else(|| "inverse: the streamed schedule's trainer is on its thread".into())
+}
+
 /// Runs until `Control::Stop`, SIGINT or SIGTERM.
 pub fn run(cfg: &ProcessConfig) -> Result<(), Error> {
     let demos = DemoSet::read(&cfg.demos).map_err(|e| format!("{}: {e}", cfg.demos.display()))?;
     let (n, m) = (cfg.obs_dim, cfg.act_dim);
     let ck_path = cfg.run_dir.join(CHECKPOINT_FILE);
-    let (mut trainer, mut last) = if ck_path.is_file() {
+    let (trainer, mut last) = if ck_path.is_file() {
         let (t, last) = load(&ck_path)?;
         tracing::info!(
             "inverse: resuming from {} after {} iterations",
@@ -191,6 +202,19 @@ pub fn run(cfg: &ProcessConfig) -> Result<(), Error> {
             trainer.act_dim()
         )
         .into());
+    }
+    // The streamed schedule's thread owns the trainer while the actors sample.
+    let streaming = cfg.inverse.schedule == crate::Schedule::Streaming;
+    let demos = std::sync::Arc::new(demos);
+    let mut worker = None;
+    let mut streamed: std::collections::BTreeSet<(u32, u32)> = Default::default();
+    let mut trainer = Some(trainer);
+    if streaming {
+        let w = StreamWorker::start(demos.clone());
+        let mut t = Box::new(trainer.take().expect("just made"));
+        t.stream_begin(cfg.trajectories);
+        w.take(t);
+        worker = Some(w);
     }
     let pairs: usize = demos
         .episodes
@@ -300,6 +324,18 @@ pub fn run(cfg: &ProcessConfig) -> Result<(), Error> {
             if item.mode != Mode::Train || item.iteration < next {
                 continue; // evaluation episodes and stale duplicates
             }
+            if let (Some(w), true) = (&worker, item.iteration == next) {
+                if streamed.insert((item.iteration, item.episode)) {
+                    w.slot(
+                        item.episode,
+                        match ep {
+                            Episode::Done(t) => Some(t),
+                            Episode::Diverged { .. } => None,
+                        },
+                    );
+                }
+                continue;
+            }
             let std::collections::btree_map::Entry::Vacant(slot) =
                 episodes.entry((item.iteration, item.episode))
             else {
@@ -309,7 +345,7 @@ pub fn run(cfg: &ProcessConfig) -> Result<(), Error> {
                 // Its share of inv_err_new now, while the actors sample the rest: the model
                 // only changes once the batch is complete (off the iteration's critical path).
                 Episode::Done(t) if item.iteration == next => {
-                    let sum = trainer.error_sum(&t)?;
+                    let sum = batch_trainer(&mut trainer)?.error_sum(&t)?;
                     Some((t, Some(sum)))
                 }
                 Episode::Done(t) => Some((t, None)),
@@ -317,6 +353,46 @@ pub fn run(cfg: &ProcessConfig) -> Result<(), Error> {
             });
         }
 
+        if let (Some((k, count)), Some(w)) = (want, &worker) {
+            if (0..count).all(|j| streamed.contains(&(k, j))) {
+                if count as usize != cfg.trajectories {
+                    return Err(format!(
+                        "inverse: iteration {k} has {count} trajectories, the config {}",
+                        cfg.trajectories
+                    )
+                    .into());
+                }
+                // The trainer back from the streaming thread; the rest at normal priority.
+                let mut back = w.give();
+                let (labels, stats) = stream_worker::finish(&mut back, &demos)?;
+                let l = LastLabels {
+                    k,
+                    stats,
+                    actions: labels.actions,
+                };
+                save(&cfg.run_dir, &back.trainer, &Some(l.clone()))?;
+                publish(&l)?;
+                tracing::info!(
+                    "inverse: iteration {k}: {count} episodes streamed, loss {:.4}",
+                    l.stats.inv_loss_train
+                );
+                back.trainer.stream_begin(cfg.trajectories);
+                w.take(back.trainer);
+                last = Some(l);
+                want = None;
+                streamed.retain(|&(i, _)| i > k);
+                // Episodes of the next iteration that came early.
+                let next = k + 1;
+                for ((i, j), e) in std::mem::take(&mut episodes) {
+                    if i == next && streamed.insert((i, j)) {
+                        w.slot(j, e.map(|(t, _)| t));
+                    } else if i > next {
+                        episodes.insert((i, j), e);
+                    }
+                }
+                continue;
+            }
+        }
         if let Some((k, count)) = want {
             if (0..count).all(|j| episodes.contains_key(&(k, j))) {
                 // j order, diverged dropped (serial.rs `collect`).
@@ -324,18 +400,19 @@ pub fn run(cfg: &ProcessConfig) -> Result<(), Error> {
                 for (t, sum) in (0..count).filter_map(|j| episodes.remove(&(k, j)).flatten()) {
                     sums.push(match sum {
                         Some(s) => s,
-                        None => trainer.error_sum(&t)?,
+                        None => batch_trainer(&mut trainer)?.error_sum(&t)?,
                     });
                     batch.push(t);
                 }
-                let (labels, stats) = trainer.iteration_with_errors(&batch, &sums, &demos)?;
+                let tr = batch_trainer(&mut trainer)?;
+                let (labels, stats) = tr.iteration_with_errors(&batch, &sums, &demos)?;
                 let l = LastLabels {
                     k,
                     stats,
                     actions: labels.actions,
                 };
                 // Checkpoint before publishing: labels the learner saw are always recoverable.
-                save(&cfg.run_dir, &trainer, &Some(l.clone()))?;
+                save(&cfg.run_dir, tr, &Some(l.clone()))?;
                 publish(&l)?;
                 tracing::info!(
                     "inverse: iteration {k}: {} episodes, loss {:.4}",

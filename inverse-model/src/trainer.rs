@@ -122,6 +122,9 @@ pub struct InverseTrainer {
     /// Adam steps taken per member.
     pub(crate) train_steps: u64,
     pub(crate) scratch: Scratch,
+    /// The streamed schedule's state within an iteration (`crate::streaming`; never
+    /// checkpointed: a restarted trainer receives the iteration's trajectories again).
+    pub(crate) stream: Option<crate::streaming::Stream>,
 }
 
 /// The seed of member k's stream, derived from the trainer seed.
@@ -170,6 +173,7 @@ impl InverseTrainer {
             iterations: 0,
             train_steps: 0,
             scratch: Scratch::default(),
+            stream: None,
         })
     }
 
@@ -267,11 +271,21 @@ impl InverseTrainer {
     }
 
     fn error_sum_unchecked(&mut self, tr: &Trajectory) -> f64 {
-        let d = self.model.input_dim();
-        let mode = self.cfg.target;
+        Self::error_sum_of(&self.model, self.cfg.target, &mut self.scratch, tr)
+    }
+
+    /// [`InverseTrainer::error_sum`] of `model` (the streamed schedule keeps the model as the
+    /// iteration began for it).
+    pub(crate) fn error_sum_of(
+        model: &InverseModel,
+        mode: TargetMode,
+        scratch: &mut Scratch,
+        tr: &Trajectory,
+    ) -> f64 {
+        let d = model.input_dim();
         let Scratch {
             pred, x, y, out, ..
-        } = &mut self.scratch;
+        } = scratch;
         let mut total = 0.0f64;
         for start in (0..tr.len()).step_by(PREDICT_CHUNK) {
             x.clear();
@@ -279,7 +293,7 @@ impl InverseTrainer {
             for t in start..(start + PREDICT_CHUNK).min(tr.len()) {
                 let r = x.len();
                 x.resize(r + d, 0.0);
-                self.model.encode(
+                model.encode(
                     tr.obs(t.saturating_sub(1)),
                     tr.obs(t),
                     tr.obs(t + 1),
@@ -288,7 +302,7 @@ impl InverseTrainer {
                 y.extend(tr.action(t).iter().map(|&a| target(mode, a)));
             }
             out.resize(y.len(), 0.0);
-            self.model.predict_encoded(x, out, &mut pred.mlp);
+            model.predict_encoded(x, out, &mut pred.mlp);
             total += out
                 .iter()
                 .zip(y.iter())
@@ -327,49 +341,12 @@ impl InverseTrainer {
                 seconds: start.elapsed().as_secs_f64(),
             };
         }
-        let demo_moments = demos.map(|d| {
-            let eps: Vec<&[f64]> = d.episodes.iter().map(|e| &e.observations[..]).collect();
-            Moments::of_states(self.obs_dim(), &eps)
-        });
-        self.model.normalizer =
-            Normalizer::fit_config(&self.cfg, &self.buffer, demo_moments.as_ref());
-        let (d, m, bsz) = (self.model.input_dim(), self.act_dim(), self.cfg.batch_size);
-        let (steps, mode) = (self.cfg.n_inv, self.cfg.target);
-        let shards = self.cfg.grad_shards.clamp(1, bsz);
-        let Scratch {
-            mse,
-            shard_ws,
-            grad,
-            x,
-            y,
-            ..
-        } = &mut self.scratch;
-        x.resize(bsz * d, 0.0);
-        y.resize(bsz * m, 0.0);
-        shard_ws.resize_with(shards - 1, GradWorkspace::default);
-        let precision = self.cfg.precision;
+        self.fit_normalizer(demos);
+        let steps = self.cfg.n_inv;
         let mut loss_sum = 0.0;
-        let model = &mut self.model;
-        for k in 0..model.members.len() {
-            let rng = &mut self.rngs[k];
+        for k in 0..self.model.members.len() {
             for _ in 0..steps {
-                for b in 0..bsz {
-                    let tr = self.buffer.sample(rng);
-                    model.encode(tr.s_prev, tr.s, tr.s_next, &mut x[b * d..(b + 1) * d]);
-                    for (o, &a) in y[b * m..(b + 1) * m].iter_mut().zip(tr.a) {
-                        *o = target(mode, a);
-                    }
-                }
-                loss_sum += if shards == 1 {
-                    let loss = mse.loss_and_grad(precision, &model.members[k], x, y);
-                    self.opts[k].step(model.members[k].params_mut(), mse.grad(precision));
-                    loss
-                } else {
-                    let net = &model.members[k];
-                    let loss = sharded_grad(precision, net, x, y, bsz, shards, mse, shard_ws, grad);
-                    self.opts[k].step(model.members[k].params_mut(), grad);
-                    loss
-                };
+                loss_sum += self.member_step(k);
             }
         }
         self.train_steps += steps as u64;
@@ -383,6 +360,56 @@ impl InverseTrainer {
             loss,
             steps,
             seconds: start.elapsed().as_secs_f64(),
+        }
+    }
+
+    /// Refits the input standardisation on the buffer (and the demo states, per
+    /// `norm_stats`).
+    pub(crate) fn fit_normalizer(&mut self, demos: Option<&DemoSet>) {
+        let demo_moments = demos.map(|d| {
+            let eps: Vec<&[f64]> = d.episodes.iter().map(|e| &e.observations[..]).collect();
+            Moments::of_states(self.obs_dim(), &eps)
+        });
+        self.model.normalizer =
+            Normalizer::fit_config(&self.cfg, &self.buffer, demo_moments.as_ref());
+    }
+
+    /// One Adam step of member k on a minibatch its RNG draws from the buffer (non-empty);
+    /// returns the minibatch loss before the step.
+    pub(crate) fn member_step(&mut self, k: usize) -> f64 {
+        let (d, m, bsz) = (self.model.input_dim(), self.act_dim(), self.cfg.batch_size);
+        let mode = self.cfg.target;
+        let shards = self.cfg.grad_shards.clamp(1, bsz);
+        let precision = self.cfg.precision;
+        let Scratch {
+            mse,
+            shard_ws,
+            grad,
+            x,
+            y,
+            ..
+        } = &mut self.scratch;
+        x.resize(bsz * d, 0.0);
+        y.resize(bsz * m, 0.0);
+        shard_ws.resize_with(shards - 1, GradWorkspace::default);
+        let model = &mut self.model;
+        let rng = &mut self.rngs[k];
+        for b in 0..bsz {
+            let tr = self.buffer.sample(rng);
+            model.encode(tr.s_prev, tr.s, tr.s_next, &mut x[b * d..(b + 1) * d]);
+            for (o, &a) in y[b * m..(b + 1) * m].iter_mut().zip(tr.a) {
+                *o = target(mode, a);
+            }
+        }
+        if shards == 1 {
+            let loss = mse.loss_and_grad(precision, &model.members[k], x, y);
+            self.opts[k].step(model.members[k].params_mut(), mse.grad(precision));
+            loss
+        } else {
+            let net = &model.members[k];
+            let loss = sharded_grad(precision, net, x, y, bsz, shards, mse, shard_ws, grad);
+            self.opts[k].step(model.members[k].params_mut(), grad);
+            loss
         }
     }
 

@@ -56,7 +56,11 @@ fn config(demos: &Path) -> RunConfig {
 }
 
 fn config_for(method: Method, demos: &Path) -> RunConfig {
-    let o = vec![
+    config_with(method, demos, &[])
+}
+
+fn config_with(method: Method, demos: &Path, extra: &[&str]) -> RunConfig {
+    let mut o = vec![
         "iterations=3".to_string(),
         "trajectories=4".into(),
         "eval_episodes=2".into(),
@@ -64,6 +68,7 @@ fn config_for(method: Method, demos: &Path) -> RunConfig {
         "inverse.batch_size=64".into(),
         format!("demos={:?}", demos.display().to_string()),
     ];
+    o.extend(extra.iter().map(|s| s.to_string()));
     RunConfig::resolve(None, Some(TASK), Some(method), &o).unwrap()
 }
 
@@ -417,6 +422,20 @@ fn learner_inverse_and_actors_give_the_serial_numbers_through_crashes() {
         (2, Fault::StallActor),
         (2, Fault::PauseAll),
     ];
+    // The streamed schedule (issue 18): the inverse trainer's thread trains while the
+    // trajectories arrive, in whatever order and timing, and the numbers are still the serial
+    // trainer's, also when the inverse trainer is killed mid-iteration.
+    let streaming = config_with(Method::Soil, &demos, &["inverse.schedule=\"streaming\""]);
+    check_against_serial(
+        &streaming,
+        &tmp.path().join("soil-streaming"),
+        &bins,
+        &[
+            (1, Fault::None),
+            (3, Fault::None),
+            (2, Fault::RestartInverse),
+        ],
+    );
     // NPG: no inverse trainer; the learner hands out work at once.
     let npg = [(2, Fault::None), (2, Fault::RestartLearner)];
     check_against_serial(

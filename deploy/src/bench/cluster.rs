@@ -430,18 +430,28 @@ pub fn markdown(r: &Report) -> String {
             c.latency_max_us
         );
     }
-    s += "\nWhere the CPU went (core-seconds over the whole run; \"sampling\" = intervals in which \
+    s +=
+        "\nWhere the CPU went (core-seconds over the whole run; \"sampling\" = intervals in which \
           the actors used more than half a core):\n\n\
           | actors | phase | wall s | soil-actor | soil-learner | soil-inverse | machine idle |\n\
           |---:|---|---:|---:|---:|---:|---:|\n";
     for c in &r.clusters {
         let p = &c.phases;
-        let cpu = |m: &std::collections::BTreeMap<String, f64>, k: &str| {
-            m.get(k).copied().unwrap_or(0.0)
-        };
+        let cpu =
+            |m: &std::collections::BTreeMap<String, f64>, k: &str| m.get(k).copied().unwrap_or(0.0);
         for (phase, wall, m, idle) in [
-            ("sampling", p.sampling_s, &p.sampling_cpu_s, p.sampling_idle_core_s),
-            ("waiting", p.waiting_s, &p.waiting_cpu_s, p.waiting_idle_core_s),
+            (
+                "sampling",
+                p.sampling_s,
+                &p.sampling_cpu_s,
+                p.sampling_idle_core_s,
+            ),
+            (
+                "waiting",
+                p.waiting_s,
+                &p.waiting_cpu_s,
+                p.waiting_idle_core_s,
+            ),
         ] {
             s += &format!(
                 "| {} | {phase} | {wall:.1} | {:.2} | {:.2} | {:.2} | {idle:.2} |\n",

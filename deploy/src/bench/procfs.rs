@@ -187,9 +187,17 @@ impl Sampler {
                         _ => 0.0,
                     };
                     let (wall, cpu, idle_sum) = if sampling {
-                        (&mut f.sampling_s, &mut f.sampling_cpu_s, &mut f.sampling_idle_core_s)
+                        (
+                            &mut f.sampling_s,
+                            &mut f.sampling_cpu_s,
+                            &mut f.sampling_idle_core_s,
+                        )
                     } else {
-                        (&mut f.waiting_s, &mut f.waiting_cpu_s, &mut f.waiting_idle_core_s)
+                        (
+                            &mut f.waiting_s,
+                            &mut f.waiting_cpu_s,
+                            &mut f.waiting_idle_core_s,
+                        )
                     };
                     *wall += dt;
                     *idle_sum += idle_d;
@@ -271,6 +279,10 @@ mod tests {
         assert_eq!(phases.sampling_s, 0.0);
         assert!(phases.waiting_s > 0.0, "{phases:?}");
         let sh = phases.waiting_cpu_s.get("sh").copied().unwrap_or(0.0);
-        assert!(sh > 0.0 && sh <= p.cpu_s + 1e-9, "{phases:?} against {}", p.cpu_s);
+        assert!(
+            sh > 0.0 && sh <= p.cpu_s + 1e-9,
+            "{phases:?} against {}",
+            p.cpu_s
+        );
     }
 }

@@ -11,7 +11,7 @@ use serde_json::{json, Map, Value};
 use soil_actor::rollout::{EpisodeStats, RolloutError};
 use soil_actor::runner::LocalRunner;
 use soil_actor::EnvSpec;
-use soil_inverse::InverseTrainer;
+use soil_inverse::{InverseTrainer, Schedule};
 use soil_learner::state_reward::{report_true_returns, shape_into_row, StateReward};
 use soil_learner::{DemoPairs, Learner};
 use soil_protocol::demos::DemoSet;
@@ -182,7 +182,17 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
         // 2–4. Inverse model: buffer, N_inv updates, relabel all demos (§9.5).
         let soil_pairs = match (&mut inverse, &demos) {
             (Some(inv), Some(set)) => {
-                let (labels, stats) = inv.iteration(&batch, set)?;
+                let (labels, stats) = match inv.config().schedule {
+                    Schedule::Batch => inv.iteration(&batch, set)?,
+                    // Slot j is episode j, or None where it diverged (as `soil-inverse` sees it).
+                    Schedule::Streaming => {
+                        let mut it = batch.iter().peekable();
+                        let slots: Vec<Option<&Trajectory>> = (0..cfg.trajectories as u32)
+                            .map(|j| it.next_if(|t| t.item.episode == j))
+                            .collect();
+                        inv.iteration_streamed(&slots, set)?
+                    }
+                };
                 merge_into(&mut row, serde_json::to_value(&stats)?);
                 Some(DemoPairs {
                     obs: labels.obs,

@@ -58,6 +58,7 @@ fn main() -> ExitCode {
             act_dim: args.task_dims.1,
             demos,
             seed: view.seed,
+            trajectories: view.trajectories,
             inverse: view.inverse,
         })
     });
