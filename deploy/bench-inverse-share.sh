@@ -2,7 +2,9 @@
 # Issue 18's measurements in one sitting (stop other runs first): `soil bench cluster` on door
 # with 2 actors for NPG and for SOIL at the spec's 256 x 256 ReLU and the fidelity setting's
 # 64 x 64 tanh hand-joint model, each in f64 and with the fast settings
-# (inverse.precision = f32, learner.npg.fvp_shards = 2); then the single-thread kernel benches.
+# (inverse.precision = f32, learner.npg.fvp_shards = 2), and those with the streamed schedule
+# (inverse.schedule = streaming); then the single-thread kernel benches.
+#   ONLY="npg soil-64-f32" deploy/bench-inverse-share.sh   runs some of the settings
 #   deploy/bench-inverse-share.sh [OUT]        (default runs/bench/inverse-share-<time>)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -15,6 +17,7 @@ small=(--set 'inverse.hidden_sizes=[64, 64]' --set inverse.activation=tanh
        --set inverse.state_dims=hand --set inverse.input=history_delta)
 run() { # name method args...
   local name=$1 method=$2; shift 2
+  if [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" $name "* ]]; then return; fi
   echo "== $name"
   $B bench cluster --task door --method "$method" --actors 2 --iterations "$ITER" \
      --demos runs/door-human.demos --out "$OUT/$name" "$@" > "$OUT/$name.md"
@@ -25,6 +28,10 @@ run soil-256-f64 soil
 run soil-256-f32 soil "${fast[@]}"
 run soil-64-f64 soil "${small[@]}"
 run soil-64-f32 soil "${small[@]}" "${fast[@]}"
+stream=(--set inverse.schedule=streaming)
+run soil-256-f32-stream soil "${fast[@]}" "${stream[@]}"
+run soil-64-f32-stream soil "${small[@]}" "${fast[@]}" "${stream[@]}"
+[ -n "${ONLY:-}" ] && { echo "reports in $OUT"; exit 0; }
 cargo run --release -q -p soil-inverse --example bench_inverse -- --no-1m --iters 2 > "$OUT/bench_inverse.txt"
 cargo run --release -q -p soil-learner --example bench_update -- 3 --fvp-shards > "$OUT/bench_update.txt"
 cargo run --release -q -p soil-nn --example bench_mse32 > "$OUT/bench_mse32.txt"
