@@ -124,11 +124,12 @@ impl StreamWorker {
 }
 
 impl Drop for StreamWorker {
+    /// Tells the thread to stop but does not wait: at nice 19 on busy cores its current unit
+    /// can take a while, and nothing it holds needs saving (the checkpoint is written at the
+    /// end of every iteration, on the process thread).
     fn drop(&mut self) {
         let _ = self.tx.send(Cmd::Stop);
-        if let Some(h) = self.handle.take() {
-            let _ = h.join();
-        }
+        drop(self.handle.take());
     }
 }
 
