@@ -81,7 +81,8 @@ pub enum Precision {
     #[default]
     F64,
     /// The minibatch forward/backward in f32 (`soil_nn::mse_grad_f32`), Adam and the master
-    /// weights in f64: 1.9× faster at 256 × 256, 1.2× at 64 × 64 (`bench_mse32`). Labels and
+    /// weights in f64: the minibatch gradient 1.9–2.1× faster at 256 × 256, 1.2–1.5× at
+    /// 64 × 64 (`bench_mse32`, every kernel path). Labels and
     /// errors are still predicted in f64 from the master weights.
     F32,
 }

@@ -203,19 +203,18 @@ pub fn run(cfg: &ProcessConfig) -> Result<(), Error> {
         )
         .into());
     }
-    // The streamed schedule's thread owns the trainer while the actors sample.
-    let streaming = cfg.inverse.schedule == crate::Schedule::Streaming;
+    // The streamed schedule's thread owns the trainer while the actors sample; the batch
+    // schedule keeps it here.
     let demos = std::sync::Arc::new(demos);
-    let mut worker = None;
     let mut streamed: std::collections::BTreeSet<(u32, u32)> = Default::default();
     let mut trainer = Some(trainer);
-    if streaming {
+    let worker = (cfg.inverse.schedule == crate::Schedule::Streaming).then(|| {
         let w = StreamWorker::start(demos.clone());
         let mut t = Box::new(trainer.take().expect("just made"));
         t.stream_begin(cfg.trajectories);
         w.take(t);
-        worker = Some(w);
-    }
+        w
+    });
     let pairs: usize = demos
         .episodes
         .iter()

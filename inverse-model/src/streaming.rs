@@ -37,8 +37,6 @@ pub struct Stream {
     err_count: usize,
     loss_sum: f64,
     observe_seconds: f64,
-    /// Time of the updates run by [`InverseTrainer::stream_finish`]: the critical path's part.
-    finish_train_seconds: f64,
 }
 
 impl InverseTrainer {
@@ -55,7 +53,6 @@ impl InverseTrainer {
             err_count: 0,
             loss_sum: 0.0,
             observe_seconds: 0.0,
-            finish_train_seconds: 0.0,
         });
     }
 
@@ -90,17 +87,15 @@ impl InverseTrainer {
         }
         let t0 = Instant::now();
         let mode = self.cfg.target;
-        let first = self.stream_observed() == 0;
+        // The `none` buffer holds the latest batch only (as `push_batch` replaces it).
+        if self.stream_observed() == 0 && self.cfg.buffer == crate::BufferKind::None {
+            self.buffer.clear();
+        }
         let s = self.stream.as_mut().expect("checked");
         if let Some(t) = traj {
             s.err_sum += InverseTrainer::error_sum_of(&s.before, mode, &mut self.scratch, t);
             s.err_count += t.len();
-            if first && self.cfg.buffer == crate::BufferKind::None {
-                self.buffer.clear();
-            }
             self.buffer.push(t);
-        } else if first && self.cfg.buffer == crate::BufferKind::None {
-            self.buffer.clear();
         }
         s.observed += 1;
         s.observe_seconds += t0.elapsed().as_secs_f64();
@@ -153,8 +148,7 @@ impl InverseTrainer {
         let inv_err_demo = Self::demo_error(demos, &labels);
         let inv_err_demo_const = inv_err_demo.and_then(|_| Self::demo_constant_error(demos));
         let label_seconds = t1.elapsed().as_secs_f64();
-        let mut s = self.stream.take().expect("checked");
-        s.finish_train_seconds = train_seconds;
+        let s = self.stream.take().expect("checked");
         self.iterations += 1;
         self.train_steps += s.trained as u64;
         let members = self.model.members.len();
@@ -175,7 +169,7 @@ impl InverseTrainer {
                 inv_err_demo_const,
                 buffer_size: self.buffer.len(),
                 observe_seconds: s.observe_seconds,
-                train_seconds: s.finish_train_seconds,
+                train_seconds,
                 label_seconds,
             },
         ))

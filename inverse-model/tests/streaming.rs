@@ -20,6 +20,13 @@ fn cfg() -> InverseConfig {
     }
 }
 
+/// Iteration `it`'s batch of 7 as slots, episode 3 diverged.
+fn slots_of(batch: &[Trajectory]) -> Vec<Option<&Trajectory>> {
+    let mut slots: Vec<Option<&Trajectory>> = batch.iter().map(Some).collect();
+    slots[3] = None;
+    slots
+}
+
 fn bits(l: &Labels, s: &InverseStats) -> (Vec<u64>, [u64; 3], usize) {
     (
         l.actions.iter().map(|x| x.to_bits()).collect(),
@@ -66,9 +73,7 @@ fn any_interleaving_of_arrivals_and_updates_gives_the_same_bits() {
         let mut tr = InverseTrainer::new(c.clone(), 5, 3, 9).unwrap();
         for it in 0..3 {
             let batch = sys.batch(it, 7, 30, 100 + it as u64);
-            let mut slots: Vec<Option<&Trajectory>> = batch.iter().map(Some).collect();
-            slots[3] = None; // a diverged episode
-            let (l, s) = tr.iteration_streamed(&slots, &demos).unwrap();
+            let (l, s) = tr.iteration_streamed(&slots_of(&batch), &demos).unwrap();
             want.push(bits(&l, &s));
         }
         for order_seed in [1u64, 2, 3] {
@@ -76,9 +81,7 @@ fn any_interleaving_of_arrivals_and_updates_gives_the_same_bits() {
             let mut tr = InverseTrainer::new(c.clone(), 5, 3, 9).unwrap();
             for it in 0..3 {
                 let batch = sys.batch(it, 7, 30, 100 + it as u64);
-                let mut slots: Vec<Option<&Trajectory>> = batch.iter().map(Some).collect();
-                slots[3] = None;
-                let (l, s) = interleaved(&mut tr, &slots, &demos, &mut rng);
+                let (l, s) = interleaved(&mut tr, &slots_of(&batch), &demos, &mut rng);
                 assert_eq!(
                     bits(&l, &s),
                     want[it as usize],

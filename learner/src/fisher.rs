@@ -9,8 +9,8 @@ use soil_nn::{FisherOperator, GaussianPolicy};
 
 pub struct ShardedFisher<'p> {
     ops: Vec<FisherOperator<'p>>,
-    /// N_s / N.
-    weights: Vec<f64>,
+    /// N.
+    n: usize,
     /// Row ranges of the shards.
     rows: Vec<(usize, usize)>,
     /// One output buffer per shard but the first.
@@ -38,17 +38,37 @@ impl<'p> ShardedFisher<'p> {
                     .collect()
             })
         };
-        let weights = rows
-            .iter()
-            .map(|&(a, b)| (b - a) as f64 / n.max(1) as f64)
-            .collect();
         let outs = vec![vec![0.0; policy.num_params()]; s - 1];
-        Self {
-            ops,
-            weights,
-            rows,
-            outs,
-        }
+        Self { ops, n, rows, outs }
+    }
+
+    /// N_s / N of shard s.
+    fn weight(&self, s: usize) -> f64 {
+        let (a, b) = self.rows[s];
+        (b - a) as f64 / self.n.max(1) as f64
+    }
+
+    /// `f(shard s, its operator, its rows, its output)` for every shard in parallel: shard 0
+    /// on this thread into `first`, the others into `self.outs`.
+    fn par_shards<F>(&mut self, first: &mut [f64], f: F)
+    where
+        F: Fn(&mut FisherOperator<'p>, (usize, usize), &mut [f64]) + Sync,
+    {
+        let rows = &self.rows;
+        let (op0, rest) = self.ops.split_at_mut(1);
+        std::thread::scope(|scope| {
+            let f = &f;
+            let hs: Vec<_> = rest
+                .iter_mut()
+                .zip(self.outs.iter_mut())
+                .zip(&rows[1..])
+                .map(|((op, out), &r)| scope.spawn(move || f(op, r, out)))
+                .collect();
+            f(&mut op0[0], rows[0], first);
+            for h in hs {
+                h.join().expect("a Fisher shard panicked");
+            }
+        });
     }
 
     /// The means μ(s_i) at θ of every sample (N × m), from the cached forward passes.
@@ -70,25 +90,11 @@ impl<'p> ShardedFisher<'p> {
         if self.ops.len() == 1 {
             return self.ops[0].accumulate_grad_log_likelihood(act, w, grad);
         }
-        let rows = &self.rows;
-        let (first, rest) = self.ops.split_at_mut(1);
-        std::thread::scope(|scope| {
-            let hs: Vec<_> = rest
-                .iter_mut()
-                .zip(self.outs.iter_mut())
-                .zip(&rows[1..])
-                .map(|((op, out), &(a, b))| {
-                    scope.spawn(move || {
-                        out.fill(0.0);
-                        op.accumulate_grad_log_likelihood(&act[a * m..b * m], &w[a..b], out);
-                    })
-                })
-                .collect();
-            let (a, b) = rows[0];
-            first[0].accumulate_grad_log_likelihood(&act[a * m..b * m], &w[a..b], grad);
-            for h in hs {
-                h.join().expect("a gradient shard panicked");
+        self.par_shards(grad, |op, (a, b), out| {
+            if a > 0 {
+                out.fill(0.0); // shard 0 adds into `grad` itself
             }
+            op.accumulate_grad_log_likelihood(&act[a * m..b * m], &w[a..b], out);
         });
         for out in &self.outs {
             for (g, x) in grad.iter_mut().zip(out) {
@@ -102,21 +108,11 @@ impl<'p> ShardedFisher<'p> {
         if self.ops.len() == 1 {
             return self.ops[0].apply(v, out);
         }
-        let (first, rest) = self.ops.split_at_mut(1);
-        std::thread::scope(|scope| {
-            let hs: Vec<_> = rest
-                .iter_mut()
-                .zip(self.outs.iter_mut())
-                .map(|(op, o)| scope.spawn(move || op.apply(v, o)))
-                .collect();
-            first[0].apply(v, out);
-            for h in hs {
-                h.join().expect("a Fisher-vector shard panicked");
-            }
-        });
-        let w0 = self.weights[0];
+        self.par_shards(out, |op, _, o| op.apply(v, o));
+        let w0 = self.weight(0);
         out.iter_mut().for_each(|o| *o *= w0);
-        for (o_s, &w) in self.outs.iter().zip(&self.weights[1..]) {
+        for (s, o_s) in self.outs.iter().enumerate() {
+            let w = self.weight(s + 1);
             for (o, x) in out.iter_mut().zip(o_s) {
                 *o += w * x;
             }

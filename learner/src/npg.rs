@@ -66,7 +66,8 @@ pub struct NpgConfig {
     pub demo_share: bool,
     /// The policy samples' Fisher-vector products and gradient as this many row shards, each
     /// on its own thread (`crate::fisher`; default 1). Part of the numerics: 1 reproduces runs
-    /// made before the key existed; 2 halves the step's CG time on the 2-core cluster.
+    /// made before the key existed; 2 took a door-sized NPG update with its value fit from 490
+    /// to 390 ms on the AVX-512 path (`bench_update -- --fvp-shards`).
     #[serde(skip_serializing_if = "is_one_shard")]
     pub fvp_shards: usize,
 }
@@ -181,6 +182,11 @@ fn add_demo_term_and_scale(
 /// every component (ℓ included).
 pub fn damped_fvp(fisher: &mut FisherOperator<'_>, beta: f64, v: &[f64], out: &mut [f64]) {
     fisher.apply(v, out);
+    add_damping(beta, v, out);
+}
+
+/// `out += β v`.
+fn add_damping(beta: f64, v: &[f64], out: &mut [f64]) {
     for (o, vi) in out.iter_mut().zip(v) {
         *o += beta * vi;
     }
@@ -236,10 +242,11 @@ pub fn npg_step(
     // The demo term's share of the step: its own gradient through the same solve, on a second
     // thread with a Fisher operator of its own (same numbers), as the step's critical path has
     // the machine to itself: actors and inverse trainer wait for the next policy.
-    let share_solve = || -> Option<f64> {
-        let (Some(w_demo), Some(d), true) = (weights.demo, demo, cfg.demo_share) else {
-            return None;
-        };
+    let share = match (weights.demo, demo) {
+        (Some(w_demo), Some(d)) if cfg.demo_share => Some((w_demo, d)),
+        _ => None,
+    };
+    let share_solve = |(w_demo, d): (f64, Samples<'_>)| -> f64 {
         let md = d.len(m);
         let mut gd = vec![0.0; g.len()];
         policy.accumulate_grad_log_likelihood(d.obs, d.actions, &vec![w_demo; md], &mut gd);
@@ -252,22 +259,22 @@ pub fn npg_step(
             cfg.cg_iters,
             cfg.cg_tol,
         );
-        Some(cg::dot(&gd, &xd).abs())
+        cg::dot(&gd, &xd).abs()
     };
     let ((x, cg_iters), gd_xd) = std::thread::scope(|scope| {
-        let share = scope.spawn(share_solve);
+        // A second thread only when there is a second solve.
+        let share = share.map(|s| scope.spawn(move || share_solve(s)));
         let main = cg::solve(
             |v, out| {
                 fisher.apply(v, out);
-                for (o, vi) in out.iter_mut().zip(v) {
-                    *o += cfg.damping * vi;
-                }
+                add_damping(cfg.damping, v, out);
             },
             &g,
             cfg.cg_iters,
             cfg.cg_tol,
         );
-        (main, share.join().expect("the demo_share solve panicked"))
+        let gd_xd = share.map(|h| h.join().expect("the demo_share solve panicked"));
+        (main, gd_xd)
     });
     let gx = cg::dot(&g, &x);
     let demo_share = gd_xd.map(|gdx| (gdx / (gx.abs() + 1e-300)).sqrt());

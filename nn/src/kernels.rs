@@ -1467,8 +1467,8 @@ mod tests {
 /// crate from the CPU's features, not by `SOIL_KERNEL`, as for the f64 `Gemm` path). A element
 /// (r, p) is `a[r*rsa + p*csa]`, B element (p, c) is `b[p*rsb + c*csb]`, C is row-major with
 /// row stride `rsc`.
-/// Measured against the f64 products (`nn/examples/bench_mse32.rs`): a tiled f32 version of
-/// this crate's `Loops` kernels ran at half the f64 speed, sgemm at 1.2–1.8× it.
+/// Measured on the inverse model's gradient (`nn/examples/bench_mse32.rs`): a tiled f32 version
+/// of this crate's `Loops` kernels ran at half the f64 speed, sgemm at 1.2–2.1× it.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn gemm32(
     m: usize,

@@ -53,8 +53,8 @@ pub fn mse_grad_f32(
     let bsz = input.len() / n0.max(1);
     assert_eq!(targets.len(), bsz * nout, "target length");
     ws.grad.clear();
-    ws.grad.resize(net.num_params(), 0.0);
     if bsz == 0 {
+        ws.grad.resize(net.num_params(), 0.0);
         return 0.0;
     }
     let act = layout.activation();
@@ -147,8 +147,6 @@ pub fn mse_grad_f32(
             std::mem::swap(&mut ws.delta, &mut ws.dprev);
         }
     }
-    for (g, &x) in ws.grad.iter_mut().zip(&ws.grad32) {
-        *g = x as f64;
-    }
+    ws.grad.extend(ws.grad32.iter().map(|&x| x as f64));
     loss / denom
 }

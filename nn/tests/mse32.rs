@@ -86,21 +86,40 @@ fn the_f32_gradient_is_the_f64_one_to_f32_precision() {
     );
 }
 
+/// The f32 backward pass against central differences of its own f32 loss, independently of
+/// the f64 code (h = 1e-3 keeps the f32 rounding of the loss, ~1e-7, far below the signal).
 #[test]
-fn an_f32_step_breaks_if_the_backward_pass_is_wrong() {
-    // The same check must catch a wrong gradient: perturb one weight's gradient on purpose by
-    // comparing against a net whose last layer differs.
-    let mut r = Pcg64::seed_from_u64(5);
-    let net = Mlp::new(&[6, 8, 3], Activation::Tanh, &mut r);
-    let mut other = net.clone();
-    other.params_mut()[0] += 0.5;
-    let x = randv(&mut r, 10 * 6, 1.0);
-    let y = randv(&mut r, 10 * 3, 1.0);
-    let mut ws64 = MseWorkspace::new();
-    mse_grad(&other, &x, &y, MseReduction::MeanOverBatch, &mut ws64);
-    let mut ws32 = MseWorkspaceF32::new();
-    mse_grad_f32(&net, &x, &y, MseReduction::MeanOverBatch, &mut ws32);
-    assert!(rel_err(ws32.grad(), ws64.grad()) > 1e-3);
+fn the_f32_gradient_matches_finite_differences_of_the_f32_loss() {
+    for act in [Activation::Tanh, Activation::Relu] {
+        let mut r = Pcg64::seed_from_u64(5);
+        let net = Mlp::new(&[4, 6, 3], act, &mut r);
+        let x = randv(&mut r, 10 * 4, 1.0);
+        let y = randv(&mut r, 10 * 3, 1.0);
+        let mut ws = MseWorkspaceF32::new();
+        mse_grad_f32(&net, &x, &y, MseReduction::MeanOverBatch, &mut ws);
+        let grad = ws.grad().to_vec();
+        let h = 1e-3;
+        let mut fd = vec![0.0; grad.len()];
+        for (i, d) in fd.iter_mut().enumerate() {
+            let mut loss_at = |delta: f64| {
+                let mut q = net.clone();
+                q.params_mut()[i] += delta;
+                mse_grad_f32(
+                    &q,
+                    &x,
+                    &y,
+                    MseReduction::MeanOverBatch,
+                    &mut MseWorkspaceF32::new(),
+                )
+            };
+            *d = (loss_at(h) - loss_at(-h)) / (2.0 * h);
+        }
+        let e = rel_err(&grad, &fd);
+        assert!(
+            e < 1e-2,
+            "{act:?}: gradient off its finite differences by {e:e}"
+        );
+    }
 }
 
 #[test]
