@@ -101,7 +101,7 @@ fn the_f32_gradient_matches_finite_differences_of_the_f32_loss() {
         let h = 1e-3;
         let mut fd = vec![0.0; grad.len()];
         for (i, d) in fd.iter_mut().enumerate() {
-            let mut loss_at = |delta: f64| {
+            let loss_at = |delta: f64| {
                 let mut q = net.clone();
                 q.params_mut()[i] += delta;
                 mse_grad_f32(
