@@ -6,6 +6,7 @@
 //! * `expert`: the published expert with its σ set to the agent's: the **oracle bound**, what
 //!   an inverse model of this shape can reach when the agent's data covers the demo states.
 
+use crate::consistency::{Consistency, DemoReplay};
 use crate::train::config::{Method, RunConfig};
 use crate::train::serial::load_demos;
 use anyhow::{bail, Context, Result};
@@ -59,23 +60,6 @@ pub struct LabelRow {
     pub inv_err_demo_const: f64,
     /// Share of label entries at ±1 or beyond (saturated labels).
     pub saturated: f64,
-}
-
-/// Label consistency: where actions are not identifiable from observations, what matters is
-/// whether a label *does* what the demonstrator did. Each demo is replayed from its recorded
-/// initial state by its own actions; at every step the label is executed from the true
-/// simulator state and the next observation compared with the demo's own.
-#[derive(Clone, Debug, Serialize)]
-pub struct Consistency {
-    /// Mean ‖obs(step(s_t, a′_t)) − obs_{t+1}‖² over the pairs.
-    pub label: f64,
-    /// The same for the demo's own action: the replay's floor (0 up to set_state's rounding).
-    pub demo_action: f64,
-    /// The same for the mean executed demo action as every label.
-    pub demo_mean: f64,
-    /// The same for the hand's joint dimensions only (`TaskId::hand_dims`): label, demo mean.
-    pub hand_label: f64,
-    pub hand_demo_mean: f64,
 }
 
 /// What a BC warm start (§9.4 (b), ℓ kept) on the last labels gives before any NPG step, beside
@@ -207,9 +191,9 @@ pub fn labels(a: LabelArgs) -> Result<LabelReport> {
         pb.inc(1);
     }
     pb.finish_and_clear();
-    let consistency = match &last_labels {
-        Some(l) => consistency(&demos, &l.actions, task, a.assets)?,
-        None => None,
+    let consistency = match (&last_labels, DemoReplay::new(&demos, &spec)?) {
+        (Some(l), Some(replay)) => Some(replay.score(&l.actions)?),
+        _ => None,
     };
     let clone = match (a.clone_eval, &last_labels) {
         (Some(episodes), Some(l)) => Some(clone_eval(
@@ -352,72 +336,6 @@ fn clone_eval(
         actions_return,
         mixed,
     })
-}
-
-/// [`Consistency`] of `labels` (rows as `InverseTrainer::label` orders them) on demos with
-/// actions and initial states; None when an episode lacks its initial state.
-pub fn consistency(
-    demos: &DemoSet,
-    labels: &[f64],
-    task: TaskId,
-    assets: &Path,
-) -> Result<Option<Consistency>> {
-    let (n, m) = (demos.header.obs_dim, demos.header.act_dim);
-    if demos
-        .episodes
-        .iter()
-        .any(|e| e.init_state.is_none() || e.actions.is_none())
-    {
-        return Ok(None);
-    }
-    let Some(mean) = InverseTrainer::demo_mean_action(demos) else {
-        return Ok(None);
-    };
-    let hand = soil_inverse::dims_within("hand_dims", task.hand_dims(), n)?;
-    let mut env = Env::new(task, assets)?;
-    let mut sum = [0.0f64; 5]; // label, demo action, demo mean, hand label, hand demo mean
-    let mut row = 0usize;
-    for (i, ep) in demos.episodes.iter().enumerate() {
-        let acts = ep.actions.as_ref().expect("checked");
-        env.reset_to(ep.init_state.as_ref().expect("checked"))
-            .with_context(|| format!("demo {i}: initial state"))?;
-        for t in 0..ep.len().saturating_sub(1) {
-            // qpos and qvel only: the task's set_state rewrites model fields (relocate's v0 ball
-            // position into body_pos, §2 caveat 1), which mid-episode would move the ball twice.
-            let (qpos, qvel) = (env.sim().qpos().to_vec(), env.sim().qvel().to_vec());
-            let next = &ep.observations[(t + 1) * n..(t + 2) * n];
-            let after = |env: &mut Env, a: &[f64]| -> Result<Vec<f64>> {
-                let sim = env.sim_mut();
-                sim.qpos_mut().copy_from_slice(&qpos);
-                sim.qvel_mut().copy_from_slice(&qvel);
-                sim.forward();
-                env.step(a)?;
-                Ok(env.observation().to_vec())
-            };
-            let err = |o: &[f64], dims: &mut dyn Iterator<Item = usize>| {
-                dims.map(|d| (o[d] - next[d]) * (o[d] - next[d]))
-                    .sum::<f64>()
-            };
-            let o = after(&mut env, &labels[row * m..(row + 1) * m])?;
-            sum[0] += err(&o, &mut (0..n));
-            sum[3] += err(&o, &mut hand.iter().copied());
-            let o = after(&mut env, &mean)?;
-            sum[2] += err(&o, &mut (0..n));
-            sum[4] += err(&o, &mut hand.iter().copied());
-            // Last the demo's own action, which leaves the replay on the demo's path.
-            let o = after(&mut env, &acts[t * m..(t + 1) * m])?;
-            sum[1] += err(&o, &mut (0..n));
-            row += 1;
-        }
-    }
-    let r = row.max(1) as f64;
-    Ok(Some(Consistency {
-        label: sum[0] / r,
-        demo_action: sum[1] / r,
-        demo_mean: sum[2] / r,
-        hand_label: sum[3] / r,
-        hand_demo_mean: sum[4] / r,
-    }))
 }
 
 /// The report as a markdown table.

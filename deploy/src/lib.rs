@@ -4,6 +4,7 @@
 
 pub mod bench;
 pub mod cluster;
+pub mod consistency;
 pub mod data;
 pub mod demos;
 pub mod diagnose;

@@ -332,6 +332,21 @@ enum DiagnoseCommand {
         #[command(flatten)]
         common: Common,
     },
+    /// Label consistency over a run: every iteration it saved labels of
+    /// (`inverse.save_labels_every`), executed from the demos' true states; writes
+    /// consistency.csv into the run directory (`soil plot --metric consistency` reads it)
+    Consistency {
+        /// The run directory
+        run: PathBuf,
+        /// Demos with actions and initial states [default: the run's]
+        #[arg(long)]
+        demos: Option<PathBuf>,
+        /// Print one JSON object instead of the table
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        common: Common,
+    },
 }
 
 #[derive(Args)]
@@ -1242,6 +1257,24 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{}", serde_json::to_string(&report)?);
             } else {
                 print!("{}", soil_deploy::diagnose::markdown(&report));
+            }
+        }
+        Command::Diagnose(DiagnoseCommand::Consistency {
+            run,
+            demos,
+            json,
+            common,
+        }) => {
+            let report = soil_deploy::consistency::run(
+                &run,
+                demos.as_deref(),
+                &common.assets(),
+                common.threads(),
+            )?;
+            if json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                print!("{}", soil_deploy::consistency::markdown(&report));
             }
         }
         Command::Kernels { picked, available } => {

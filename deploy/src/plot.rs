@@ -185,6 +185,30 @@ impl Metrics {
         })
     }
 
+    /// These rows with `other`'s columns added, matched on `iteration` (empty cells where
+    /// `other` has no row; columns already here are kept as they are).
+    pub fn joined(mut self, other: &Metrics) -> Result<Metrics> {
+        let key = |m: &Metrics| m.header.iter().position(|h| h == "iteration");
+        let (Some(i), Some(j)) = (key(&self), key(other)) else {
+            bail!("{}: no `iteration` column to join on", other.file.display());
+        };
+        let by_iter: BTreeMap<&str, &Vec<String>> =
+            other.rows.iter().map(|r| (r[j].as_str(), r)).collect();
+        let cols: Vec<usize> = (0..other.header.len())
+            .filter(|&c| !self.header.contains(&other.header[c]))
+            .collect();
+        self.header
+            .extend(cols.iter().map(|&c| other.header[c].clone()));
+        for row in &mut self.rows {
+            let theirs = by_iter.get(row[i].as_str());
+            row.extend(
+                cols.iter()
+                    .map(|&c| theirs.map_or_else(String::new, |r| r[c].clone())),
+            );
+        }
+        Ok(self)
+    }
+
     fn checked(m: Metrics) -> Result<Metrics> {
         // Every metrics file the trainers write starts with `iteration`; without it this is
         // not one (or it is torn), and rows could not be matched across seeds.
@@ -252,6 +276,13 @@ pub fn load_run(dir: &Path) -> Result<Run> {
             "{}: missing (and no {METRICS_JSONL} beside it)",
             csv.display()
         );
+    };
+    // `soil diagnose consistency`'s columns, where it has been run on this directory.
+    let extra = dir.join(crate::consistency::CSV);
+    let metrics = if extra.is_file() {
+        metrics.joined(&Metrics::read_csv(&extra)?)?
+    } else {
+        metrics
     };
     Ok(Run {
         dir: dir.to_path_buf(),

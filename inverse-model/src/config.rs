@@ -117,6 +117,10 @@ fn is_zero(x: &f64) -> bool {
     *x == 0.0
 }
 
+fn is_zero_u32(x: &u32) -> bool {
+    *x == 0
+}
+
 fn is_one(x: &f64) -> bool {
     *x == 1.0
 }
@@ -133,6 +137,7 @@ pub const OMITTED_AT_DEFAULT: &[(&str, &str)] = &[
     ("last_layer_scale", "1"),
     ("precision", "f64"),
     ("schedule", "batch"),
+    ("save_labels_every", "0"),
 ];
 
 /// Inverse-model hyperparameters (all [PROPOSAL], §9.2). Unknown keys are rejected.
@@ -209,6 +214,11 @@ pub struct InverseConfig {
     /// When the N_inv updates run (default batch).
     #[serde(skip_serializing_if = "Schedule::is_batch")]
     pub schedule: Schedule,
+    /// Save the demo labels of every N-th iteration (k = 0, N, 2N, …) to the run directory's
+    /// `labels/` for `soil diagnose consistency` (default 0: never; `crate::labels_log`).
+    /// Diagnostic only: the labels SOIL trains on are the same either way.
+    #[serde(skip_serializing_if = "is_zero_u32")]
+    pub save_labels_every: u32,
 }
 
 impl Default for InverseConfig {
@@ -236,6 +246,7 @@ impl Default for InverseConfig {
             grad_shards: 2,
             precision: Precision::F64,
             schedule: Schedule::Batch,
+            save_labels_every: 0,
         }
     }
 }

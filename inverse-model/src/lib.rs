@@ -21,6 +21,7 @@ mod buffer;
 pub mod checkpoint;
 mod config;
 mod error;
+pub mod labels_log;
 mod model;
 pub mod process;
 mod stream_worker;

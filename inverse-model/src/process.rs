@@ -6,6 +6,7 @@
 //! and keeps the last labels to republish them when the learner asks for k again (a learner
 //! restart, "Crash consistency" in the design).
 
+use crate::labels_log;
 use crate::stream_worker::{self, StreamWorker};
 use crate::{InverseConfig, InverseStats, InverseTrainer};
 use serde::{Deserialize, Serialize};
@@ -84,6 +85,13 @@ struct InverseCheckpoint {
 
 fn save(dir: &Path, trainer: &InverseTrainer, last: &Option<LastLabels>) -> Result<(), Error> {
     use std::io::Write;
+    // Before the checkpoint: a crash between the two repeats iteration k, which rewrites
+    // the same labels; the other order could lose them.
+    if let Some(l) = last.as_ref() {
+        if labels_log::due(trainer.config().save_labels_every, l.k) {
+            labels_log::write(dir, l.k, trainer.act_dim(), &l.actions)?;
+        }
+    }
     let p = dir.join(CHECKPOINT_FILE);
     let tmp = dir.join(format!(".{CHECKPOINT_FILE}.tmp{}", std::process::id()));
     let result = (|| -> std::io::Result<()> {

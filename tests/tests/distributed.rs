@@ -376,7 +376,16 @@ fn learner_inverse_and_actors_give_the_serial_numbers_through_crashes() {
     // The streamed schedule (issue 18): the inverse trainer's thread trains while the
     // trajectories arrive, in whatever order and timing, and the numbers are still the serial
     // trainer's, also when the inverse trainer is killed mid-iteration.
-    let streaming = config_with(Method::Soil, &demos, &["inverse.schedule=\"streaming\""]);
+    // Both SOIL configs save every iteration's labels (`inverse.save_labels_every`): the
+    // files must be the serial run's, byte for byte, through the faults.
+    let streaming = config_with(
+        Method::Soil,
+        &demos,
+        &[
+            "inverse.schedule=\"streaming\"",
+            "inverse.save_labels_every=1",
+        ],
+    );
     check_against_serial(
         &streaming,
         &tmp.path().join("soil-streaming"),
@@ -390,7 +399,7 @@ fn learner_inverse_and_actors_give_the_serial_numbers_through_crashes() {
     // NPG: no inverse trainer; the learner hands out work at once.
     let npg = [(2, Fault::None), (2, Fault::RestartLearner)];
     check_against_serial(
-        &config_for(Method::Soil, &demos),
+        &config_with(Method::Soil, &demos, &["inverse.save_labels_every=1"]),
         &tmp.path().join("soil"),
         &bins,
         &soil,
@@ -454,6 +463,25 @@ fn check_against_serial(
         assert!(
             policy == want_policy,
             "{actors} actor(s): policy.json differs from the serial run"
+        );
+        let saved = |d: &Path| {
+            soil_inverse::labels_log::list(d)
+                .unwrap()
+                .iter()
+                .map(|f| std::fs::read(f).unwrap())
+                .collect::<Vec<_>>()
+        };
+        let want = saved(&serial_dir);
+        if cfg.inverse.save_labels_every > 0 {
+            assert_eq!(
+                want.len(),
+                3,
+                "the serial run saved every iteration's labels"
+            );
+        }
+        assert!(
+            saved(&dir) == want,
+            "{actors} actor(s): saved labels differ from the serial run's"
         );
     }
 }

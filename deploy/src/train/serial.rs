@@ -11,7 +11,7 @@ use serde_json::{json, Map, Value};
 use soil_actor::rollout::{EpisodeStats, RolloutError};
 use soil_actor::runner::LocalRunner;
 use soil_actor::EnvSpec;
-use soil_inverse::{InverseTrainer, Schedule};
+use soil_inverse::{labels_log, InverseTrainer, Schedule};
 use soil_learner::state_reward::{report_true_returns, shape_into_row, StateReward};
 use soil_learner::{DemoPairs, Learner};
 use soil_protocol::demos::DemoSet;
@@ -194,6 +194,9 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
                     }
                 };
                 merge_into(&mut row, serde_json::to_value(&stats)?);
+                if labels_log::due(inv.config().save_labels_every, k as u32) {
+                    labels_log::write(dir.root(), k as u32, labels.act_dim, &labels.actions)?;
+                }
                 Some(DemoPairs {
                     obs: labels.obs,
                     actions: labels.actions,
