@@ -257,6 +257,13 @@ fn main() {
         fixtures::MINI_DEMOS,
     );
     put(&root, "pickle_policy", "plain.pickle", fixtures::PLAIN);
+    let labels: Vec<f64> = (0..12).map(|i| (i as f64 - 6.0) / 5.0).collect();
+    put(
+        &root,
+        "saved_labels",
+        "three-rows",
+        &soil_inverse::labels_log::to_bytes(7, 4, &labels).expect("whole rows"),
+    );
     let deep = GaussianPolicy::new(3, 2, &[4, 4, 4], 0.0, &mut rng);
     put(&root, "shm_policy", "deep", &policy_sample(&deep));
     put(

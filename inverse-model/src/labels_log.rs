@@ -44,16 +44,21 @@ pub fn path(run_dir: &Path, k: u32) -> PathBuf {
 /// Writes iteration k's labels atomically (a crash leaves the old file or none).
 pub fn write(run_dir: &Path, k: u32, act_dim: usize, actions: &[f64]) -> Result<(), InverseError> {
     let file = path(run_dir, k);
-    let io = |source| InverseError::Io {
+    let bytes = to_bytes(k, act_dim, actions)
+        .map_err(|why| InverseError::Dims(format!("{}: {why}", file.display())))?;
+    soil_protocol::demos::write_atomic(&file, &bytes).map_err(|source| InverseError::Io {
         path: file.display().to_string(),
         source,
-    };
+    })
+}
+
+/// The file's bytes; an error when `actions` are not whole rows of `act_dim`.
+pub fn to_bytes(k: u32, act_dim: usize, actions: &[f64]) -> Result<Vec<u8>, String> {
     if act_dim == 0 || actions.len() % act_dim != 0 {
-        return Err(InverseError::Dims(format!(
-            "{}: {} label values are not rows of {act_dim}",
-            file.display(),
+        return Err(format!(
+            "{} label values are not rows of {act_dim}",
             actions.len()
-        )));
+        ));
     }
     let mut bytes = Vec::with_capacity(HEADER + 4 * actions.len());
     bytes.extend_from_slice(MAGIC);
@@ -63,7 +68,7 @@ pub fn write(run_dir: &Path, k: u32, act_dim: usize, actions: &[f64]) -> Result<
     for &a in actions {
         bytes.extend_from_slice(&(a as f32).to_le_bytes());
     }
-    soil_protocol::demos::write_atomic(&file, &bytes).map_err(io)
+    Ok(bytes)
 }
 
 /// Reads one saved file; a malformed one is an error naming the file and what is wrong.
@@ -73,15 +78,21 @@ pub fn read(file: &Path) -> Result<SavedLabels, InverseError> {
         path: name.clone(),
         source,
     })?;
+    from_bytes(&bytes, &name)
+}
+
+/// Parses a saved file's bytes (`name` for the messages). Never panics.
+pub fn from_bytes(bytes: &[u8], name: &str) -> Result<SavedLabels, InverseError> {
     let bad = |why: String| InverseError::Checkpoint(format!("{name}: {why}"));
     if bytes.len() < HEADER || &bytes[..8] != MAGIC {
         return Err(bad("not a saved-labels file (no SOILLAB1 header)".into()));
     }
     let u32_at = |i: usize| u32::from_le_bytes(bytes[i..i + 4].try_into().expect("4 bytes"));
     let (k, act_dim) = (u32_at(8), u32_at(12) as usize);
-    let rows = u64::from_le_bytes(bytes[16..24].try_into().expect("8 bytes")) as usize;
-    let want = rows
-        .checked_mul(act_dim)
+    let rows = u64::from_le_bytes(bytes[16..24].try_into().expect("8 bytes"));
+    let want = usize::try_from(rows)
+        .ok()
+        .and_then(|r| r.checked_mul(act_dim))
         .and_then(|v| v.checked_mul(4))
         .ok_or_else(|| bad(format!("{rows} rows × {act_dim} overflows")))?;
     if act_dim == 0 || bytes.len() - HEADER != want {
