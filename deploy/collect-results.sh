@@ -22,6 +22,8 @@ for grid in "$@"; do
     mkdir -p "$dst"
     cp "$run/config.toml" "$run/metrics.csv" "$run/metrics.jsonl" "$dst/"
     [ -f "$run/best_policy.json" ] && cp "$run/best_policy.json" "$dst/"
+    # `soil diagnose consistency`'s table (the saved labels themselves stay in runs/)
+    [ -f "$run/consistency.csv" ] && cp "$run/consistency.csv" "$dst/"
     echo "$dst ($(wc -l < "$run/metrics.jsonl") iterations)"
   done
 done
