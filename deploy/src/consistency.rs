@@ -212,7 +212,6 @@ pub fn run(
             demo_path.display()
         );
     };
-    let executed = InverseTrainer::executed_demo_actions(&set).expect("has actions");
     let spec = EnvSpec::new(task, assets).with_variant(cfg.env.clone());
     let replay = DemoReplay::new(&set, &spec)?.with_context(|| {
         format!(
@@ -257,7 +256,10 @@ pub fn run(
                         let Some(s) = saved.get(i) else { break };
                         let row = replay.score(&s.actions).map(|c| RunRow {
                             iteration: s.k,
-                            inv_err_demo: mean_sq_dist(&s.actions, &executed, replay.m),
+                            inv_err_demo: InverseTrainer::demo_action_error(
+                                &set, &s.actions, replay.m,
+                            )
+                            .expect("rows checked against the demos"),
                             consistency: c.label,
                             consistency_hand: c.hand_label,
                         });
@@ -294,11 +296,6 @@ pub fn run(
     };
     write_csv(run_dir, &report)?;
     Ok(report)
-}
-
-fn mean_sq_dist(a: &[f64], b: &[f64], m: usize) -> f64 {
-    let rows = (a.len() / m.max(1)).max(1) as f64;
-    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>() / rows
 }
 
 /// `consistency.csv`: one row per saved iteration, the constants repeated on every row so

@@ -458,21 +458,30 @@ impl InverseTrainer {
     /// error above 1.86). None when the demos carry no actions or there are no pairs.
     /// Diagnostic only (§9.5).
     pub fn demo_error(demos: &DemoSet, labels: &Labels) -> Option<f64> {
-        let m = labels.act_dim;
-        if labels.is_empty() || demos.header.act_dim != m {
+        if labels.is_empty() {
+            return None;
+        }
+        Self::demo_action_error(demos, &labels.actions, labels.act_dim)
+    }
+
+    /// [`InverseTrainer::demo_error`] of label rows alone (M′ × m, the labels' row order), as
+    /// a run's saved labels hold them. None when the demos carry no actions, the dimensions
+    /// disagree or the row count is not the demos' pair count.
+    pub fn demo_action_error(demos: &DemoSet, actions: &[f64], m: usize) -> Option<f64> {
+        if m == 0 || demos.header.act_dim != m {
             return None;
         }
         let (mut total, mut row) = (0.0, 0usize);
         for ep in &demos.episodes {
             let acts = ep.actions.as_ref()?;
             for t in 0..ep.len().saturating_sub(1) {
-                let pred = labels.actions.get(row * m..(row + 1) * m)?;
+                let pred = actions.get(row * m..(row + 1) * m)?;
                 let truth = acts.get(t * m..(t + 1) * m)?;
                 total += sq_dist_clipped(pred, truth);
                 row += 1;
             }
         }
-        (row == labels.len()).then(|| total / row as f64)
+        (row > 0 && row * m == actions.len()).then(|| total / row as f64)
     }
 
     /// The executed (clipped) demo actions of the labelled pairs, in the labels' row order
