@@ -96,6 +96,18 @@ pub struct ActuatorError {
     pub demo_mean: f64,
 }
 
+/// The last labels' error over one phase of the demos ([`per_phase`]).
+#[derive(Clone, Debug, Serialize)]
+pub struct PhaseError {
+    pub phase: &'static str,
+    /// Labelled pairs in the phase.
+    pub pairs: usize,
+    /// Mean ‖a′ − clip(a^d)‖² over them.
+    pub label: f64,
+    /// The same for the demo-mean constant (the mean over all pairs, as `inv_err_demo_const`).
+    pub demo_mean: f64,
+}
+
 #[derive(Clone, Debug, Serialize)]
 pub struct LabelReport {
     pub task: String,
@@ -108,6 +120,8 @@ pub struct LabelReport {
     pub clone: Option<CloneEval>,
     /// The last labels' error per actuator, in the model's actuator order.
     pub per_actuator: Vec<ActuatorError>,
+    /// The last labels' error before and after the object first moves.
+    pub per_phase: Vec<PhaseError>,
 }
 
 /// Runs the diagnostic; the demos must carry actions (to score the labels).
@@ -211,6 +225,10 @@ pub fn labels(a: LabelArgs) -> Result<LabelReport> {
         Some(l) => per_actuator(&demos, &l.actions, task, a.assets)?,
         None => Vec::new(),
     };
+    let per_phase = match &last_labels {
+        Some(l) => per_phase(&demos, &l.actions, task.object_motion_dims(), OBJECT_MOVED),
+        None => Vec::new(),
+    };
     Ok(LabelReport {
         task: task.to_string(),
         source: a.source,
@@ -219,6 +237,7 @@ pub fn labels(a: LabelArgs) -> Result<LabelReport> {
         consistency,
         clone,
         per_actuator,
+        per_phase,
     })
 }
 
@@ -265,6 +284,63 @@ pub fn per_actuator(
             }
         })
         .collect())
+}
+
+/// How far (Euclidean, in the observation's units: metres or radians) the object's dimensions
+/// must leave their first values for the object to count as moved.
+pub const OBJECT_MOVED: f64 = 0.01;
+
+/// [`PhaseError`] of `labels` (rows as `InverseTrainer::label` orders them: pairs t = 0..T−2
+/// of each demo) before and after the first step t at which `dims` of s_t lie more than
+/// `moved` from the episode's s_0. Where the error sits tells what the labels miss: on
+/// relocate the expert's grip while it holds the ball is close to the demo-mean constant,
+/// but the finger joints pressed on the ball do not show how hard they press.
+pub fn per_phase(
+    demos: &DemoSet,
+    labels: &[f64],
+    dims: std::ops::RangeInclusive<usize>,
+    moved: f64,
+) -> Vec<PhaseError> {
+    let (n, m) = (demos.header.obs_dim, demos.header.act_dim);
+    let (Some(actions), Some(mean)) = (
+        InverseTrainer::executed_demo_actions(demos),
+        InverseTrainer::demo_mean_action(demos),
+    ) else {
+        return Vec::new();
+    };
+    if actions.len() != labels.len() || *dims.end() >= n {
+        return Vec::new();
+    }
+    // [pairs, label, demo_mean] for before, after.
+    let mut acc = [[0.0; 3]; 2];
+    let mut row = 0;
+    for ep in &demos.episodes {
+        let obs = &ep.observations;
+        let start = &obs[dims.clone()];
+        let mut after = false;
+        for t in 0..ep.len().saturating_sub(1) {
+            let now = &obs[t * n..][dims.clone()];
+            let d2: f64 = now.iter().zip(start).map(|(x, x0)| (x - x0).powi(2)).sum();
+            after |= d2.sqrt() > moved;
+            let (l, a) = (&labels[row * m..][..m], &actions[row * m..][..m]);
+            let sq = |x: &[f64]| x.iter().zip(a).map(|(x, a)| (x - a).powi(2)).sum::<f64>();
+            let cell = &mut acc[after as usize];
+            cell[0] += 1.0;
+            cell[1] += sq(l);
+            cell[2] += sq(&mean);
+            row += 1;
+        }
+    }
+    ["before the object moves", "once it has moved"]
+        .into_iter()
+        .zip(acc)
+        .map(|(phase, [k, l, c])| PhaseError {
+            phase,
+            pairs: k as usize,
+            label: l / k.max(1.0),
+            demo_mean: c / k.max(1.0),
+        })
+        .collect()
 }
 
 /// [`CloneEval`]: the same BC (the learner's `bc` settings, ℓ kept, one seeded stream) from
@@ -378,6 +454,22 @@ pub fn markdown(r: &LabelReport) -> String {
             list.join(", ")
         );
     }
+    if !r.per_phase.is_empty() {
+        let list: Vec<String> = r
+            .per_phase
+            .iter()
+            .map(|p| {
+                format!(
+                    "{} ({} pairs) {:.3}/{:.3}",
+                    p.phase, p.pairs, p.label, p.demo_mean
+                )
+            })
+            .collect();
+        s += &format!(
+            "\nper phase (label error / demo-mean error): {}\n",
+            list.join("; ")
+        );
+    }
     if let Some(c) = &r.clone {
         s += &format!(
             "\nBC warm start, {} deterministic episodes: on the labels {:.1} % (return {:.1}); \
@@ -405,4 +497,49 @@ pub fn config(
     let mut sets = sets.to_vec();
     sets.insert(0, format!("demos={:?}", demos.display().to_string()));
     RunConfig::resolve(file, Some(task), Some(Method::Soil), &sets)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use soil_protocol::demos::{DemoEpisode, DemoHeader};
+
+    /// obs = [x, y, object]; one action.
+    fn episode(object: &[f64], actions: &[f64]) -> DemoEpisode {
+        DemoEpisode {
+            observations: object.iter().flat_map(|&o| [0.0, 0.0, o]).collect(),
+            actions: Some(actions.to_vec()),
+            rewards: vec![0.0; object.len()],
+            init_state: None,
+        }
+    }
+
+    #[test]
+    fn per_phase_splits_each_demo_where_its_object_first_moves() {
+        let demos = DemoSet {
+            header: DemoHeader {
+                task: "relocate".into(),
+                obs_dim: 3,
+                act_dim: 1,
+                has_actions: true,
+                source: "test".into(),
+            },
+            episodes: vec![
+                // Moves at t = 2 and comes back at t = 3: still "moved" from t = 2 on.
+                episode(&[0.0, 0.0, 0.5, 0.0, 0.0], &[1.0, 1.0, -1.0, -3.0, 9.0]),
+                // Within the threshold all along.
+                episode(&[0.0, 0.005, 0.0], &[0.0, 0.0, 9.0]),
+            ],
+        };
+        // Pairs: ep 0 t = 0..3, ep 1 t = 0..1; executed actions 1, 1, −1, −1 (clipped), 0, 0:
+        // their mean is 0.
+        let labels = [1.0, 1.0, 1.0, 1.0, 0.0, 0.0];
+        let p = per_phase(&demos, &labels, 2..=2, OBJECT_MOVED);
+        assert_eq!(p.len(), 2);
+        assert_eq!((p[0].pairs, p[1].pairs), (4, 2));
+        assert_eq!((p[0].label, p[0].demo_mean), (0.0, 0.5));
+        assert_eq!((p[1].label, p[1].demo_mean), (4.0, 1.0));
+        // Labels that do not match the pairs give no split rather than a wrong one.
+        assert!(per_phase(&demos, &labels[..5], 2..=2, OBJECT_MOVED).is_empty());
+    }
 }

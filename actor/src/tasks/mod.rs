@@ -97,6 +97,19 @@ impl TaskId {
         }
     }
 
+    /// The observation's dimensions that move when the object does (spec §2–§5 tables):
+    /// relocate O − T (the target stays put within an episode), door the latch and hinge,
+    /// pen O, hammer O. `soil diagnose labels` splits each demo where these first leave their
+    /// starting values: reaching and grasping before, holding and moving the object after.
+    pub fn object_motion_dims(self) -> std::ops::RangeInclusive<usize> {
+        match self {
+            TaskId::Relocate => 36..=38,
+            TaskId::Door => 27..=28,
+            TaskId::Pen => 24..=26,
+            TaskId::Hammer => 36..=38,
+        }
+    }
+
     /// The observation's dimensions after the hand's joints (`"object"`: the object, the
     /// target and their relations), as an inclusive range.
     pub fn object_dims(self) -> String {
