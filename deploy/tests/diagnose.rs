@@ -2,7 +2,7 @@
 //! start on the labels beside the same warm start on the demos' own actions. On door, labels of
 //! an inverse model trained on a few rollouts of the initial policy are far from the expert's
 //! actions, so their clone cannot do what the actions' clone does; both are deterministic. The
-//! per-actuator errors add up to the label error, and a clone whose every dimension comes from
+//! per-actuator errors add up to the label error (the per-phase ones, pair-weighted, too), and a clone whose every dimension comes from
 //! the demos (`--clone-true-dims`) is the actions' clone.
 
 use soil_actor::TaskId;
@@ -77,6 +77,26 @@ fn clone_eval_puts_the_labels_clone_beside_the_actions_clone() {
     );
     let consts = per.iter().map(|e| e.demo_mean).sum::<f64>();
     assert!((consts - row.inv_err_demo_const).abs() < 1e-9 * consts.max(1.0));
+    // Per phase (before / once the door's latch or hinge moves): the pairs of both phases are
+    // all the pairs, and their pair-weighted errors are the label error and the constant's.
+    let phases = &plain.per_phase;
+    assert_eq!(phases.len(), 2);
+    let pairs: usize = phases.iter().map(|p| p.pairs).sum();
+    assert_eq!(pairs, set.total_steps() - set.episodes.len());
+    assert!(
+        phases[1].pairs > 0,
+        "expert demos open the door: {phases:?}"
+    );
+    let weighted = |f: fn(&diagnose::PhaseError) -> f64| {
+        phases.iter().map(|p| f(p) * p.pairs as f64).sum::<f64>() / pairs as f64
+    };
+    let (l, c) = (weighted(|p| p.label), weighted(|p| p.demo_mean));
+    assert!(
+        (l - row.inv_err_demo).abs() < 1e-9 * l.max(1.0),
+        "{l} against {}",
+        row.inv_err_demo
+    );
+    assert!((c - row.inv_err_demo_const).abs() < 1e-9 * c.max(1.0));
     // A third clone with every action dimension from the demos is the actions' own clone, to
     // the bit; with one dimension from the demos it is not.
     let all = format!("0-{}", task.act_dim() - 1);
