@@ -2,8 +2,9 @@
 //! start on the labels beside the same warm start on the demos' own actions. On door, labels of
 //! an inverse model trained on a few rollouts of the initial policy are far from the expert's
 //! actions, so their clone cannot do what the actions' clone does; both are deterministic. The
-//! per-actuator errors add up to the label error (the per-phase ones, pair-weighted, too), and a clone whose every dimension comes from
-//! the demos (`--clone-true-dims`) is the actions' clone.
+//! per-actuator errors add up to the label error (the per-phase ones, pair-weighted, too), and
+//! a clone whose every dimension comes from the demos (`--clone-true-dims`) is the actions'
+//! clone.
 
 use soil_actor::TaskId;
 use soil_deploy::{data, demos, diagnose};
