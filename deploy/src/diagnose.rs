@@ -19,7 +19,7 @@ use soil_inverse::InverseTrainer;
 use soil_learner::Learner;
 use soil_nn::GaussianPolicy;
 use soil_protocol::demos::DemoSet;
-use soil_protocol::seeds::{derive, train_items, Purpose};
+use soil_protocol::seeds::{derive, eval_items, train_items, Purpose};
 use std::path::{Path, PathBuf};
 
 /// Which policy generates the inverse model's training data.
@@ -43,6 +43,8 @@ pub struct LabelArgs<'a> {
     pub clone_eval: Option<usize>,
     /// Action dimensions (state_dims syntax) a third clone takes from the demos' own actions.
     pub clone_true_dims: Option<String>,
+    /// Mean-action episodes of the same policy added to every training batch.
+    pub with_mean_episodes: usize,
     pub threads: usize,
     pub assets: &'a Path,
 }
@@ -182,8 +184,16 @@ pub fn labels(a: LabelArgs) -> Result<LabelReport> {
     let pb = crate::progress::bar(a.iterations, "batches");
     for k in 0..a.iterations {
         let items = train_items(cfg.seed, k, cfg.trajectories);
-        let mut batch = Vec::with_capacity(items.len());
-        for r in runner.run(&policy, k as u32, &items, &|_| pb.tick()) {
+        // The mean-action episodes start where evaluation episodes of batch k would.
+        let mean_items = eval_items(
+            derive(cfg.seed, Purpose::Eval, k as u64, 1),
+            a.with_mean_episodes,
+            soil_protocol::Mode::Eval,
+        );
+        let mut batch = Vec::with_capacity(items.len() + mean_items.len());
+        let rollouts = runner.run(&policy, k as u32, &items, &|_| pb.tick());
+        let mean_rollouts = runner.run(&policy, k as u32, &mean_items, &|_| pb.tick());
+        for r in rollouts.into_iter().chain(mean_rollouts) {
             match r {
                 Ok(t) => batch.push(t),
                 Err(RolloutError::Diverged { .. }) => {}

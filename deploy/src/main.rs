@@ -321,6 +321,11 @@ enum DiagnoseCommand {
         /// label errors keep the clone from succeeding
         #[arg(long, value_name = "DIMS", requires = "clone_eval")]
         clone_true_dims: Option<String>,
+        /// Add this many mean-action (σ = 0) episodes of the same policy to every batch the
+        /// inverse model trains on: does noise-free data of the same policy teach what the
+        /// noisy batch does not (relocate's grip)?
+        #[arg(long, value_name = "EPISODES", default_value_t = 0)]
+        with_mean_episodes: usize,
         /// TOML config; --set overrides it (inverse.*, learner.init_log_std, trajectories, seed)
         #[arg(long)]
         config: Option<PathBuf>,
@@ -1233,6 +1238,7 @@ fn run(cli: Cli) -> Result<()> {
             iterations,
             clone_eval,
             clone_true_dims,
+            with_mean_episodes,
             config,
             set,
             json,
@@ -1250,6 +1256,7 @@ fn run(cli: Cli) -> Result<()> {
                 iterations,
                 clone_eval,
                 clone_true_dims,
+                with_mean_episodes,
                 threads: common.threads(),
                 assets: &common.assets(),
             })?;

@@ -48,7 +48,7 @@ fn clone_eval_puts_the_labels_clone_beside_the_actions_clone() {
         ],
     )
     .unwrap();
-    let run_with = |clone_eval, clone_true_dims: Option<&str>| {
+    let run_with = |clone_eval, clone_true_dims: Option<&str>, with_mean_episodes| {
         diagnose::labels(diagnose::LabelArgs {
             cfg: cfg.clone(),
             source: diagnose::Source::Init,
@@ -56,12 +56,13 @@ fn clone_eval_puts_the_labels_clone_beside_the_actions_clone() {
             iterations: 1,
             clone_eval,
             clone_true_dims: clone_true_dims.map(String::from),
+            with_mean_episodes,
             threads: 2,
             assets: &assets,
         })
         .unwrap()
     };
-    let plain = run_with(None, None);
+    let plain = run_with(None, None, 0);
     assert!(plain.clone.is_none(), "only when asked");
     // Per actuator: named from the model, and summing to the label error.
     let per = &plain.per_actuator;
@@ -98,11 +99,17 @@ fn clone_eval_puts_the_labels_clone_beside_the_actions_clone() {
         row.inv_err_demo
     );
     assert!((c - row.inv_err_demo_const).abs() < 1e-9 * c.max(1.0));
+    // Mean-action episodes join the batch: two more door episodes of 200 steps each, and a
+    // model trained on more data labels differently.
+    let more = run_with(None, None, 2);
+    let with = more.rows.last().unwrap();
+    assert_eq!(with.buffer_size, row.buffer_size + 2 * task.horizon());
+    assert_ne!(with.inv_err_demo, row.inv_err_demo);
     // A third clone with every action dimension from the demos is the actions' own clone, to
     // the bit; with one dimension from the demos it is not.
     let all = format!("0-{}", task.act_dim() - 1);
-    let a = run_with(Some(5), Some(&all)).clone.expect("asked for");
-    let b = run_with(Some(5), Some("0")).clone.unwrap();
+    let a = run_with(Some(5), Some(&all), 0).clone.expect("asked for");
+    let b = run_with(Some(5), Some("0"), 0).clone.unwrap();
     eprintln!("{a:?}");
     assert_eq!(a.episodes, 5);
     assert_eq!(
