@@ -184,7 +184,7 @@ pub fn labels(a: LabelArgs) -> Result<LabelReport> {
     let pb = crate::progress::bar(a.iterations, "batches");
     for k in 0..a.iterations {
         let items = train_items(cfg.seed, k, cfg.trajectories);
-        // The mean-action episodes start where evaluation episodes of batch k would.
+        // The mean-action episodes: seeded per batch, apart from the training items.
         let mean_items = eval_items(
             derive(cfg.seed, Purpose::Eval, k as u64, 1),
             a.with_mean_episodes,
@@ -260,10 +260,7 @@ pub fn per_actuator(
     assets: &Path,
 ) -> Result<Vec<ActuatorError>> {
     let m = demos.header.act_dim;
-    let (Some(actions), Some(mean)) = (
-        InverseTrainer::executed_demo_actions(demos),
-        InverseTrainer::demo_mean_action(demos),
-    ) else {
+    let Some((actions, mean)) = executed_and_mean(demos) else {
         return Ok(Vec::new());
     };
     if actions.len() != labels.len() {
@@ -296,6 +293,15 @@ pub fn per_actuator(
         .collect())
 }
 
+/// The demos' executed (clipped) actions over the labelled pairs and their mean, the scores'
+/// references; None when the demos carry no actions or no pairs.
+fn executed_and_mean(demos: &DemoSet) -> Option<(Vec<f64>, Vec<f64>)> {
+    Some((
+        InverseTrainer::executed_demo_actions(demos)?,
+        InverseTrainer::demo_mean_action(demos)?,
+    ))
+}
+
 /// How far (Euclidean, in the observation's units: metres or radians) the object's dimensions
 /// must leave their first values for the object to count as moved.
 pub const OBJECT_MOVED: f64 = 0.01;
@@ -303,8 +309,9 @@ pub const OBJECT_MOVED: f64 = 0.01;
 /// [`PhaseError`] of `labels` (rows as `InverseTrainer::label` orders them: pairs t = 0..T−2
 /// of each demo) before and after the first step t at which `dims` of s_t lie more than
 /// `moved` from the episode's s_0. Where the error sits tells what the labels miss: on
-/// relocate the expert's grip while it holds the ball is close to the demo-mean constant,
-/// but the finger joints pressed on the ball do not show how hard they press.
+/// relocate the demo-mean constant is a good label while the hand holds the ball (the
+/// expert's grip is much the same in every demo), and labels learned from data that does not
+/// hold the ball as the demos do are far worse than it there.
 pub fn per_phase(
     demos: &DemoSet,
     labels: &[f64],
@@ -312,10 +319,7 @@ pub fn per_phase(
     moved: f64,
 ) -> Vec<PhaseError> {
     let (n, m) = (demos.header.obs_dim, demos.header.act_dim);
-    let (Some(actions), Some(mean)) = (
-        InverseTrainer::executed_demo_actions(demos),
-        InverseTrainer::demo_mean_action(demos),
-    ) else {
+    let Some((actions, mean)) = executed_and_mean(demos) else {
         return Vec::new();
     };
     if actions.len() != labels.len() || *dims.end() >= n {
