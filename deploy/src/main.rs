@@ -563,6 +563,12 @@ enum ExperimentCommand {
         /// repeat for several. The others are left as they are
         #[arg(long, value_name = "PATTERN")]
         only: Vec<String>,
+        /// Runs side by side, instead of the grid's `parallel` (the curves stay the same)
+        #[arg(long, value_name = "N")]
+        parallel: Option<usize>,
+        /// Actors per run, instead of the grid's `actors` (the curves stay the same)
+        #[arg(long, value_name = "N")]
+        actors: Option<usize>,
         #[command(flatten)]
         common: Common,
     },
@@ -1206,11 +1212,15 @@ fn run(cli: Cli) -> Result<()> {
             file,
             dry_run,
             only,
+            parallel,
+            actors,
             common,
         }) => {
             let opts = soil_deploy::experiment::RunOptions {
                 dry_run,
                 only,
+                parallel,
+                actors,
                 assets: common.assets(),
                 handle_signals: true,
                 ..Default::default()

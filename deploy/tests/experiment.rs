@@ -342,6 +342,40 @@ fn a_killed_grid_resumes_without_redoing_finished_runs_or_duplicating_rows() {
 }
 
 #[test]
+fn parallel_and_actors_options_replace_the_grids() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = grid(
+        tmp.path(),
+        "scaled",
+        r#"["npg"]"#,
+        "[1, 2]",
+        "parallel = 1",
+        None,
+    );
+    let dry = |parallel, actors| {
+        experiment::run_grid(
+            &file,
+            &RunOptions {
+                dry_run: true,
+                parallel,
+                actors,
+                ..serial(None)
+            },
+        )
+        .unwrap()
+    };
+    let as_grid = dry(None, None);
+    assert_eq!((as_grid.parallel, as_grid.actors), (1, 1));
+    let scaled = dry(Some(2), Some(3));
+    assert_eq!((scaled.parallel, scaled.actors), (2, 3));
+    assert!(
+        scaled.summary().contains("2 side by side, 3 actor(s) each"),
+        "{}",
+        scaled.summary()
+    );
+}
+
+#[test]
 fn only_runs_the_selected_runs_and_refuses_a_pattern_that_selects_none() {
     let tmp = tempfile::tempdir().unwrap();
     let file = grid(tmp.path(), "some", r#"["npg"]"#, "[1, 2, 3]", "", None);

@@ -14,6 +14,7 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use soil_learner::{Algorithm, DemoPairs, Learner, LearnerConfig, UpdateMetrics};
 use soil_protocol::{Mode, Trajectory, WorkItem};
+use std::time::Instant;
 
 const N_OBS: usize = 39;
 const N_ACT: usize = 28;
@@ -67,19 +68,21 @@ fn rollouts(learner: &Learner, iter: u32, rng: &mut Pcg64) -> Vec<Trajectory> {
         .collect()
 }
 
-fn row(label: &str, m: &UpdateMetrics) {
+/// `critical`: until the policy is final (what the actors wait for); `after`: the deferred
+/// rest (baseline fit and the demo_share solve) that overlaps the next iteration's sampling.
+fn row(label: &str, m: &UpdateMetrics, critical: f64, after: f64) {
     let npg_or_ppo = m.time_npg.or(m.t_opt).unwrap_or(0.0);
-    let other =
-        m.time_update - m.time_advantages - m.time_vpg.unwrap_or(0.0) - npg_or_ppo - m.time_vf;
+    let other = critical - m.time_advantages - m.time_vpg.unwrap_or(0.0) - npg_or_ppo;
     println!(
-        "{label:<14} {:>4} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}   kl {:.4} VF {:.3}→{:.3} cg {}",
+        "{label:<14} {:>4} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}   kl {:.4} VF {:.3}→{:.3} cg {}",
         m.iteration,
         1e3 * m.time_advantages,
         1e3 * m.time_vpg.unwrap_or(0.0),
         1e3 * npg_or_ppo,
-        1e3 * m.time_vf,
         1e3 * other,
-        1e3 * m.time_update,
+        1e3 * critical,
+        1e3 * m.time_vf,
+        1e3 * after,
         m.kl_dist,
         m.vf_error_before,
         m.vf_error_after,
@@ -106,10 +109,21 @@ fn main() {
             .collect(),
     };
     println!("batch {PATHS} paths × {T} steps = {} samples, obs {N_OBS}, act {N_ACT}, demo pairs {M_DEMO}", PATHS * T);
-    println!("times in ms; 'other' = KL/surrogate logging and bookkeeping");
+    println!("times in ms; 'other' = KL/surrogate logging and bookkeeping; 'critical' = until");
+    println!("the policy is final (try_update_policy, as the distributed learner publishes it);");
+    println!("'deferred' = fit_baseline: the value fit and the demo_share solve, beside sampling");
+    println!("(‖VF variants: one `update` call, the fit beside the step, so 'critical' is all)");
     println!(
-        "{:<14} {:>4} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
-        "variant", "it", "advant.", "vpg", "cg/npg|ppo", "value fit", "other", "total"
+        "{:<14} {:>4} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
+        "variant",
+        "it",
+        "advant.",
+        "vpg",
+        "cg/npg|ppo",
+        "other",
+        "critical",
+        "value fit",
+        "deferred"
     );
     let parallel = std::env::args().any(|a| a == "--parallel");
     let ppo = std::env::args().any(|a| a == "--ppo");
@@ -152,9 +166,20 @@ fn main() {
         let mut totals = Vec::new();
         for it in 0..updates {
             let batch = rollouts(&learner, it as u32, &mut rng);
-            let m = learner.update(&batch, with_demos.then_some(&demos));
-            row(label, &m);
-            totals.push(m.time_update);
+            let demos = with_demos.then_some(&demos);
+            let t = Instant::now();
+            let (m, critical, after) = if par {
+                let m = learner.update(&batch, demos);
+                (m, t.elapsed().as_secs_f64(), 0.0)
+            } else {
+                let mut m = learner.try_update_policy(&batch, demos).unwrap();
+                let critical = t.elapsed().as_secs_f64();
+                let t = Instant::now();
+                learner.fit_baseline(&mut m);
+                (m, critical, t.elapsed().as_secs_f64())
+            };
+            row(label, &m, critical, after);
+            totals.push(critical + after);
         }
         let subnormal = |v: &[f64]| v.iter().filter(|x| x.is_subnormal()).count();
         let b = learner.baseline();
@@ -168,7 +193,7 @@ fn main() {
         let best = totals.iter().copied().fold(f64::INFINITY, f64::min);
         let last = *totals.last().unwrap();
         println!(
-            "{label}: best {:.1} ms, last {:.1} ms (last/best {:.2})",
+            "{label}: total best {:.1} ms, last {:.1} ms (last/best {:.2})",
             1e3 * best,
             1e3 * last,
             last / best

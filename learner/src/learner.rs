@@ -15,7 +15,7 @@ use crate::batch::SampleBatch;
 use crate::bc::{bc_on_samples, bc_pretrain, BcConfig, BcStats, LogStd};
 use crate::demo_term::{gradient_weights, DemoPairs};
 use crate::gauss::Samples;
-use crate::npg::{npg_step, NpgConfig};
+use crate::npg::{npg_step_with, DemoShare, NpgConfig, ShareSolve};
 use crate::policy_state::PolicyState;
 use crate::ppo::{ppo_update, PpoConfig, PpoDemo};
 use crate::returns::{mean_std, normalize};
@@ -304,6 +304,8 @@ pub struct Learner {
     scratch: Scratch,
     /// [`Learner::try_update_policy`] ran; [`Learner::fit_baseline`] has not yet.
     fit_pending: bool,
+    /// The `demo_share` solve [`Learner::try_update_policy`] left to [`Learner::fit_baseline`].
+    share_pending: Option<DemoShare>,
 }
 
 /// When the baseline fit of an update runs.
@@ -551,6 +553,7 @@ impl Learner {
                 ..Scratch::default()
             },
             fit_pending: false,
+            share_pending: None,
             cfg,
         })
     }
@@ -726,6 +729,11 @@ impl Learner {
         if !std::mem::take(&mut self.fit_pending) {
             return;
         }
+        // The demo term's share of the step just published, off the critical path (the same
+        // number `try_update` logs: θ_old's Fisher on this batch's samples).
+        if let Some(share) = self.share_pending.take() {
+            m.demo_share = Some(share.solve(&self.scratch.batch.obs, &self.cfg.npg));
+        }
         let t = Instant::now();
         let sc = &self.scratch;
         let (before, after) = self.baseline.fit_with_predictions(
@@ -820,6 +828,7 @@ impl Learner {
             k,
             running_score,
             updates,
+            share_pending,
             ..
         } = self;
         let (features, returns, values, adv) = (&sc.features, &sc.returns, &sc.values, &sc.adv);
@@ -848,7 +857,15 @@ impl Learner {
             }
             (None, Algorithm::Npg) => {
                 let w = gradient_weights(adv, num_demo, cfg.lam_0, cfg.lam_1, k);
-                let s = npg_step(policy, pol, adv, &w, demo_samples, &cfg.npg);
+                // Deferred: the demo_share log's solve waits for `fit_baseline`, after the
+                // policy is published.
+                let share = if when == Fit::Deferred {
+                    ShareSolve::Later
+                } else {
+                    ShareSolve::Beside
+                };
+                let (s, later) = npg_step_with(policy, pol, adv, &w, demo_samples, &cfg.npg, share);
+                *share_pending = later;
                 m.alpha = Some(s.alpha);
                 m.delta = Some(s.delta);
                 m.time_vpg = Some(s.time_vpg);
@@ -986,6 +1003,7 @@ impl Learner {
                 ..Scratch::default()
             },
             fit_pending: false,
+            share_pending: None,
             cfg: s.cfg,
         })
     }

@@ -235,7 +235,8 @@ pub fn natural_direction(
 
 /// One NPG/DAPG/SOIL step (§5.4): g from `weights` (§6.1), x by CG on the policy samples,
 /// `α = sqrt(|δ/(gᵀx + 1e-20)|)`, `θ ← θ + αx`, clamp ℓ (no line search). `adv_hat` is the
-/// policy-only Â used for the surrogate log.
+/// policy-only Â used for the surrogate log. The `demo_share` log's solve runs beside the
+/// step's own, on a second thread.
 pub fn npg_step(
     policy: &mut GaussianPolicy,
     pol: Samples<'_>,
@@ -244,6 +245,79 @@ pub fn npg_step(
     demo: Option<Samples<'_>>,
     cfg: &NpgConfig,
 ) -> NpgStats {
+    npg_step_with(policy, pol, adv_hat, weights, demo, cfg, ShareSolve::Beside).0
+}
+
+/// When the `demo_share` log's CG solve runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ShareSolve {
+    /// Beside the step's own solve, on a second thread; `NpgStats::demo_share` is filled.
+    Beside,
+    /// Later, by [`DemoShare::solve`] (a distributed learner runs it after publishing the
+    /// policy, off the critical path); `NpgStats::demo_share` is left None.
+    Later,
+}
+
+/// What the `demo_share` solve needs once θ has moved: the policy at θ_old, the demo samples
+/// with their weight and scale, and gᵀx of the step.
+#[derive(Clone, Debug)]
+pub struct DemoShare {
+    policy_old: GaussianPolicy,
+    demo_obs: Vec<f64>,
+    demo_actions: Vec<f64>,
+    w_demo: f64,
+    scale: f64,
+    gx: f64,
+}
+
+impl DemoShare {
+    /// ‖x_d‖_F / ‖x‖_F on the policy samples `obs` at θ_old: the number [`npg_step`] logs,
+    /// whichever thread runs it or when.
+    pub fn solve(&self, obs: &[f64], cfg: &NpgConfig) -> f64 {
+        let d = Samples::new(&self.demo_obs, &self.demo_actions);
+        let gd_xd = demo_term_solve(&self.policy_old, obs, d, self.w_demo, self.scale, cfg);
+        (gd_xd / (self.gx.abs() + 1e-300)).sqrt()
+    }
+}
+
+/// g_dᵀx_d for the demo term's own gradient `g_d = scale · Σ_demo w_d ∇log π` and
+/// `x_d = (F + βI)⁻¹ g_d`, F the policy samples' Fisher at `policy`'s θ (x_d's Fisher norm²).
+fn demo_term_solve(
+    policy: &GaussianPolicy,
+    pol_obs: &[f64],
+    d: Samples<'_>,
+    w_demo: f64,
+    scale: f64,
+    cfg: &NpgConfig,
+) -> f64 {
+    let md = d.len(policy.act_dim());
+    let mut gd = vec![0.0; policy.num_params()];
+    policy.accumulate_grad_log_likelihood(d.obs, d.actions, &vec![w_demo; md], &mut gd);
+    gd.iter_mut().for_each(|v| *v *= scale);
+    let mut fisher = ShardedFisher::products_only(policy, pol_obs, cfg.fisher_precision);
+    let (xd, _) = cg::solve(
+        |v, out| {
+            fisher.apply(v, out);
+            add_damping(cfg.damping, v, out);
+        },
+        &gd,
+        cfg.cg_iters,
+        cfg.cg_tol,
+    );
+    cg::dot(&gd, &xd).abs()
+}
+
+/// [`npg_step`] with the `demo_share` solve run as `share` says; with [`ShareSolve::Later`]
+/// and a demo term, the returned [`DemoShare`] computes it.
+pub fn npg_step_with(
+    policy: &mut GaussianPolicy,
+    pol: Samples<'_>,
+    adv_hat: &[f64],
+    weights: &GradientWeights,
+    demo: Option<Samples<'_>>,
+    cfg: &NpgConfig,
+    share: ShareSolve,
+) -> (NpgStats, Option<DemoShare>) {
     let m = policy.act_dim();
     let n = pol.len(m);
     assert_eq!(weights.policy.len(), n, "one weight per policy sample");
@@ -263,34 +337,23 @@ pub fn npg_step(
     let time_vpg = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
-    // The demo term's share of the step: its own gradient through the same solve, on a second
-    // thread with a Fisher operator of its own (same numbers), as the step's critical path has
-    // the machine to itself: actors and inverse trainer wait for the next policy.
-    let share = match (weights.demo, demo) {
-        (Some(w_demo), Some(d)) if cfg.demo_share => Some((w_demo, d)),
+    // The demo term's share of the step: its own gradient through the same solve. Beside: on
+    // a second thread with a Fisher operator of its own (same numbers), as the step's critical
+    // path has the machine to itself (actors and inverse trainer wait for the next policy).
+    // Later: kept, with θ_old, for `DemoShare::solve`.
+    let share_of = match (weights.demo, demo) {
+        (Some(w_demo), Some(d)) if cfg.demo_share => {
+            Some((w_demo, d, weights.sample_coef / (n + d.len(m)) as f64))
+        }
         _ => None,
     };
-    let share_solve = |(w_demo, d): (f64, Samples<'_>)| -> f64 {
-        let md = d.len(m);
-        let mut gd = vec![0.0; g.len()];
-        policy.accumulate_grad_log_likelihood(d.obs, d.actions, &vec![w_demo; md], &mut gd);
-        let scale = weights.sample_coef / (n + md) as f64;
-        gd.iter_mut().for_each(|v| *v *= scale);
-        let mut fisher_d = ShardedFisher::products_only(policy, pol.obs, cfg.fisher_precision);
-        let (xd, _) = cg::solve(
-            |v, out| {
-                fisher_d.apply(v, out);
-                add_damping(cfg.damping, v, out);
-            },
-            &gd,
-            cfg.cg_iters,
-            cfg.cg_tol,
-        );
-        cg::dot(&gd, &xd).abs()
-    };
+    let beside = share_of.filter(|_| share == ShareSolve::Beside);
     let ((x, cg_iters), gd_xd) = std::thread::scope(|scope| {
         // A second thread only when there is a second solve.
-        let share = share.map(|s| scope.spawn(move || share_solve(s)));
+        let share = beside.map(|(w_demo, d, scale)| {
+            let policy = &*policy;
+            scope.spawn(move || demo_term_solve(policy, pol.obs, d, w_demo, scale, cfg))
+        });
         let main = cg::solve(
             |v, out| {
                 fisher.apply(v, out);
@@ -306,6 +369,17 @@ pub fn npg_step(
     let gx = cg::dot(&g, &x);
     let demo_share = gd_xd.map(|gdx| (gdx / (gx.abs() + 1e-300)).sqrt());
     drop(fisher);
+    let later = match (share, share_of) {
+        (ShareSolve::Later, Some((w_demo, d, scale))) => Some(DemoShare {
+            policy_old: policy.clone(),
+            demo_obs: d.obs.to_vec(),
+            demo_actions: d.actions.to_vec(),
+            w_demo,
+            scale,
+            gx,
+        }),
+        _ => None,
+    };
     let time_npg = t.elapsed().as_secs_f64();
 
     let theta_old = policy.params().to_vec();
@@ -355,7 +429,7 @@ pub fn npg_step(
             }
         }
     };
-    NpgStats {
+    let stats = NpgStats {
         alpha,
         delta: cfg.delta,
         kl_dist: mean_kl(&old, &new),
@@ -365,7 +439,8 @@ pub fn npg_step(
         cg_iters,
         backtracks,
         demo_share,
-    }
+    };
+    (stats, later)
 }
 
 /// The objective whose gradient at θ_old is [`vanilla_gradient`]'s g (§6.1):

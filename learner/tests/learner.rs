@@ -430,6 +430,17 @@ fn policy_update_then_deferred_baseline_fit_gives_the_one_call_results() {
                 two.policy().params(),
                 "{alg:?}: the policy is final before the fit"
             );
+            // The demo_share log's solve waits for the fit too (off the critical path), and
+            // then gives the one-call number.
+            assert_eq!(
+                b.demo_share, None,
+                "{alg:?}: demo_share solved before the fit"
+            );
+            assert_eq!(
+                a.demo_share.is_some(),
+                alg == Algorithm::Npg,
+                "{alg:?}: {a:?}"
+            );
             two.fit_baseline(&mut b);
             two.fit_baseline(&mut b); // a second call does nothing
             assert_eq!(a, b.without_timings(), "{alg:?} iteration {i}");

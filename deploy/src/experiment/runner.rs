@@ -40,6 +40,10 @@ pub struct RunOptions {
     /// Run only the runs whose id matches one of these patterns (`*` matches any text, e.g.
     /// `pen-*-s124`); empty: every run. The others are left as they are.
     pub only: Vec<String>,
+    /// Runs side by side and actors per run instead of the grid's `parallel` / `actors` (the
+    /// curves do not depend on either: §determinism).
+    pub parallel: Option<usize>,
+    pub actors: Option<usize>,
 }
 
 impl RunOptions {
@@ -79,6 +83,8 @@ impl Default for RunOptions {
             stop_after: None,
             handle_signals: false,
             only: vec![],
+            parallel: None,
+            actors: None,
         }
     }
 }
@@ -98,6 +104,9 @@ pub struct Report {
     pub stopped: Vec<String>,
     /// Runs it took from a finished twin in another grid (same config): (run, the twin's directory).
     pub reused: Vec<(String, PathBuf)>,
+    /// Runs side by side and actors per run, as run (the grid's, or the options').
+    pub parallel: usize,
+    pub actors: usize,
 }
 
 impl Report {
@@ -105,10 +114,12 @@ impl Report {
         let done = self.plan.iter().filter(|(_, s)| s.finished()).count();
         if self.dry_run {
             let mut s = format!(
-                "experiment {} ({}): {} runs, {done} done\n",
+                "experiment {} ({}): {} runs, {done} done; {} side by side, {} actor(s) each\n",
                 self.name,
                 self.root.display(),
-                self.plan.len()
+                self.plan.len(),
+                self.parallel,
+                self.actors
             );
             for (id, st) in &self.plan {
                 let twin = self.reused.iter().find(|(r, _)| r == id).map(|(_, t)| t);
@@ -151,7 +162,13 @@ pub fn state_name(s: RunState) -> &'static str {
 /// ones continue from their checkpoints; a run whose directory holds another config is
 /// refused (before anything starts). Fails at the end if any run failed (the others still ran).
 pub fn run_grid(path: &Path, opts: &RunOptions) -> Result<Report> {
-    let grid = grid::load(path)?;
+    let mut grid = grid::load(path)?;
+    if let Some(p) = opts.parallel {
+        grid.parallel = p.max(1);
+    }
+    if let Some(a) = opts.actors {
+        grid.actors = a.max(1);
+    }
     // The path of this executable, taken now: rebuilding `soil` while a grid runs replaces the
     // file, and the running process's own path then reads "<path> (deleted)".
     let mut opts = opts.clone();
@@ -220,6 +237,8 @@ pub fn run_grid(path: &Path, opts: &RunOptions) -> Result<Report> {
         finished: vec![],
         stopped: vec![],
         reused: vec![],
+        parallel: grid.parallel,
+        actors: grid.actors,
     };
     if opts.dry_run {
         for (run, p) in grid.runs.iter().zip(&probes) {
