@@ -36,6 +36,9 @@ run soil-64-f32-fisher32 soil "${small[@]}" "${fast[@]}" "${f32fisher[@]}"
 stream=(--set inverse.schedule=streaming)
 run soil-256-f32-stream soil "${fast[@]}" "${stream[@]}"
 run soil-64-f32-stream soil "${small[@]}" "${fast[@]}" "${stream[@]}"
+# Everything at once: f32 inverse model, streamed, f32 Fisher products on two shards.
+run soil-256-all soil "${fast[@]}" "${stream[@]}" "${f32fisher[@]}"
+run soil-64-all soil "${small[@]}" "${fast[@]}" "${stream[@]}" "${f32fisher[@]}"
 [ -n "${ONLY:-}" ] && { echo "reports in $OUT"; exit 0; }
 cargo run --release -q -p soil-inverse --example bench_inverse -- --no-1m --iters 2 > "$OUT/bench_inverse.txt"
 cargo run --release -q -p soil-learner --example bench_update -- 3 --fvp-shards --fisher-f32 > "$OUT/bench_update.txt"
