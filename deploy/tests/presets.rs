@@ -42,7 +42,7 @@ fn each_task_preset_is_the_setting_its_grid_measured() {
         (
             TaskId::Relocate,
             "fidelity-relocate",
-            "relocate-soil-lam0.1-bc-s123",
+            "relocate-soil-lam0.1-bc-delta0.1-s123",
         ),
         (
             TaskId::Hammer,
