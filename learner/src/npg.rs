@@ -295,16 +295,21 @@ fn demo_term_solve(
     policy.accumulate_grad_log_likelihood(d.obs, d.actions, &vec![w_demo; md], &mut gd);
     gd.iter_mut().for_each(|v| *v *= scale);
     let mut fisher = ShardedFisher::products_only(policy, pol_obs, cfg.fisher_precision);
-    let (xd, _) = cg::solve(
+    let (xd, _) = damped_solve(&mut fisher, &gd, cfg);
+    cg::dot(&gd, &xd).abs()
+}
+
+/// x ≈ (F + βI)⁻¹ rhs by CG with the step's constants; returns x and the iterations run.
+fn damped_solve(fisher: &mut ShardedFisher<'_>, rhs: &[f64], cfg: &NpgConfig) -> (Vec<f64>, usize) {
+    cg::solve(
         |v, out| {
             fisher.apply(v, out);
             add_damping(cfg.damping, v, out);
         },
-        &gd,
+        rhs,
         cfg.cg_iters,
         cfg.cg_tol,
-    );
-    cg::dot(&gd, &xd).abs()
+    )
 }
 
 /// [`npg_step`] with the `demo_share` solve run as `share` says; with [`ShareSolve::Later`]
@@ -354,15 +359,7 @@ pub fn npg_step_with(
             let policy = &*policy;
             scope.spawn(move || demo_term_solve(policy, pol.obs, d, w_demo, scale, cfg))
         });
-        let main = cg::solve(
-            |v, out| {
-                fisher.apply(v, out);
-                add_damping(cfg.damping, v, out);
-            },
-            &g,
-            cfg.cg_iters,
-            cfg.cg_tol,
-        );
+        let main = damped_solve(&mut fisher, &g, cfg);
         let gd_xd = share.map(|h| h.join().expect("the demo_share solve panicked"));
         (main, gd_xd)
     });
