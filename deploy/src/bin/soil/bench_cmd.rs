@@ -52,12 +52,7 @@ impl BenchSoakArgs {
             out.join("report.json"),
             serde_json::to_string_pretty(&report)?,
         )?;
-        if self.json {
-            println!("{}", serde_json::to_string(&report)?);
-        } else {
-            print!("{}", bench::soak::markdown(&report));
-            println!("\n(report: {})", out.join("report.json").display());
-        }
+        print_report(self.json, &report, || bench::soak::markdown(&report), &out)?;
         if !(report.rows_equal && report.policy_equal) {
             anyhow::bail!("the run under faults differs from the run without them");
         }
@@ -103,12 +98,28 @@ impl BenchClusterArgs {
             assets: &assets,
             idle_seconds: self.idle_seconds,
         })?;
-        if self.json {
-            println!("{}", serde_json::to_string(&report)?);
-        } else {
-            print!("{}", bench::cluster::markdown(&report));
-            println!("\n(report: {})", out.join("report.json").display());
-        }
+        print_report(
+            self.json,
+            &report,
+            || bench::cluster::markdown(&report),
+            &out,
+        )?;
         Ok(())
     }
+}
+
+/// One JSON line (`--json`), or the markdown report and where its `report.json` is.
+fn print_report<R: serde::Serialize>(
+    json: bool,
+    report: &R,
+    markdown: impl FnOnce() -> String,
+    out: &std::path::Path,
+) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(report)?);
+    } else {
+        print!("{}", markdown());
+        println!("\n(report: {})", out.join("report.json").display());
+    }
+    Ok(())
 }

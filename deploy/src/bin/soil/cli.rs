@@ -53,6 +53,18 @@ impl Common {
             None => data::expert_policy_path(&data::data_dir(self.data.as_deref())?, task),
         }
     }
+    /// The policy of [`Common::policy_path`], loaded and checked against `task`, with the
+    /// file name the reports quote.
+    pub fn load_policy(
+        &self,
+        policy: &Option<PathBuf>,
+        task: TaskId,
+    ) -> Result<(soil_nn::GaussianPolicy, String)> {
+        let path = self.policy_path(policy, task)?;
+        let p = data::load_policy_for(&path, task)?;
+        let name = path.file_name().unwrap_or_default().to_string_lossy();
+        Ok((p, name.into_owned()))
+    }
 }
 
 /// `--set env.KEY=VALUE` for the commands that build environments but train nothing.

@@ -131,17 +131,12 @@ fn run(cli: Cli) -> Result<()> {
             common,
         } => {
             let variant = env.variant(task)?;
-            let path = common.policy_path(&policy, task)?;
-            let p = data::load_policy_for(&path, task)?;
+            let (p, policy_name) = common.load_policy(&policy, task)?;
             let assets = common.assets();
             let (report, _) = eval::run(eval::EvalArgs {
                 task,
                 policy: &p,
-                policy_name: path
-                    .file_name()
-                    .unwrap_or_default()
-                    .to_string_lossy()
-                    .into_owned(),
+                policy_name,
                 episodes,
                 seed,
                 mode: if stochastic { Mode::Train } else { Mode::Eval },
@@ -244,17 +239,12 @@ fn run(cli: Cli) -> Result<()> {
             common,
         }) => {
             let variant = env.variant(task)?;
-            let path = common.policy_path(&policy, task)?;
-            let p = data::load_policy_for(&path, task)?;
+            let (p, policy_name) = common.load_policy(&policy, task)?;
             let assets = common.assets();
             let (set, rep) = demos::record(demos::RecordArgs {
                 task,
                 policy: &p,
-                policy_name: path
-                    .file_name()
-                    .unwrap_or_default()
-                    .to_string_lossy()
-                    .into_owned(),
+                policy_name,
                 episodes,
                 seed,
                 only_successful: !keep_failures,
