@@ -255,6 +255,10 @@ pub struct UpdateMetrics {
     pub time_advantages: f64,
     /// Seconds for the whole update.
     pub time_update: f64,
+    /// Mean over the action dimensions of the policy's log σ after the update: how much the
+    /// stochastic rollouts explore around the deterministic evaluation. Old rows lack it.
+    #[serde(default)]
+    pub policy_log_std: f64,
 }
 
 impl UpdateMetrics {
@@ -814,6 +818,7 @@ impl Learner {
             demo_share: None,
             time_advantages,
             time_update: 0.0,
+            policy_log_std: 0.0,
         };
 
         // Policy update (§5–6 or §8), then (§4 / §13.2) the baseline fit on the same batch. The
@@ -943,6 +948,8 @@ impl Learner {
         };
         *running_score = Some(rs);
         m.running_score = rs;
+        let log_std = policy.log_std();
+        m.policy_log_std = log_std.iter().sum::<f64>() / log_std.len().max(1) as f64;
         *updates += 1;
         m.time_update = t_all.elapsed().as_secs_f64();
         if !policy.params().iter().all(|x| x.is_finite()) {

@@ -153,18 +153,32 @@ impl RunDir {
 }
 
 fn to_csv(rows: &[Map<String, Value>]) -> String {
-    let Some(first) = rows.first() else {
+    // The columns are every key any row has, in first-seen order: a run resumed by a newer
+    // build logs keys its old rows lack, and each cell must stay under its own header.
+    let mut header: Vec<&String> = Vec::new();
+    for r in rows {
+        for k in r.keys() {
+            if !header.contains(&k) {
+                header.push(k);
+            }
+        }
+    }
+    if header.is_empty() {
         return String::new();
-    };
-    let mut out = first.keys().cloned().collect::<Vec<_>>().join(",");
+    }
+    let mut out = header
+        .iter()
+        .map(|k| k.as_str())
+        .collect::<Vec<_>>()
+        .join(",");
     out.push('\n');
     for r in rows {
-        let cells: Vec<String> = r
-            .values()
-            .map(|v| match v {
-                Value::Null => String::new(),
-                Value::String(s) => s.clone(),
-                other => other.to_string(),
+        let cells: Vec<String> = header
+            .iter()
+            .map(|k| match r.get(*k) {
+                None | Some(Value::Null) => String::new(),
+                Some(Value::String(s)) => s.clone(),
+                Some(other) => other.to_string(),
             })
             .collect();
         out.push_str(&cells.join(","));
@@ -248,5 +262,25 @@ mod tests {
         // `iterations` inside a table is another key, not the run's length.
         let nested = SAVED.replace("lam_1 = 0.99", "lam_1 = 0.99\niterations = 7");
         assert_eq!(config_change(SAVED, &nested), ConfigChange::Other);
+    }
+
+    #[test]
+    fn csv_keeps_each_cell_under_its_header_when_later_rows_add_keys() {
+        let row = |json: &str| match serde_json::from_str::<Value>(json).unwrap() {
+            Value::Object(m) => m,
+            _ => unreachable!(),
+        };
+        // an old build's row, then a newer build's with a key inserted before the last one
+        let rows = [
+            row(r#"{"iteration": 0, "kl_dist": 0.5, "eval_success": 10.0}"#),
+            row(
+                r#"{"iteration": 1, "kl_dist": 0.25, "policy_log_std": -0.5, "eval_success": 20.0}"#,
+            ),
+        ];
+        assert_eq!(
+            to_csv(&rows),
+            "iteration,kl_dist,eval_success,policy_log_std\n0,0.5,10.0,\n1,0.25,20.0,-0.5\n"
+        );
+        assert_eq!(to_csv(&[]), "");
     }
 }

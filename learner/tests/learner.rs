@@ -143,6 +143,11 @@ fn metrics_carry_the_mjrl_keys() {
     assert!(m.stoc_pol_min <= m.stoc_pol_mean && m.stoc_pol_mean <= m.stoc_pol_max);
     assert_eq!(m.rollout_success, m.success_rate);
     assert!((0.0..=100.0).contains(&m.success_rate));
+    // the row's log σ is the updated policy's, not the initial one
+    let log_std = l.policy().log_std();
+    let mean_log_std = log_std.iter().sum::<f64>() / log_std.len() as f64;
+    assert_eq!(v["policy_log_std"].as_f64(), Some(mean_log_std));
+    assert_ne!(mean_log_std, cfg(Algorithm::Npg).init_log_std);
     // the bandit marks a goal step when the reward exceeds −0.05; a huge threshold gives 0 %
     l.set_success_threshold(1000);
     assert_eq!(train(&mut l, 1, 10, None, 3)[0].success_rate, 0.0);
