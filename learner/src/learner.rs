@@ -948,8 +948,7 @@ impl Learner {
         };
         *running_score = Some(rs);
         m.running_score = rs;
-        let log_std = policy.log_std();
-        m.policy_log_std = log_std.iter().sum::<f64>() / log_std.len().max(1) as f64;
+        m.policy_log_std = mean_std(policy.log_std()).0;
         *updates += 1;
         m.time_update = t_all.elapsed().as_secs_f64();
         if !policy.params().iter().all(|x| x.is_finite()) {
