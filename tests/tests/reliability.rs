@@ -96,19 +96,30 @@ fn a_short_soak_under_sigkills_loses_nothing_and_gives_the_fault_free_run() {
         n("resumes") >= 1,
         "a learner or inverse kill must end in a resume: {r}"
     );
-    // Flat: the run's segments do not grow after warm-up; no process role grows twofold.
+    // Flat: the fault-free run's segments do not grow after warm-up, and under faults the
+    // killed processes' segments do not pile up.
     assert!(
-        n("shm_final_bytes") as f64 <= 1.25 * n("shm_warm_bytes") as f64,
+        n("shm_warm_bytes") > 0 && n("shm_final_bytes") as f64 <= 1.25 * n("shm_warm_bytes") as f64,
         "{r}"
     );
+    assert!(
+        n("shm_chaos_peak_bytes") as f64 <= 1.25 * n("shm_peak_bytes") as f64,
+        "{r}"
+    );
+    // Per role, the fault-free run's processes (each lives the whole run) and the peak under
+    // faults against the fault-free peak: restarts and resumes do not bloat a process.
     for m in r["memory"].as_array().unwrap() {
-        let (warm, end) = (
-            m["warm_rss_bytes"].as_u64().unwrap(),
-            m["final_rss_bytes"].as_u64().unwrap(),
-        );
+        let b = |k: &str| m[k].as_u64().unwrap();
+        let (warm, end) = (b("warm_rss_bytes"), b("final_rss_bytes"));
         assert!(
             warm > 0 && end < 2 * warm,
-            "{}: {warm} → {end} bytes",
+            "{}: {warm} → {end} bytes without faults",
+            m["role"]
+        );
+        let (peak, chaos) = (b("peak_rss_bytes"), b("chaos_peak_rss_bytes"));
+        assert!(
+            chaos as f64 <= 1.5 * peak as f64,
+            "{}: peak {chaos} bytes under faults against {peak} without",
             m["role"]
         );
     }

@@ -4,8 +4,16 @@
 //! resumes it from its checkpoint, as a user would with `soil cluster --resume`). The cluster
 //! is `soil cluster` itself, a child process, as users run it; its log is OUT/chaos.log. Measured:
 //! kills and restarts, the items the learner gave back to its queue, each process type's
-//! resident memory after warm-up and at the end, the run's /dev/shm bytes, and whether the
-//! metrics rows (every untimed column) and the final `policy.json` equal the fault-free run's.
+//! resident memory (after warm-up, at half and at the end of the fault-free run, whose
+//! processes live the whole run; the peak under faults beside it), the run's /dev/shm bytes
+//! (the same), and whether the metrics rows (every untimed column) and the final `policy.json`
+//! equal the fault-free run's.
+//!
+//! Why flatness is read off the fault-free run: a process restarted under faults starts small
+//! and grows to its working size in its first iteration (an inverse trainer resumed from its
+//! checkpoint: ~10 MiB, then ~35 after its first training pass), and a restarting cluster maps
+//! a tenth of its segments, so "late against early" under faults compares a young process or
+//! cluster with a settled one, not a leak. Under faults only the peaks compare.
 
 use super::procfs;
 use crate::train::rundir::RunDir;
@@ -38,15 +46,19 @@ pub struct Options<'a> {
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct Memory {
     pub role: String,
-    /// Largest VmRSS of one process of this role over the whole chaos run.
+    /// Largest VmRSS of one process of this role over the whole fault-free run.
     pub peak_rss_bytes: u64,
-    /// Largest VmRSS of one process of this role in the first sample after warm-up (a quarter
-    /// of the iterations: the replay buffer of the soak's settings is full by then).
+    /// Largest VmRSS of one process of this role in the fault-free run's first sample after
+    /// warm-up (a quarter of the iterations: at the default 300, the replay buffer of the
+    /// soak's settings is full by then).
     pub warm_rss_bytes: u64,
     /// The same at half of the iterations.
     pub half_rss_bytes: u64,
     /// The same in the last sample before the run ended.
     pub final_rss_bytes: u64,
+    /// Largest VmRSS of one process of this role over the whole run under faults: restarts
+    /// and resumes must not make a process larger than the fault-free one.
+    pub chaos_peak_rss_bytes: u64,
 }
 
 #[derive(Clone, Debug, Default, Serialize)]
@@ -73,12 +85,16 @@ pub struct Report {
     pub first_difference: Option<String>,
     pub policy_equal: bool,
     pub memory: Vec<Memory>,
-    /// Bytes the run's shared-memory files occupy (tmpfs blocks), after warm-up, at half of
-    /// the iterations and at the end.
+    /// Bytes the fault-free run's shared-memory files occupy (tmpfs blocks), after warm-up, at
+    /// half of the iterations, at the end, and their peak.
     pub shm_warm_bytes: u64,
     pub shm_half_bytes: u64,
     pub shm_final_bytes: u64,
     pub shm_peak_bytes: u64,
+    /// The peak under faults: the segments of killed processes must not pile up. (A sample
+    /// under faults at a fixed point of the run may fall on a restart, when a cluster has
+    /// mapped a tenth of its segments, so only the peak compares.)
+    pub shm_chaos_peak_bytes: u64,
 }
 
 /// Wall-clock columns differ between any two runs.
@@ -174,7 +190,7 @@ fn sample(parent: Option<u32>) -> (BTreeMap<&'static str, u64>, u64, Vec<(u32, &
 }
 
 #[derive(Default)]
-struct Chaos {
+struct Watch {
     kills: BTreeMap<String, usize>,
     memory: BTreeMap<&'static str, Memory>,
     shm_warm: Option<u64>,
@@ -183,14 +199,15 @@ struct Chaos {
     shm_peak: u64,
 }
 
-/// Kills at exponential gaps and samples memory every 200 ms until `stop`.
-fn chaos(
+/// Samples memory every 200 ms until `stop` and, with `faults`, kills at exponential gaps.
+fn watch(
     opt: &Options,
+    faults: bool,
     dir: &Path,
     warmup: usize,
     parent: &Mutex<Option<u32>>,
     stop: &AtomicBool,
-    state: &Mutex<Chaos>,
+    state: &Mutex<Watch>,
 ) {
     let mut rng = rand_pcg::Pcg64::seed_from_u64(opt.seed);
     let next = |rng: &mut rand_pcg::Pcg64, every: f64| {
@@ -199,14 +216,15 @@ fn chaos(
         })
     };
     let mut at: BTreeMap<&'static str, Option<Instant>> = BTreeMap::new();
-    at.insert("actor", next(&mut rng, opt.actor_every));
-    at.insert("learner", next(&mut rng, opt.learner_every));
-    at.insert("inverse", next(&mut rng, opt.inverse_every));
     let every = |r: &str| match r {
+        _ if !faults => 0.0,
         "actor" => opt.actor_every,
         "learner" => opt.learner_every,
         _ => opt.inverse_every,
     };
+    for r in ["actor", "learner", "inverse"] {
+        at.insert(r, next(&mut rng, every(r)));
+    }
     let metrics = dir.join("metrics.jsonl");
     while !stop.load(Ordering::Relaxed) {
         let (rss, shm, procs) = sample(*parent.lock().unwrap());
@@ -298,9 +316,16 @@ pub fn run(opt: Options) -> Result<Report> {
         "[1/2] the run without faults ({} iterations, {} actors)",
         cfg.iterations, opt.actors
     );
+    let warmup = (cfg.iterations / 4).max(1);
     let t0 = Instant::now();
     let log = opt.out.join("clean.log");
-    let s = cluster(&config, &clean, opt.actors, &log, &pid)?;
+    let (stop, calm) = (AtomicBool::new(false), Mutex::new(Watch::default()));
+    let s = std::thread::scope(|scope| {
+        scope.spawn(|| watch(&opt, false, &clean, warmup, &pid, &stop, &calm));
+        let s = cluster(&config, &clean, opt.actors, &log, &pid);
+        stop.store(true, Ordering::Relaxed);
+        s
+    })?;
     if !s.success() {
         bail!("the run without faults failed ({s}); see {}", log.display());
     }
@@ -312,14 +337,13 @@ pub fn run(opt: Options) -> Result<Report> {
     );
     // Anything slower than this is a hang.
     let deadline = Duration::from_secs_f64(clean_wall_s * 20.0 + 300.0);
-    let warmup = (cfg.iterations / 4).max(1);
     let stop = AtomicBool::new(false);
-    let state = Mutex::new(Chaos::default());
+    let state = Mutex::new(Watch::default());
     let log = opt.out.join("chaos.log");
     let t1 = Instant::now();
     let mut resumes = 0;
     std::thread::scope(|scope| -> Result<()> {
-        scope.spawn(|| chaos(&opt, &faulty, warmup, &pid, &stop, &state));
+        scope.spawn(|| watch(&opt, true, &faulty, warmup, &pid, &stop, &state));
         let end = (|| loop {
             let s = cluster(&config, &faulty, opt.actors, &log, &pid)?;
             if s.success() {
@@ -368,6 +392,17 @@ pub fn run(opt: Options) -> Result<Report> {
     let policy_equal = read(&clean)? == read(&faulty)?;
     let text = std::fs::read_to_string(&log).unwrap_or_default();
     let s = state.lock().unwrap();
+    let calm = calm.into_inner().unwrap();
+    let mut memory = calm.memory;
+    for (role, m) in &s.memory {
+        memory
+            .entry(role)
+            .or_insert_with(|| Memory {
+                role: role.to_string(),
+                ..Memory::default()
+            })
+            .chaos_peak_rss_bytes = m.peak_rss_bytes;
+    }
     Ok(Report {
         task: cfg.task.to_string(),
         method: cfg.method.name().into(),
@@ -384,11 +419,12 @@ pub fn run(opt: Options) -> Result<Report> {
         rows_equal: first_difference.is_none(),
         first_difference,
         policy_equal,
-        memory: s.memory.values().cloned().collect(),
-        shm_warm_bytes: s.shm_warm.unwrap_or(0),
-        shm_half_bytes: s.shm_half.unwrap_or(0),
-        shm_final_bytes: s.shm_final,
-        shm_peak_bytes: s.shm_peak,
+        memory: memory.into_values().collect(),
+        shm_warm_bytes: calm.shm_warm.unwrap_or(0),
+        shm_half_bytes: calm.shm_half.unwrap_or(0),
+        shm_final_bytes: calm.shm_final,
+        shm_peak_bytes: calm.shm_peak,
+        shm_chaos_peak_bytes: s.shm_peak,
     })
 }
 
@@ -405,7 +441,7 @@ pub fn markdown(r: &Report) -> String {
 \
          | metrics rows equal to the fault-free run's | {} of {}{} |\n\
          | final policy.json identical | {} |\n\
-         | /dev/shm at 1/4, 1/2, end of the run / peak (MiB) | {} / {} / {} / {} |\n",
+         | /dev/shm without faults at 1/4, 1/2, end of the run / peak; peak under faults (MiB) | {} / {} / {} / {}; {} |\n",
         r.task,
         r.method,
         r.iterations,
@@ -430,16 +466,18 @@ pub fn markdown(r: &Report) -> String {
         mib(r.shm_half_bytes),
         mib(r.shm_final_bytes),
         mib(r.shm_peak_bytes),
+        mib(r.shm_chaos_peak_bytes),
     );
-    s.push_str("\n| process (largest of its kind) | RSS at 1/4 of the run (MiB) | at 1/2 | at the end | peak |\n|---|---:|---:|---:|---:|\n");
+    s.push_str("\n| process (largest of its kind) | RSS without faults at 1/4 of the run (MiB) | at 1/2 | at the end | peak | peak under faults |\n|---|---:|---:|---:|---:|---:|\n");
     for m in &r.memory {
         s.push_str(&format!(
-            "| {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {} |\n",
             m.role,
             mib(m.warm_rss_bytes),
             mib(m.half_rss_bytes),
             mib(m.final_rss_bytes),
-            mib(m.peak_rss_bytes)
+            mib(m.peak_rss_bytes),
+            mib(m.chaos_peak_rss_bytes)
         ));
     }
     s
