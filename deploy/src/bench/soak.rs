@@ -11,9 +11,10 @@
 //!
 //! Why flatness is read off the fault-free run: a process restarted under faults starts small
 //! and grows to its working size in its first iteration (an inverse trainer resumed from its
-//! checkpoint: ~10 MiB, then ~35 after its first training pass at 256 × 256), and a restarting cluster maps
-//! a tenth of its segments, so "late against early" under faults compares a young process or
-//! cluster with a settled one, not a leak. Under faults only the peaks compare.
+//! checkpoint: ~10 MiB, then ~35 after its first training pass at 256 × 256), and a
+//! restarting cluster maps a tenth of its segments, so "late against early" under faults
+//! compares a young process or cluster with a settled one, not a leak. Under faults only the
+//! peaks compare.
 
 use super::procfs;
 use crate::train::rundir::RunDir;
