@@ -25,7 +25,7 @@ use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 use soil_nn::{Adam, Mlp};
 use std::collections::VecDeque;
-use std::io::Write;
+use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::Path;
 
 /// File magic.
@@ -341,28 +341,67 @@ impl InverseTrainer {
     /// Restores a trainer from [`InverseTrainer::to_bytes`]'s output. Never panics: garbage,
     /// truncation, a wrong version or inconsistent contents give [`InverseError::Checkpoint`].
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, InverseError> {
-        if bytes.len() < PREFIX + 8 {
+        Self::read_from(
+            &mut std::io::Cursor::new(bytes),
+            bytes.len() as u64,
+            "<memory>",
+        )
+    }
+
+    /// Restores a trainer from the `len` bytes at `r`'s position, in two passes (the checksum
+    /// first, then the decoding) so that no copy of the file is held: a resumed trainer's
+    /// memory is its buffer, not its buffer twice. `name` names the source in I/O errors.
+    pub fn read_from<R: Read + Seek>(
+        r: &mut R,
+        len: u64,
+        name: &str,
+    ) -> Result<Self, InverseError> {
+        let io = |source| InverseError::Io {
+            path: name.to_string(),
+            source,
+        };
+        if len < (PREFIX + 8) as u64 {
             return Err(corrupt(format!(
-                "{} bytes is too short for a checkpoint",
-                bytes.len()
+                "{len} bytes is too short for a checkpoint"
             )));
         }
-        if &bytes[..8] != MAGIC {
+        let start = r.stream_position().map_err(io)?;
+        let mut prefix = [0u8; PREFIX];
+        r.read_exact(&mut prefix).map_err(io)?;
+        if &prefix[..8] != MAGIC {
             return Err(corrupt(
                 "not an inverse-model checkpoint (no SOILINV magic)",
             ));
         }
-        let version = u32::from_le_bytes(bytes[8..12].try_into().unwrap());
+        let version = u32::from_le_bytes(prefix[8..12].try_into().unwrap());
         if !(1..=FORMAT_VERSION).contains(&version) {
             return Err(corrupt(format!(
                 "format version {version}, this build reads versions 1 to {FORMAT_VERSION}"
             )));
         }
-        let (body, sum) = bytes.split_at(bytes.len() - 8);
-        if checksum(body) != u64::from_le_bytes(sum.try_into().unwrap()) {
+        // Pass 1: the checksum over everything before it.
+        let mut hash = Hasher::new();
+        hash.update(&prefix);
+        let mut chunk = vec![0u8; 1 << 20];
+        let mut left = len - 8 - PREFIX as u64;
+        while left > 0 {
+            let c = &mut chunk[..left.min(1 << 20) as usize];
+            r.read_exact(c).map_err(io)?;
+            hash.update(c);
+            left -= c.len() as u64;
+        }
+        let mut sum = [0u8; 8];
+        r.read_exact(&mut sum).map_err(io)?;
+        if hash.finish() != u64::from_le_bytes(sum) {
             return Err(corrupt("checksum mismatch (truncated or damaged)"));
         }
-        decode(body, version)
+        // Pass 2: decode what was verified.
+        r.seek(SeekFrom::Start(start + PREFIX as u64)).map_err(io)?;
+        let hlen = u64::from_le_bytes(prefix[12..20].try_into().unwrap());
+        decode(r, version, hlen, len - 8 - PREFIX as u64, &mut chunk).map_err(|e| match e {
+            Decode::Io(source) => io(source),
+            Decode::Bad(e) => e,
+        })
     }
 
     /// Writes the checkpoint to `path` atomically (temporary sibling, fsync, rename).
@@ -397,11 +436,13 @@ impl InverseTrainer {
 
     /// Reads a checkpoint written by [`InverseTrainer::save`].
     pub fn load(path: &Path) -> Result<Self, InverseError> {
-        let bytes = std::fs::read(path).map_err(|source| InverseError::Io {
+        let io = |source| InverseError::Io {
             path: path.display().to_string(),
             source,
-        })?;
-        Self::from_bytes(&bytes).map_err(|e| match e {
+        };
+        let mut f = std::fs::File::open(path).map_err(io)?;
+        let len = f.metadata().map_err(io)?.len();
+        Self::read_from(&mut f, len, &path.display().to_string()).map_err(|e| match e {
             InverseError::Checkpoint(m) => {
                 InverseError::Checkpoint(format!("{}: {m}", path.display()))
             }
@@ -410,17 +451,38 @@ impl InverseTrainer {
     }
 }
 
-/// Decodes `body` (the checkpoint without its checksum; magic and version already checked).
-fn decode(body: &[u8], version: u32) -> Result<InverseTrainer, InverseError> {
-    let hlen = u64::from_le_bytes(body[12..20].try_into().unwrap());
-    let rest = &body[PREFIX..];
-    if hlen > rest.len() as u64 {
-        return Err(corrupt(format!(
-            "header length {hlen} exceeds the {} bytes left",
-            rest.len()
-        )));
+/// A decoding failure: the reader's, or the contents'.
+enum Decode {
+    Io(std::io::Error),
+    Bad(InverseError),
+}
+
+impl From<InverseError> for Decode {
+    fn from(e: InverseError) -> Self {
+        Decode::Bad(e)
     }
-    let (hbytes, data) = rest.split_at(hlen as usize);
+}
+
+/// Decodes the checkpoint whose `rest` bytes after the prefix (header and buffer data, no
+/// checksum) `r` is positioned at; magic, version and checksum are already checked. `chunk`
+/// is scratch for the buffer data, read a chunk at a time straight into the segments.
+fn decode<R: Read>(
+    r: &mut R,
+    version: u32,
+    hlen: u64,
+    rest: u64,
+    chunk: &mut [u8],
+) -> Result<InverseTrainer, Decode> {
+    if hlen > rest {
+        return Err(corrupt(format!(
+            "header length {hlen} exceeds the {rest} bytes left"
+        ))
+        .into());
+    }
+    let mut hbytes = vec![0u8; hlen as usize];
+    r.read_exact(&mut hbytes).map_err(Decode::Io)?;
+    let hbytes = &hbytes[..];
+    let data_len = rest - hlen;
     let (h, extra): (HeaderOf<InverseConfig, Option<Bounds>>, _) = if version == 1 {
         let (h, extra): (HeaderOf<ConfigV1, ()>, _) =
             postcard::take_from_bytes(hbytes).map_err(|e| corrupt(format!("header: {e}")))?;
@@ -435,10 +497,7 @@ fn decode(body: &[u8], version: u32) -> Result<InverseTrainer, InverseError> {
         (h.map_cfg(|c| c.0, Some), extra)
     };
     if !extra.is_empty() {
-        return Err(corrupt(format!(
-            "{} stray bytes after the header",
-            extra.len()
-        )));
+        return Err(corrupt(format!("{} stray bytes after the header", extra.len())).into());
     }
     h.cfg.validate().map_err(|e| corrupt(e.to_string()))?;
     let (n, m) = (
@@ -446,10 +505,10 @@ fn decode(body: &[u8], version: u32) -> Result<InverseTrainer, InverseError> {
         usize::try_from(h.act_dim).ok(),
     );
     let (Some(n), Some(m)) = (n, m) else {
-        return Err(corrupt("dimensions do not fit in usize"));
+        return Err(corrupt("dimensions do not fit in usize").into());
     };
     if n == 0 || m == 0 || n > 1 << 20 || m > 1 << 20 {
-        return Err(corrupt(format!("implausible dimensions {n}/{m}")));
+        return Err(corrupt(format!("implausible dimensions {n}/{m}")).into());
     }
     let k = h.cfg.ensemble;
     if h.params.len() != k || h.opts.len() != k || h.rngs.len() != k {
@@ -458,7 +517,8 @@ fn decode(body: &[u8], version: u32) -> Result<InverseTrainer, InverseError> {
             h.params.len(),
             h.opts.len(),
             h.rngs.len()
-        )));
+        ))
+        .into());
     }
     let mut normalizer = Normalizer::new(h.norm_mean, h.norm_std)
         .map_err(|e| corrupt(format!("normalizer: {e}")))?;
@@ -471,7 +531,8 @@ fn decode(body: &[u8], version: u32) -> Result<InverseTrainer, InverseError> {
         return Err(corrupt(format!(
             "normalizer has {} dims, states {n}",
             normalizer.dim()
-        )));
+        ))
+        .into());
     }
     let sizes = h.cfg.layer_sizes(n, m);
     let mut members = Vec::with_capacity(k);
@@ -484,24 +545,24 @@ fn decode(body: &[u8], version: u32) -> Result<InverseTrainer, InverseError> {
         if opt.first_moment().len() != net.num_params()
             || opt.second_moment().len() != net.num_params()
         {
-            return Err(corrupt("optimizer state does not match the network size"));
+            return Err(corrupt("optimizer state does not match the network size").into());
         }
     }
 
     // Buffer metadata, then the data, whose size is checked before anything is allocated.
     let (head, tail) = (h.head, h.tail);
     if head > tail {
-        return Err(corrupt(format!("buffer head {head} after tail {tail}")));
+        return Err(corrupt(format!("buffer head {head} after tail {tail}")).into());
     }
     let mut need: u64 = 0;
     let mut expect_first = None;
     for &(first, steps) in &h.segments {
         if steps == 0 {
-            return Err(corrupt("empty trajectory segment"));
+            return Err(corrupt("empty trajectory segment").into());
         }
         if let Some(e) = expect_first {
             if first != e {
-                return Err(corrupt("buffer segments are not contiguous"));
+                return Err(corrupt("buffer segments are not contiguous").into());
             }
         }
         let end = first
@@ -523,32 +584,34 @@ fn decode(body: &[u8], version: u32) -> Result<InverseTrainer, InverseError> {
         _ => head == tail,
     };
     if !consistent {
-        return Err(corrupt("buffer head/tail do not match its segments"));
+        return Err(corrupt("buffer head/tail do not match its segments").into());
     }
     if h.cfg.buffer == crate::BufferKind::Fifo && tail - head > h.cfg.buffer_capacity as u64 {
-        return Err(corrupt("buffer holds more transitions than its capacity"));
+        return Err(corrupt("buffer holds more transitions than its capacity").into());
     }
-    if need != data.len() as u64 {
+    if need != data_len {
         return Err(corrupt(format!(
-            "buffer data is {} bytes, the segments need {need}",
-            data.len()
-        )));
+            "buffer data is {data_len} bytes, the segments need {need}"
+        ))
+        .into());
     }
     let mut segs = VecDeque::with_capacity(h.segments.len());
-    let mut off = 0usize;
-    let mut take = |len: usize| -> Box<[f32]> {
-        let s = &data[off..off + 4 * len];
-        off += 4 * len;
+    let per_chunk = chunk.len() / 4;
+    let mut take = |len: usize| -> Result<Box<[f32]>, Decode> {
         let mut v = vec![0.0f32; len].into_boxed_slice();
-        for (d, c) in v.iter_mut().zip(s.chunks_exact(4)) {
-            *d = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+        for part in v.chunks_mut(per_chunk) {
+            let bytes = &mut chunk[..4 * part.len()];
+            r.read_exact(bytes).map_err(Decode::Io)?;
+            for (d, c) in part.iter_mut().zip(bytes.chunks_exact(4)) {
+                *d = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+            }
         }
-        v
+        Ok(v)
     };
     for &(first, steps) in &h.segments {
         let steps = steps as usize;
-        let obs = take((steps + 1) * n);
-        let act = take(steps * m);
+        let obs = take((steps + 1) * n)?;
+        let act = take(steps * m)?;
         segs.push_back(Segment {
             first,
             steps,

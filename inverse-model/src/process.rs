@@ -112,30 +112,41 @@ fn save(dir: &Path, trainer: &InverseTrainer, last: &Option<LastLabels>) -> Resu
 }
 
 fn load(path: &Path) -> Result<(InverseTrainer, Option<LastLabels>), Error> {
-    let bytes = std::fs::read(path).map_err(|e| format!("reading {}: {e}", path.display()))?;
+    use std::io::Read;
     let bad = |what: &str| -> Error { format!("{}: {what}", path.display()).into() };
-    let (trainer, last) = match bytes.get(..8) {
-        Some(m) if m == MAGIC => {
-            let len = bytes
-                .get(8..16)
-                .ok_or_else(|| bad("truncated checkpoint"))?;
-            let len = u64::from_le_bytes(len.try_into().expect("8 bytes")) as usize;
-            let labels = bytes
-                .get(16..16usize.saturating_add(len))
-                .ok_or_else(|| bad("truncated checkpoint"))?;
-            let last: Option<LastLabels> =
-                postcard::from_bytes(labels).map_err(|e| bad(&e.to_string()))?;
-            (&bytes[16 + len..], last)
-        }
-        Some(m) if m == MAGIC_V1 => {
-            let ck: InverseCheckpoint =
-                postcard::from_bytes(&bytes[8..]).map_err(|e| bad(&e.to_string()))?;
-            let t = InverseTrainer::from_bytes(&ck.trainer).map_err(|e| bad(&e.to_string()))?;
-            return Ok((t, ck.last));
-        }
-        _ => return Err(bad("not a soil inverse-trainer checkpoint")),
-    };
-    let trainer = InverseTrainer::from_bytes(trainer).map_err(|e| bad(&e.to_string()))?;
+    let io = |e: std::io::Error| -> Error { format!("reading {}: {e}", path.display()).into() };
+    let mut f = std::fs::File::open(path).map_err(io)?;
+    let len = f.metadata().map_err(io)?.len();
+    let mut magic = [0u8; 8];
+    if len < 8 {
+        return Err(bad("not a soil inverse-trainer checkpoint"));
+    }
+    f.read_exact(&mut magic).map_err(io)?;
+    if &magic == MAGIC_V1 {
+        let mut rest = Vec::new();
+        f.read_to_end(&mut rest).map_err(io)?;
+        let ck: InverseCheckpoint = postcard::from_bytes(&rest).map_err(|e| bad(&e.to_string()))?;
+        let t = InverseTrainer::from_bytes(&ck.trainer).map_err(|e| bad(&e.to_string()))?;
+        return Ok((t, ck.last));
+    }
+    if &magic != MAGIC {
+        return Err(bad("not a soil inverse-trainer checkpoint"));
+    }
+    // The labels, then the trainer streamed from the file: the replay buffer is read once,
+    // straight into place (a whole-file read would hold it twice while decoding).
+    let mut n = [0u8; 8];
+    f.read_exact(&mut n)
+        .map_err(|_| bad("truncated checkpoint"))?;
+    let n = u64::from_le_bytes(n);
+    if n > len - 16 {
+        return Err(bad("truncated checkpoint"));
+    }
+    let mut labels = vec![0u8; n as usize];
+    f.read_exact(&mut labels).map_err(io)?;
+    let last: Option<LastLabels> =
+        postcard::from_bytes(&labels).map_err(|e| bad(&e.to_string()))?;
+    let trainer = InverseTrainer::read_from(&mut f, len - 16 - n, &path.display().to_string())
+        .map_err(|e| bad(&e.to_string()))?;
     Ok((trainer, last))
 }
 
@@ -442,4 +453,61 @@ pub fn run(cfg: &ProcessConfig) -> Result<(), Error> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The run directory's checkpoint (labels, then the trainer streamed) reads back as written;
+    /// a damaged or cut one is an error naming the file.
+    #[test]
+    fn checkpoint_round_trips_and_damage_names_the_file() {
+        let cfg = InverseConfig {
+            hidden_sizes: vec![4],
+            n_inv: 1,
+            batch_size: 2,
+            ..Default::default()
+        };
+        let tr = InverseTrainer::new(cfg, 3, 2, 7).unwrap();
+        let stats = InverseStats {
+            inv_loss_train: 0.5,
+            inv_err_new: 0.25,
+            inv_err_demo: None,
+            inv_err_demo_const: Some(1.0),
+            buffer_size: 0,
+            observe_seconds: 0.0,
+            train_seconds: 0.0,
+            label_seconds: 0.0,
+        };
+        let last = Some(LastLabels {
+            k: 4,
+            stats: stats.clone(),
+            actions: vec![0.5, -0.25],
+        });
+        let dir = tempfile::tempdir().unwrap();
+        save(dir.path(), &tr, &last).unwrap();
+        let path = dir.path().join(CHECKPOINT_FILE);
+        let (back, back_last) = load(&path).unwrap();
+        assert_eq!(back.to_bytes(), tr.to_bytes());
+        let back_last = back_last.unwrap();
+        assert_eq!((back_last.k, back_last.actions), (4, vec![0.5, -0.25]));
+        assert_eq!(back_last.stats, stats);
+
+        let bytes = std::fs::read(&path).unwrap();
+        for cut in [0, 5, 12, 40, bytes.len() - 9, bytes.len() - 1] {
+            std::fs::write(&path, &bytes[..cut]).unwrap();
+            let e = load(&path)
+                .err()
+                .expect("a cut checkpoint is refused")
+                .to_string();
+            assert!(e.contains(CHECKPOINT_FILE), "cut at {cut}: {e}");
+        }
+        let mut flipped = bytes.clone();
+        let at = bytes.len() - 20;
+        flipped[at] ^= 1;
+        std::fs::write(&path, &flipped).unwrap();
+        let e = load(&path).err().unwrap().to_string();
+        assert!(e.contains("checksum"), "{e}");
+    }
 }
