@@ -382,7 +382,7 @@ impl InverseTrainer {
         // Pass 1: the checksum over everything before it.
         let mut hash = Hasher::new();
         hash.update(&prefix);
-        let mut chunk = vec![0u8; 1 << 20];
+        let mut chunk = vec![0u8; len.min(1 << 20) as usize]; // ≥ PREFIX + 8 bytes
         let mut left = len - 8 - PREFIX as u64;
         while left > 0 {
             let c = &mut chunk[..left.min(1 << 20) as usize];
