@@ -146,7 +146,10 @@ fn load(path: &Path) -> Result<(InverseTrainer, Option<LastLabels>), Error> {
     let last: Option<LastLabels> =
         postcard::from_bytes(&labels).map_err(|e| bad(&e.to_string()))?;
     let trainer = InverseTrainer::read_from(&mut f, len - 16 - n, &path.display().to_string())
-        .map_err(|e| bad(&e.to_string()))?;
+        .map_err(|e| match e {
+            e @ crate::InverseError::Io { .. } => Error::from(e.to_string()), // names the file
+            e => bad(&e.to_string()),
+        })?;
     Ok((trainer, last))
 }
 
