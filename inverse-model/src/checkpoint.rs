@@ -436,13 +436,14 @@ impl InverseTrainer {
 
     /// Reads a checkpoint written by [`InverseTrainer::save`].
     pub fn load(path: &Path) -> Result<Self, InverseError> {
+        let name = path.display().to_string();
         let io = |source| InverseError::Io {
-            path: path.display().to_string(),
+            path: name.clone(),
             source,
         };
         let mut f = std::fs::File::open(path).map_err(io)?;
         let len = f.metadata().map_err(io)?.len();
-        Self::read_from(&mut f, len, &path.display().to_string()).map_err(|e| match e {
+        Self::read_from(&mut f, len, &name).map_err(|e| match e {
             InverseError::Checkpoint(m) => {
                 InverseError::Checkpoint(format!("{}: {m}", path.display()))
             }

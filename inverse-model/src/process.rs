@@ -117,10 +117,10 @@ fn load(path: &Path) -> Result<(InverseTrainer, Option<LastLabels>), Error> {
     let io = |e: std::io::Error| -> Error { format!("reading {}: {e}", path.display()).into() };
     let mut f = std::fs::File::open(path).map_err(io)?;
     let len = f.metadata().map_err(io)?.len();
-    let mut magic = [0u8; 8];
     if len < 8 {
         return Err(bad("not a soil inverse-trainer checkpoint"));
     }
+    let mut magic = [0u8; 8];
     f.read_exact(&mut magic).map_err(io)?;
     if &magic == MAGIC_V1 {
         let mut rest = Vec::new();
