@@ -24,10 +24,12 @@ pub mod batch;
 pub mod bc;
 pub mod cg;
 pub mod checkpoint;
+pub mod config;
 pub mod demo_term;
 mod fisher;
 pub mod gauss;
 mod learner;
+pub mod metrics;
 pub mod npg;
 pub mod policy_state;
 pub mod ppo;
@@ -39,12 +41,13 @@ pub mod state_reward;
 pub use baseline::{BaselineConfig, MlpBaseline};
 pub use batch::SampleBatch;
 pub use bc::{BcConfig, BcStats};
+pub use config::{
+    Algorithm, InputTransform, LearnerConfig, DEMO_STATE_STD_FLOOR, OMITTED_AT_DEFAULT,
+};
 pub use demo_term::{DemoPairs, GradientWeights};
 pub use gauss::Samples;
-pub use learner::{
-    Algorithm, InputTransform, Learner, LearnerConfig, UpdateMetrics, CHECKPOINT_MAGIC,
-    DEMO_STATE_STD_FLOOR, OMITTED_AT_DEFAULT,
-};
+pub use learner::{Learner, CHECKPOINT_MAGIC};
+pub use metrics::UpdateMetrics;
 pub use npg::{FisherPrecision, NpgConfig, NpgStats, StepRule};
 pub use policy_state::PolicyState;
 pub use ppo::{PpoConfig, PpoStats};
