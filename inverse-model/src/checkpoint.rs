@@ -444,9 +444,7 @@ impl InverseTrainer {
         let mut f = std::fs::File::open(path).map_err(io)?;
         let len = f.metadata().map_err(io)?.len();
         Self::read_from(&mut f, len, &name).map_err(|e| match e {
-            InverseError::Checkpoint(m) => {
-                InverseError::Checkpoint(format!("{}: {m}", path.display()))
-            }
+            InverseError::Checkpoint(m) => InverseError::Checkpoint(format!("{name}: {m}")),
             e => e,
         })
     }
