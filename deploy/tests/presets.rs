@@ -32,7 +32,7 @@ fn each_task_preset_is_the_setting_its_grid_measured() {
         (
             TaskId::Door,
             "fidelity-door",
-            "door-soil-hand-tanh-lam0.1-s123",
+            "door-soil-hand-tanh-lam0.1-trpo0.05-s123",
         ),
         (
             TaskId::Pen,
