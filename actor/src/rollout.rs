@@ -47,6 +47,33 @@ pub struct Scratch {
     action: Vec<f64>,
 }
 
+/// The stream an item's reset randomisation is drawn from.
+pub fn reset_rng(item: &WorkItem) -> Pcg64 {
+    Pcg64::seed_from_u64(mix(item.seed ^ 0x5eed_0001))
+}
+
+/// What the reset of `item` randomised, without running the episode: the task's model fields
+/// of `get_env_state` (hammer's `board_pos`, relocate's `obj_pos` and `target_pos`, ...), one
+/// value per coordinate (`board_pos[2]`); the joint state (qpos, qvel, hand_qpos) is left out.
+/// It lets a success rate be read against the conditions each episode started from.
+pub fn reset_conditions(env: &mut Env, item: &WorkItem) -> Vec<(String, f64)> {
+    env.reset(&mut reset_rng(item));
+    let state = env.state();
+    let mut out = Vec::new();
+    for (key, values) in &state.0 {
+        if matches!(key.as_str(), "qpos" | "qvel" | "hand_qpos") {
+            continue;
+        }
+        out.extend(
+            values
+                .iter()
+                .enumerate()
+                .map(|(i, &v)| (format!("{key}[{i}]"), v)),
+        );
+    }
+    out
+}
+
 /// Runs one episode of at most the task's horizon.
 ///
 /// The action recorded is the f32-rounded policy sample, unclipped; the environment executes
@@ -83,7 +110,7 @@ pub fn rollout_watched(
         });
     }
     let horizon = env.horizon();
-    let mut reset_rng = Pcg64::seed_from_u64(mix(item.seed ^ 0x5eed_0001));
+    let mut reset_rng = reset_rng(&item);
     let mut noise_rng = Pcg64::seed_from_u64(mix(item.seed ^ 0x5eed_0002));
     let mut traj = Trajectory {
         item,

@@ -174,3 +174,44 @@ fn bad_state_and_missing_assets_are_clear_errors() {
         .contains("relocate, pen, door, hammer"));
     assert_eq!("door-v0".parse::<TaskId>().unwrap(), TaskId::Door);
 }
+
+/// `reset_conditions` reports the reset the episode itself started from: resetting by the
+/// item's stream reproduces the episode's first observation, and different items differ.
+#[test]
+fn reset_conditions_are_those_of_the_episode_that_ran() {
+    use soil_actor::rollout::{reset_conditions, rollout, Scratch};
+    use soil_protocol::{Mode, WorkItem};
+    for task in [TaskId::Hammer, TaskId::Relocate] {
+        let mut e = env(task);
+        let policy = soil_nn::GaussianPolicy::new(
+            e.obs_dim(),
+            e.act_dim(),
+            &[8],
+            -1.0,
+            &mut Pcg64::seed_from_u64(3),
+        );
+        let item = |episode, seed| WorkItem {
+            iteration: 0,
+            episode,
+            seed,
+            mode: Mode::Eval,
+        };
+        let (a, b) = (item(0, 11), item(1, 12));
+        let traj = rollout(&mut e, &policy, 0, a, &mut Scratch::default()).unwrap();
+        let ca = reset_conditions(&mut e, &a);
+        let first: Vec<f32> = e.observation().iter().map(|&x| x as f32).collect();
+        assert_eq!(first, traj.observations[..e.obs_dim()], "{task}");
+        let cb = reset_conditions(&mut e, &b);
+        assert_eq!(ca.len(), cb.len(), "{task}");
+        assert_ne!(ca, cb, "{task}: two items, two resets");
+        let names: Vec<&str> = ca.iter().map(|(k, _)| k.as_str()).collect();
+        assert!(!names.iter().any(|k| k.starts_with("qpos")), "{names:?}");
+        match task {
+            TaskId::Hammer => {
+                let z = ca.iter().find(|(k, _)| k == "board_pos[2]").unwrap().1;
+                assert!((0.1..0.25).contains(&z), "board z {z}");
+            }
+            _ => assert!(names.contains(&"obj_pos[0]") && names.contains(&"target_pos[2]")),
+        }
+    }
+}

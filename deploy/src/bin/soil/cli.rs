@@ -113,6 +113,10 @@ pub enum Command {
         /// Print one JSON object instead of the summary
         #[arg(long)]
         json: bool,
+        /// Also write one CSV row per episode: success, return, steps and what its reset
+        /// randomised (hammer's board_pos, relocate's obj_pos and target_pos, ...)
+        #[arg(long, value_name = "FILE")]
+        episodes_csv: Option<PathBuf>,
         #[command(flatten)]
         env: EnvArgs,
         #[command(flatten)]

@@ -127,24 +127,31 @@ fn run(cli: Cli) -> Result<()> {
             seed,
             stochastic,
             json,
+            episodes_csv,
             env,
             common,
         } => {
             let variant = env.variant(task)?;
             let (p, policy_name) = common.load_policy(&policy, task)?;
             let assets = common.assets();
-            let (report, _) = eval::run(eval::EvalArgs {
+            let mode = if stochastic { Mode::Train } else { Mode::Eval };
+            let (report, trajs) = eval::run(eval::EvalArgs {
                 task,
                 policy: &p,
                 policy_name,
                 episodes,
                 seed,
-                mode: if stochastic { Mode::Train } else { Mode::Eval },
+                mode,
                 threads: common.threads(),
                 assets: &assets,
                 variant: &variant,
                 show_progress: !json,
             })?;
+            if let Some(path) = &episodes_csv {
+                let spec = soil_actor::EnvSpec::new(task, &assets).with_variant(variant.clone());
+                let items = eval::eval_items(seed, episodes, mode);
+                eval::write_episodes_csv(path, &spec, &items, &trajs)?;
+            }
             if json {
                 println!("{}", serde_json::to_string(&report)?)
             } else {
