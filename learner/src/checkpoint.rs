@@ -3,6 +3,8 @@
 //! the best policy so far, and a state-only baseline's state (§11). `SOILCKPT`, a u32 format
 //! version, then postcard. Version 1 (before the baselines) is still read.
 
+use crate::state_reward::StateReward;
+use crate::Learner;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
@@ -54,6 +56,22 @@ impl Checkpoint {
             _ => bail!("{name}: checkpoint format version {v}, this soil reads 1 and {VERSION}"),
         }
     }
+
+    /// The learner's and the baseline's states, decoded: what a resume restores on the
+    /// learner's side, in the serial trainer and the learner process alike. Errors name the
+    /// checkpoint file `name` and the part that is damaged.
+    pub fn learner_side(&self, name: &str) -> Result<(Learner, Option<StateReward>)> {
+        let learner =
+            Learner::from_bytes(&self.learner).with_context(|| format!("{name}: learner state"))?;
+        let state_reward = match &self.state_reward {
+            Some(b) => Some(
+                StateReward::from_bytes(b)
+                    .with_context(|| format!("{name}: state-reward state"))?,
+            ),
+            None => None,
+        };
+        Ok((learner, state_reward))
+    }
 }
 
 /// The version-1 layout (no baseline state).
@@ -65,4 +83,43 @@ struct CheckpointV1 {
     best_eval_score: f64,
     best_policy_json: Option<String>,
     config_toml: String,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::LearnerConfig;
+
+    fn checkpoint() -> Checkpoint {
+        Checkpoint {
+            iterations_done: 3,
+            learner: Learner::new(LearnerConfig::default(), 4, 2, 7).to_bytes(),
+            inverse: None,
+            state_reward: None,
+            best_eval_score: 1.0,
+            best_policy_json: None,
+            config_toml: String::new(),
+        }
+    }
+
+    #[test]
+    fn learner_side_decodes_and_names_the_damaged_part() {
+        let ck = checkpoint();
+        let (learner, state_reward) = ck.learner_side("run/checkpoint.bin").unwrap();
+        assert_eq!(learner.to_bytes(), ck.learner);
+        assert!(state_reward.is_none());
+
+        let mut bad = ck.clone();
+        bad.learner.truncate(bad.learner.len() / 2);
+        let e = format!("{:#}", bad.learner_side("run/checkpoint.bin").unwrap_err());
+        assert!(e.starts_with("run/checkpoint.bin: learner state"), "{e}");
+
+        let mut bad = ck;
+        bad.state_reward = Some(b"not a state reward".to_vec());
+        let e = format!("{:#}", bad.learner_side("run/checkpoint.bin").unwrap_err());
+        assert!(
+            e.starts_with("run/checkpoint.bin: state-reward state"),
+            "{e}"
+        );
+    }
 }

@@ -253,16 +253,8 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
     // Fresh start or resume (serial.rs).
     let (mut learner, mut state_reward, start, mut best_score, mut best_policy) =
         if let Some(ck) = dir.resume_from(cfg.resume, &config_toml)? {
-            let name = dir.path(CHECKPOINT).display().to_string();
-            let learner = Learner::from_bytes(&ck.learner)
-                .with_context(|| format!("{name}: learner state"))?;
-            let state_reward = match &ck.state_reward {
-                Some(b) => Some(
-                    StateReward::from_bytes(b)
-                        .with_context(|| format!("{name}: state-reward state"))?,
-                ),
-                None => None,
-            };
+            let (learner, state_reward) =
+                ck.learner_side(&dir.path(CHECKPOINT).display().to_string())?;
             (
                 learner,
                 state_reward,

@@ -86,19 +86,11 @@ pub fn run(cfg: RunConfig, dir: &RunDir, opt: Options) -> Result<()> {
             // The config being run; the next checkpoint carries it too.
             dir.write(CONFIG, config_toml.as_bytes())?;
             let name = dir.path(CHECKPOINT).display().to_string();
-            let learner = Learner::from_bytes(&ck.learner)
-                .with_context(|| format!("{name}: learner state"))?;
+            let (learner, state_reward) = ck.learner_side(&name)?;
             let inverse = match &ck.inverse {
                 Some(b) => Some(
                     InverseTrainer::from_bytes(b)
                         .with_context(|| format!("{name}: inverse-model state"))?,
-                ),
-                None => None,
-            };
-            let state_reward = match &ck.state_reward {
-                Some(b) => Some(
-                    StateReward::from_bytes(b)
-                        .with_context(|| format!("{name}: state-reward state"))?,
                 ),
                 None => None,
             };
