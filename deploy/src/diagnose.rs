@@ -395,6 +395,7 @@ fn clone_eval(
             assets: a.assets,
             variant: &cfg.env,
             show_progress: false,
+            episodes_csv: None,
         })?;
         Ok((r.stats.success_percent, r.stats.return_mean))
     };

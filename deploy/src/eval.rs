@@ -40,6 +40,8 @@ pub struct EvalArgs<'a> {
     /// The environment variant (`--set env.…`).
     pub variant: &'a EnvVariant,
     pub show_progress: bool,
+    /// Also write one row per episode here (`--episodes-csv`; [`write_episodes_csv`]).
+    pub episodes_csv: Option<&'a Path>,
 }
 
 pub fn run(a: EvalArgs) -> Result<(EvalReport, Vec<Trajectory>)> {
@@ -80,14 +82,17 @@ pub fn run(a: EvalArgs) -> Result<(EvalReport, Vec<Trajectory>)> {
         diverged,
         threads: runner.threads(),
     };
+    if let Some(path) = a.episodes_csv {
+        write_episodes_csv(path, &spec, &items, &trajs)?;
+    }
     Ok((report, trajs))
 }
 
 /// One row per episode of an evaluation (`soil eval --episodes-csv`): its index and seed, how
 /// it went (success 1/0, return, steps; empty where it diverged) and what its reset randomised
 /// (`rollout::reset_conditions`), so that a success rate can be read against the conditions,
-/// e.g. hammer's board height. `trajs` are `run`'s, for the items of `eval_items`.
-pub fn write_episodes_csv(
+/// e.g. hammer's board height.
+fn write_episodes_csv(
     path: &Path,
     spec: &EnvSpec,
     items: &[WorkItem],
@@ -164,7 +169,9 @@ mod tests {
         let mut rng = rand_pcg::Pcg64::seed_from_u64(5);
         let policy = GaussianPolicy::new(task.obs_dim(), task.act_dim(), &[8], -1.0, &mut rng);
         let (episodes, seed) = (6, 9);
-        let (report, trajs) = run(EvalArgs {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("episodes.csv");
+        let (report, _) = run(EvalArgs {
             task,
             policy: &policy,
             policy_name: "random".into(),
@@ -175,17 +182,8 @@ mod tests {
             assets: &assets,
             variant: &Default::default(),
             show_progress: false,
+            episodes_csv: Some(&path),
         })
-        .unwrap();
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("episodes.csv");
-        let spec = EnvSpec::new(task, &assets);
-        write_episodes_csv(
-            &path,
-            &spec,
-            &eval_items(seed, episodes, Mode::Eval),
-            &trajs,
-        )
         .unwrap();
         let text = std::fs::read_to_string(&path).unwrap();
         let mut lines = text.lines();

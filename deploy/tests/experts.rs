@@ -36,6 +36,7 @@ fn experts_reach_their_published_success_over_100_episodes() {
             assets: &assets,
             variant: &Default::default(),
             show_progress: false,
+            episodes_csv: None,
         })
         .unwrap();
         eprintln!("{report}");

@@ -134,24 +134,19 @@ fn run(cli: Cli) -> Result<()> {
             let variant = env.variant(task)?;
             let (p, policy_name) = common.load_policy(&policy, task)?;
             let assets = common.assets();
-            let mode = if stochastic { Mode::Train } else { Mode::Eval };
-            let (report, trajs) = eval::run(eval::EvalArgs {
+            let (report, _) = eval::run(eval::EvalArgs {
                 task,
                 policy: &p,
                 policy_name,
                 episodes,
                 seed,
-                mode,
+                mode: if stochastic { Mode::Train } else { Mode::Eval },
                 threads: common.threads(),
                 assets: &assets,
                 variant: &variant,
                 show_progress: !json,
+                episodes_csv: episodes_csv.as_deref(),
             })?;
-            if let Some(path) = &episodes_csv {
-                let spec = soil_actor::EnvSpec::new(task, &assets).with_variant(variant.clone());
-                let items = eval::eval_items(seed, episodes, mode);
-                eval::write_episodes_csv(path, &spec, &items, &trajs)?;
-            }
             if json {
                 println!("{}", serde_json::to_string(&report)?)
             } else {
