@@ -13,8 +13,11 @@ fuzz_target!(|bytes: &[u8]| {
         let mut sealed = body.to_vec();
         sealed.extend_from_slice(&checksum(body).to_le_bytes());
         if let Ok(t) = InverseTrainer::from_bytes(&sealed) {
-            // A restored trainer writes itself back identically.
-            assert_eq!(t.to_bytes(), sealed, "checkpoint does not round-trip");
+            // What a restored trainer writes reads back to itself. Not the input's bytes: one
+            // state has several accepted spellings (the config's JSON text, formats 1 and 2).
+            let out = t.to_bytes();
+            let again = InverseTrainer::from_bytes(&out).expect("a written checkpoint reads back");
+            assert_eq!(again.to_bytes(), out, "checkpoint does not round-trip");
         }
     }
 });

@@ -749,6 +749,38 @@ mod tests {
         assert_eq!(read.to_bytes(), old.to_bytes());
     }
 
+    /// One state has several spellings the decoder accepts (the config's JSON text: `1e-03` for
+    /// `0.001`; formats 1 and 2), and the writer picks one: what a restored trainer writes is
+    /// canonical, a fixed point of reading and writing, not the input's bytes. (The fuzz
+    /// target asserted the input's bytes and failed on such a spelling.)
+    #[test]
+    fn another_spelling_of_the_config_reads_and_writes_back_canonical() {
+        let cfg = InverseConfig {
+            hidden_sizes: vec![4],
+            n_inv: 1,
+            batch_size: 2,
+            ..Default::default()
+        };
+        let tr = InverseTrainer::new(cfg, 3, 2, 5).unwrap();
+        let canonical = tr.to_bytes();
+        let key = b"\"lr\":0.001";
+        let at = canonical
+            .windows(key.len())
+            .position(|w| w == key)
+            .expect("the header spells lr as JSON");
+        let mut b = canonical.clone();
+        b[at + 5..at + 10].copy_from_slice(b"1e-03"); // the same number
+        let n = b.len();
+        let sum = checksum(&b[..n - 8]);
+        b[n - 8..].copy_from_slice(&sum.to_le_bytes());
+        let read = InverseTrainer::from_bytes(&b).unwrap();
+        assert_eq!(read.config(), tr.config());
+        let out = read.to_bytes();
+        assert_ne!(out, b);
+        assert_eq!(out, canonical);
+        assert_eq!(InverseTrainer::from_bytes(&out).unwrap().to_bytes(), out);
+    }
+
     #[test]
     fn hasher_streaming_matches_one_shot() {
         let data: Vec<u8> = (0..1000u32).map(|i| (i * 7 + 3) as u8).collect();

@@ -290,8 +290,8 @@ impl InverseConfig {
                 return bad(format!("range_margin {r} must be finite and ≥ 0"));
             }
         }
-        parse_dims(&self.state_dims).map_err(InverseError::Config)?;
-        parse_dims(&self.range_dims).map_err(InverseError::Config)?;
+        parse_ranges(&self.state_dims).map_err(InverseError::Config)?;
+        parse_ranges(&self.range_dims).map_err(InverseError::Config)?;
         if !self.range_dims.trim().is_empty() && self.range_margin.is_none() {
             return bad(format!(
                 "range_dims {:?} needs range_margin (the clamp it restricts)",
@@ -343,21 +343,23 @@ impl InverseConfig {
 /// The dimensions `spec` lists (all of them for `""`) for n-dim states; an error names the key
 /// and a dimension ≥ n.
 pub fn dims_within(key: &str, spec: &str, obs_dim: usize) -> Result<Vec<usize>, InverseError> {
-    let dims = parse_dims(spec).map_err(InverseError::Config)?;
-    if dims.is_empty() {
+    let ranges = parse_ranges(spec).map_err(InverseError::Config)?;
+    if ranges.is_empty() {
         return Ok((0..obs_dim).collect());
     }
-    match dims.iter().find(|&&d| d >= obs_dim) {
-        Some(d) => Err(InverseError::Config(format!(
+    // Checked before anything is expanded: `0-99999999999` is an error, not an allocation.
+    if let Some(&(a, _)) = ranges.iter().find(|&&(_, b)| b >= obs_dim) {
+        let d = a.max(obs_dim);
+        return Err(InverseError::Config(format!(
             "{key} {spec:?} names dimension {d}, but the states have {obs_dim}"
-        ))),
-        None => Ok(dims),
+        )));
     }
+    Ok(ranges.into_iter().flat_map(|(a, b)| a..=b).collect())
 }
 
-/// `"0-29"`, `"0-26,29-31"`, `"3"` → the listed dimensions, ascending and distinct; `""` or
-/// `"all"` → empty (all dimensions).
-fn parse_dims(spec: &str) -> Result<Vec<usize>, String> {
+/// `"0-29"`, `"0-26,29-31"`, `"3"` → the listed inclusive ranges, ascending, merged where
+/// they overlap or touch; `""` or `"all"` → none (all dimensions).
+fn parse_ranges(spec: &str) -> Result<Vec<(usize, usize)>, String> {
     let spec = spec.trim();
     if spec.is_empty() || spec == "all" {
         return Ok(Vec::new());
@@ -365,7 +367,7 @@ fn parse_dims(spec: &str) -> Result<Vec<usize>, String> {
     let bad = |part: &str| {
         format!("state_dims {spec:?}: {part:?} is not a dimension or an inclusive range a-b")
     };
-    let mut dims = Vec::new();
+    let mut ranges = Vec::new();
     for part in spec.split(',').map(str::trim) {
         let num = |t: &str| t.trim().parse::<usize>().map_err(|_| bad(part));
         let (a, b) = match part.split_once('-') {
@@ -375,11 +377,17 @@ fn parse_dims(spec: &str) -> Result<Vec<usize>, String> {
         if a > b {
             return Err(bad(part));
         }
-        dims.extend(a..=b);
+        ranges.push((a, b));
     }
-    dims.sort_unstable();
-    dims.dedup();
-    Ok(dims)
+    ranges.sort_unstable();
+    let mut merged: Vec<(usize, usize)> = Vec::with_capacity(ranges.len());
+    for (a, b) in ranges {
+        match merged.last_mut() {
+            Some(last) if a <= last.1.saturating_add(1) => last.1 = last.1.max(b),
+            _ => merged.push((a, b)),
+        }
+    }
+    Ok(merged)
 }
 
 #[cfg(test)]
@@ -388,11 +396,16 @@ mod tests {
 
     #[test]
     fn state_dims_parse_ranges_and_refuse_nonsense() {
-        assert_eq!(parse_dims(""), Ok(vec![]));
-        assert_eq!(parse_dims("all"), Ok(vec![]));
-        assert_eq!(parse_dims("0-2, 5,4-5"), Ok(vec![0, 1, 2, 4, 5]));
+        assert_eq!(parse_ranges(""), Ok(vec![]));
+        assert_eq!(parse_ranges("all"), Ok(vec![]));
+        assert_eq!(parse_ranges("0-2, 5,4-5"), Ok(vec![(0, 2), (4, 5)]));
+        assert_eq!(parse_ranges("3,0-2,2-3,7"), Ok(vec![(0, 3), (7, 7)]));
+        assert_eq!(
+            dims_within("state_dims", "0-2, 5,4-5", 6).unwrap(),
+            vec![0, 1, 2, 4, 5]
+        );
         for bad in ["x", "3-1", "1-", "-2", "1,,2"] {
-            assert!(parse_dims(bad).is_err(), "{bad}");
+            assert!(parse_ranges(bad).is_err(), "{bad}");
         }
         let cfg = InverseConfig {
             state_dims: "0-29".into(),
@@ -402,5 +415,21 @@ mod tests {
         assert_eq!(cfg.layer_sizes(39, 30), vec![60, 256, 256, 30]);
         let e = cfg.selected_dims(20).unwrap_err().to_string();
         assert!(e.contains("names dimension 20"), "{e}");
+    }
+
+    /// A range far beyond the state size is refused before it is expanded (it was expanded
+    /// first: `0-99999999999` in a config or a checkpoint ran out of memory).
+    #[test]
+    fn a_huge_range_is_an_error_not_an_allocation() {
+        let top = usize::MAX.to_string();
+        for spec in ["0-99999999999999", &format!("5,0-{top}"), top.as_str()] {
+            let cfg = InverseConfig {
+                state_dims: spec.to_string(),
+                ..Default::default()
+            };
+            cfg.validate().unwrap();
+            let e = cfg.selected_dims(39).unwrap_err().to_string();
+            assert!(e.contains("but the states have 39"), "{spec}: {e}");
+        }
     }
 }
