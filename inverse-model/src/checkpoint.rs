@@ -654,35 +654,42 @@ fn decode<R: Read>(
 mod tests {
     use super::*;
 
-    /// A checkpoint whose checksum is valid but whose header is altered must still be refused
-    /// (or accepted only if consistent), never panic.
-    #[test]
-    fn consistent_checksum_with_bad_contents_is_an_error() {
+    /// A small trainer: a 4-unit model of 3-dim states and 2-dim actions.
+    fn small_trainer() -> InverseTrainer {
         let cfg = InverseConfig {
             hidden_sizes: vec![4],
             n_inv: 1,
             batch_size: 2,
             ..Default::default()
         };
-        let tr = InverseTrainer::new(cfg, 3, 2, 5).unwrap();
-        let bytes = tr.to_bytes();
+        InverseTrainer::new(cfg, 3, 2, 5).unwrap()
+    }
+
+    /// Rewrites the trailing checksum over the (altered) body.
+    fn reseal(b: &mut [u8]) {
+        let n = b.len();
+        let sum = checksum(&b[..n - 8]);
+        b[n - 8..].copy_from_slice(&sum.to_le_bytes());
+    }
+
+    /// A checkpoint whose checksum is valid but whose header is altered must still be refused
+    /// (or accepted only if consistent), never panic.
+    #[test]
+    fn consistent_checksum_with_bad_contents_is_an_error() {
+        let bytes = small_trainer().to_bytes();
         let hlen = u64::from_le_bytes(bytes[12..20].try_into().unwrap()) as usize;
         for i in PREFIX..PREFIX + hlen {
             for flip in [1u8, 0x80, 0xff] {
                 let mut b = bytes.clone();
                 b[i] ^= flip;
-                let n = b.len();
-                let sum = checksum(&b[..n - 8]);
-                b[n - 8..].copy_from_slice(&sum.to_le_bytes());
+                reseal(&mut b);
                 let _ = InverseTrainer::from_bytes(&b);
             }
         }
         // A wrong header length with a valid checksum.
         let mut b = bytes.clone();
         b[12..20].copy_from_slice(&(u64::MAX).to_le_bytes());
-        let n = b.len();
-        let sum = checksum(&b[..n - 8]);
-        b[n - 8..].copy_from_slice(&sum.to_le_bytes());
+        reseal(&mut b);
         assert!(InverseTrainer::from_bytes(&b).is_err());
     }
 
@@ -706,18 +713,7 @@ mod tests {
         assert_eq!(back.to_bytes(), tr.to_bytes());
 
         // The same trainer at the old keys' defaults, as format 1 wrote it.
-        let old = InverseTrainer::new(
-            InverseConfig {
-                hidden_sizes: vec![4],
-                n_inv: 1,
-                batch_size: 2,
-                ..Default::default()
-            },
-            3,
-            2,
-            5,
-        )
-        .unwrap();
+        let old = small_trainer();
         let h = old.header();
         let c = h.cfg.0.clone();
         let v1 = h.map_cfg(
@@ -755,13 +751,7 @@ mod tests {
     /// target asserted the input's bytes and failed on such a spelling.)
     #[test]
     fn another_spelling_of_the_config_reads_and_writes_back_canonical() {
-        let cfg = InverseConfig {
-            hidden_sizes: vec![4],
-            n_inv: 1,
-            batch_size: 2,
-            ..Default::default()
-        };
-        let tr = InverseTrainer::new(cfg, 3, 2, 5).unwrap();
+        let tr = small_trainer();
         let canonical = tr.to_bytes();
         let key = b"\"lr\":0.001";
         let at = canonical
@@ -770,9 +760,7 @@ mod tests {
             .expect("the header spells lr as JSON");
         let mut b = canonical.clone();
         b[at + 5..at + 10].copy_from_slice(b"1e-03"); // the same number
-        let n = b.len();
-        let sum = checksum(&b[..n - 8]);
-        b[n - 8..].copy_from_slice(&sum.to_le_bytes());
+        reseal(&mut b);
         let read = InverseTrainer::from_bytes(&b).unwrap();
         assert_eq!(read.config(), tr.config());
         let out = read.to_bytes();
