@@ -376,7 +376,7 @@ fn upstream(run: &Run, opt: &WorkerOptions, up: &FrameSender, shared: &Shared) -
             // a new subscriber id on `requests`: every local actor says Hello again
             req_sub = requests.subscriber()?;
         }
-        if housekeeping.elapsed() >= HOUSEKEEPING {
+        if housekeeping.elapsed() >= wire::REAP_EVERY {
             housekeeping = Instant::now();
             for pid in wire::reap_dead_nodes::<Ipc>() {
                 if let Some(actor) = actors.remove(&pid) {

@@ -347,6 +347,7 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
     let mut eval: BTreeMap<u32, Option<Trajectory>> = BTreeMap::new();
     let mut got_labels: BTreeMap<u32, (LabelsHeader, Vec<f64>)> = BTreeMap::new();
 
+    let mut last_reap: Option<Instant> = None;
     // One look around: drain everything, hand out work, housekeeping. false: stop (signal).
     let mut pump = |q: &mut Queue,
                     train: &mut BTreeMap<(u32, u32), Option<Trajectory>>,
@@ -458,17 +459,22 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
                 Err(e) => tracing::warn!("learner: skipping {e}"),
             }
         }
-        // Dead actors (notes §8): their items go back; their resources are removed.
-        let dead_pids = wire::reap_dead_nodes::<Ipc>();
-        let dead: Vec<u32> = q
-            .actors
-            .iter()
-            .filter(|(_, v)| dead_pids.contains(&v.pid))
-            .map(|(&a, _)| a)
-            .collect();
-        for a in dead {
-            q.actors.remove(&a);
-            q.give_back(a, "died");
+        // Dead actors (notes §8): their items go back; their resources are removed. Every
+        // wire::REAP_EVERY, not at every wake-up: at every trajectory's doorbell the listing
+        // took half a core from the sampling actors.
+        if last_reap.is_none_or(|t| t.elapsed() >= wire::REAP_EVERY) {
+            last_reap = Some(Instant::now());
+            let dead_pids = wire::reap_dead_nodes::<Ipc>();
+            let dead: Vec<u32> = q
+                .actors
+                .iter()
+                .filter(|(_, v)| dead_pids.contains(&v.pid))
+                .map(|(&a, _)| a)
+                .collect();
+            for a in dead {
+                q.actors.remove(&a);
+                q.give_back(a, "died");
+            }
         }
         // Stalled actors (alive but silent, e.g. stopped or swapped out): their items go to
         // the others; it may still deliver them (duplicates are dropped) or ask again.

@@ -200,8 +200,15 @@ pub fn now_ns() -> u64 {
         .unwrap_or(0)
 }
 
+/// How often a process looks for dead nodes ([`reap_dead_nodes`]). The listing walks
+/// iceoryx2's node directory: 0.01 ms in a clean domain, 280 ms with ~580 leftovers of earlier
+/// crashed processes (measured on a 2-core EPYC), so it is not done at every wake-up.
+pub const REAP_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
+
 /// Removes the stale resources of this domain's dead nodes (crashed processes, notes §8) and
-/// returns their pids.
+/// returns the pids of those whose process is gone. A dead node whose resources could not be
+/// removed is listed again at every call, and by then its pid may be a live process's: a new
+/// actor given the same pid must not be taken for dead.
 pub fn reap_dead_nodes<S: Service>() -> Vec<u32> {
     use iceoryx2::node::{NodeState, NodeView};
     use iceoryx2::prelude::CallbackProgression;
@@ -209,13 +216,32 @@ pub fn reap_dead_nodes<S: Service>() -> Vec<u32> {
     let _ = Node::<S>::list(config(), |state| {
         if let NodeState::Dead(view) = state {
             if let Some(d) = view.details().as_ref() {
-                pids.push(d.process_id().value() as u32);
+                let pid = d.process_id().value() as u32;
+                if !process_running(pid) {
+                    pids.push(pid);
+                }
             }
             let _ = view.try_remove_stale_resources();
         }
         CallbackProgression::Continue
     });
     pids
+}
+
+/// Whether process `pid` exists and has not exited: a zombie (exited, not yet waited for by
+/// its parent) counts as gone. Linux: `/proc/<pid>/stat`'s state field.
+pub fn process_running(pid: u32) -> bool {
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return false;
+    };
+    // "pid (comm) S ...": comm may hold spaces and parentheses, so the state follows the last ')'.
+    match stat
+        .rfind(')')
+        .and_then(|i| stat[i + 1..].split_whitespace().next())
+    {
+        Some(state) => !matches!(state, "Z" | "X" | "x"),
+        None => false,
+    }
 }
 
 /// A node named `name` with soil's [`config`].

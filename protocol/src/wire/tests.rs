@@ -869,3 +869,32 @@ mod frames {
         );
     }
 }
+
+/// The reaper's liveness check: a running process is running; one that exited is gone even
+/// while its parent has not waited for it (a zombie), as is a pid no process has.
+#[test]
+fn process_running_tells_live_processes_from_exited_ones() {
+    assert!(process_running(std::process::id()));
+    let mut sleeper = std::process::Command::new("sleep")
+        .arg("30")
+        .spawn()
+        .unwrap();
+    assert!(process_running(sleeper.id()));
+    let mut quick = std::process::Command::new("true").spawn().unwrap();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    while process_running(quick.id()) {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "`true` still running after 10 s"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    // Exited, not yet waited for: the zombie is still in /proc.
+    assert!(std::path::Path::new(&format!("/proc/{}", quick.id())).exists());
+    quick.wait().unwrap();
+    assert!(!process_running(quick.id()));
+    assert!(!process_running(u32::MAX));
+    sleeper.kill().unwrap();
+    sleeper.wait().unwrap();
+    assert!(!process_running(sleeper.id()));
+}
