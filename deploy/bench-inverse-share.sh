@@ -7,9 +7,10 @@
 # single-thread kernel benches.
 #   ONLY="npg soil-64-f32" deploy/bench-inverse-share.sh   runs some of the settings
 #   deploy/bench-inverse-share.sh [OUT]        (default runs/bench/inverse-share-<time>)
+#   SOIL_BIN=/path/to/other/soil ONLY=npg ...   measures another build in the same sitting
 set -euo pipefail
 cd "$(dirname "$0")/.."
-B=target/release/soil
+B=${SOIL_BIN:-target/release/soil}   # SOIL_BIN: another build, e.g. a before/after pair
 OUT=${1:-runs/bench/inverse-share-$(date +%s)}
 ITER=${ITER:-4}
 mkdir -p "$OUT"

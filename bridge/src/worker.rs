@@ -342,7 +342,7 @@ fn upstream(run: &Run, opt: &WorkerOptions, up: &FrameSender, shared: &Shared) -
     let _attached = local::attach(&ws, &bells)?;
     // pid → actor id of the local actors that said Hello (dead-node detection)
     let mut actors: BTreeMap<u32, u32> = BTreeMap::new();
-    let mut housekeeping = Instant::now();
+    let mut reaper = wire::Reaper::new();
     loop {
         if !local::wait(&ws, &bells, &node, HOUSEKEEPING)? {
             tracing::info!("bridge: stopping (signal)");
@@ -376,9 +376,8 @@ fn upstream(run: &Run, opt: &WorkerOptions, up: &FrameSender, shared: &Shared) -
             // a new subscriber id on `requests`: every local actor says Hello again
             req_sub = requests.subscriber()?;
         }
-        if housekeeping.elapsed() >= wire::REAP_EVERY {
-            housekeeping = Instant::now();
-            for pid in wire::reap_dead_nodes::<Ipc>() {
+        if let Some(dead) = reaper.poll::<Ipc>() {
+            for pid in dead {
                 if let Some(actor) = actors.remove(&pid) {
                     tracing::warn!(
                         "bridge: actor {actor} (pid {pid}) died; its episodes go to the others"

@@ -606,7 +606,22 @@ async fn supervise(
     let out = Out(bar.clone());
     let stale = clean_dead_nodes(None);
     if !stale.is_empty() {
-        tracing::warn!("stale iceoryx2 nodes that could not be removed: {stale:?}");
+        // Most are nameless leftovers of killed processes; the count is what costs (every
+        // look for dead nodes lists them, wire::Reaper paces the looks).
+        let named: Vec<&String> = stale
+            .iter()
+            .filter(|s| s.trim() != "dead")
+            .take(5)
+            .collect();
+        tracing::warn!(
+            "{} stale iceoryx2 node entries of crashed processes could not be removed{}",
+            stale.len(),
+            if named.is_empty() {
+                String::new()
+            } else {
+                format!(", e.g. {named:?}")
+            }
+        );
     }
     // On resume, the rows already there are not shown again.
     let mut tail = metrics.map(|path| Tail { path, shown: 0 });

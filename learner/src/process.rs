@@ -347,7 +347,7 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
     let mut eval: BTreeMap<u32, Option<Trajectory>> = BTreeMap::new();
     let mut got_labels: BTreeMap<u32, (LabelsHeader, Vec<f64>)> = BTreeMap::new();
 
-    let mut last_reap: Option<Instant> = None;
+    let mut reaper = wire::Reaper::new();
     // One look around: drain everything, hand out work, housekeeping. false: stop (signal).
     let mut pump = |q: &mut Queue,
                     train: &mut BTreeMap<(u32, u32), Option<Trajectory>>,
@@ -459,12 +459,10 @@ pub fn run(cfg: &ProcessConfig) -> Result<()> {
                 Err(e) => tracing::warn!("learner: skipping {e}"),
             }
         }
-        // Dead actors (notes §8): their items go back; their resources are removed. Every
-        // wire::REAP_EVERY, not at every wake-up: at every trajectory's doorbell the listing
-        // took half a core from the sampling actors.
-        if last_reap.is_none_or(|t| t.elapsed() >= wire::REAP_EVERY) {
-            last_reap = Some(Instant::now());
-            let dead_pids = wire::reap_dead_nodes::<Ipc>();
+        // Dead actors (notes §8): their items go back; their resources are removed. Paced by
+        // wire::Reaper, not at every wake-up: at every trajectory's doorbell the listing took
+        // half a core from the sampling actors.
+        if let Some(dead_pids) = reaper.poll::<Ipc>() {
             let dead: Vec<u32> = q
                 .actors
                 .iter()

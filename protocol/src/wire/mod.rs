@@ -200,10 +200,51 @@ pub fn now_ns() -> u64 {
         .unwrap_or(0)
 }
 
-/// How often a process looks for dead nodes ([`reap_dead_nodes`]). The listing walks
+/// How often a process looks for dead nodes ([`Reaper`]) at most. The listing walks
 /// iceoryx2's node directory: 0.01 ms in a clean domain, 280 ms with ~580 leftovers of earlier
 /// crashed processes (measured on a 2-core EPYC), so it is not done at every wake-up.
 pub const REAP_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// The longest wait between two looks, however slow the listing: a dead actor's episodes go
+/// to the others at most this late.
+pub const REAP_AT_LEAST_EVERY: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// The share of one core the looks may take: after a look that took `c`, the next waits
+/// `c / REAP_SHARE` (within [`REAP_EVERY`], [`REAP_AT_LEAST_EVERY`]).
+pub const REAP_SHARE: f64 = 0.01;
+
+/// Paces [`reap_dead_nodes`] for a process's loop. Leftovers of crashed processes that
+/// iceoryx2 cannot remove are listed again at every look (a domain here held ~950), so a
+/// fixed 1 s pace still took 9 % of a core from a learner waiting on its actors.
+#[derive(Debug, Default)]
+pub struct Reaper {
+    next: Option<std::time::Instant>,
+}
+
+impl Reaper {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The pids of dead nodes whose process is gone, when a look is due (the first call
+    /// always looks); `None` otherwise.
+    pub fn poll<S: Service>(&mut self) -> Option<Vec<u32>> {
+        let now = std::time::Instant::now();
+        if self.next.is_some_and(|t| now < t) {
+            return None;
+        }
+        let pids = reap_dead_nodes::<S>();
+        let took = now.elapsed();
+        self.next = Some(std::time::Instant::now() + Self::pause_after(took));
+        Some(pids)
+    }
+
+    /// The wait after a look that took `took`.
+    pub fn pause_after(took: std::time::Duration) -> std::time::Duration {
+        took.div_f64(REAP_SHARE)
+            .clamp(REAP_EVERY, REAP_AT_LEAST_EVERY)
+    }
+}
 
 /// Removes the stale resources of this domain's dead nodes (crashed processes, notes §8) and
 /// returns the pids of those whose process is gone. A dead node whose resources could not be

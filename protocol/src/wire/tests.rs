@@ -898,3 +898,31 @@ fn process_running_tells_live_processes_from_exited_ones() {
     sleeper.wait().unwrap();
     assert!(!process_running(sleeper.id()));
 }
+
+/// The reaper's pace: at most once a second, and slow looks spaced out so that they take at
+/// most REAP_SHARE of a core, but never more than REAP_AT_LEAST_EVERY apart.
+#[test]
+fn reaper_spaces_slow_looks_out_within_its_bounds() {
+    use std::time::Duration;
+    assert_eq!(Reaper::pause_after(Duration::ZERO), REAP_EVERY);
+    assert_eq!(Reaper::pause_after(Duration::from_micros(10)), REAP_EVERY);
+    // 90 ms per look (~950 leftovers): 9 s, so 1 % of a core instead of 9 %.
+    let p = Reaper::pause_after(Duration::from_millis(90));
+    assert!((p.as_secs_f64() - 9.0).abs() < 1e-9, "{p:?}");
+    assert_eq!(
+        Reaper::pause_after(Duration::from_millis(280)),
+        REAP_AT_LEAST_EVERY
+    );
+    assert_eq!(
+        Reaper::pause_after(Duration::from_secs(5)),
+        REAP_AT_LEAST_EVERY
+    );
+}
+
+/// The first poll looks at once; the next within REAP_EVERY does not.
+#[test]
+fn reaper_looks_at_once_then_waits() {
+    let mut r = Reaper::new();
+    assert!(r.poll::<ipc::Service>().is_some());
+    assert!(r.poll::<ipc::Service>().is_none());
+}
