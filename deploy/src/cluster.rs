@@ -102,13 +102,42 @@ pub(crate) fn binary(dir: &Path, name: &str) -> Result<PathBuf> {
 /// Removes the stale resources of dead iceoryx2 nodes (all of them, or only those of `pids`);
 /// returns the nodes of `pids` still found (alive or not removable).
 pub fn clean_dead_nodes(pids: Option<&[u32]>) -> Vec<String> {
+    let left = clean_pass(pids, None);
+    // A second look at the nodes that only iceoryx2's leftover port tags kept
+    // (wire::remove_blocking_tags).
+    let unblocked: Vec<u128> = left
+        .iter()
+        .filter(|(_, s)| s.starts_with("dead"))
+        .map(|&(id, _)| id)
+        .filter(|&id| wire::remove_blocking_tags(id) > 0)
+        .collect();
+    let still: Vec<u128> = if unblocked.is_empty() {
+        vec![]
+    } else {
+        clean_pass(pids, Some(&unblocked))
+            .into_iter()
+            .map(|(id, _)| id)
+            .collect()
+    };
+    left.into_iter()
+        .filter(|(id, _)| !unblocked.contains(id) || still.contains(id))
+        .map(|(_, s)| s)
+        .collect()
+}
+
+/// One listing: removes the dead nodes (of `pids`, or all; of `only`, where given) and
+/// returns the ids and descriptions of those left ("dead <name>", and "alive <name>" of `pids`).
+fn clean_pass(pids: Option<&[u32]>, only: Option<&[u128]>) -> Vec<(u128, String)> {
     let mut left = vec![];
     let _ = Node::<ipc::Service>::list(wire::config(), |state| {
-        let (alive, details) = match &state {
-            NodeState::Alive(v) => (true, v.details().clone()),
-            NodeState::Dead(v) => (false, v.details().clone()),
+        let (alive, details, id) = match &state {
+            NodeState::Alive(v) => (true, v.details().clone(), v.id().value()),
+            NodeState::Dead(v) => (false, v.details().clone(), v.id().value()),
             _ => return CallbackProgression::Continue,
         };
+        if only.is_some_and(|ids| !ids.contains(&id)) {
+            return CallbackProgression::Continue;
+        }
         let pid = details.as_ref().map(|d| d.process_id().value() as u32);
         let ours = match (pids, pid) {
             (None, _) => true,
@@ -121,10 +150,10 @@ pub fn clean_dead_nodes(pids: Option<&[u32]>) -> Vec<String> {
         let name = details.map(|d| d.name().to_string()).unwrap_or_default();
         if let NodeState::Dead(v) = state {
             if v.try_remove_stale_resources().is_err() {
-                left.push(format!("dead {name}"));
+                left.push((id, format!("dead {name}")));
             }
         } else if alive && pids.is_some() {
-            left.push(format!("alive {name}"));
+            left.push((id, format!("alive {name}")));
         }
         CallbackProgression::Continue
     });

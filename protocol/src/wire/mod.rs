@@ -214,8 +214,9 @@ pub const REAP_AT_LEAST_EVERY: std::time::Duration = std::time::Duration::from_s
 pub const REAP_SHARE: f64 = 0.01;
 
 /// Paces [`reap_dead_nodes`] for a process's loop. Leftovers of crashed processes that
-/// iceoryx2 cannot remove are listed again at every look (a domain here held ~950), so a
-/// fixed 1 s pace still took 9 % of a core from a learner waiting on its actors.
+/// cannot be removed are listed again at every look (before [`remove_blocking_tags`] a domain
+/// here held ~950), so a fixed 1 s pace took 9 % of a core from a learner waiting on its
+/// actors; the pace keeps it within [`REAP_SHARE`] whatever is left.
 #[derive(Debug, Default)]
 pub struct Reaper {
     next: Option<std::time::Instant>,
@@ -254,6 +255,7 @@ pub fn reap_dead_nodes<S: Service>() -> Vec<u32> {
     use iceoryx2::node::{NodeState, NodeView};
     use iceoryx2::prelude::CallbackProgression;
     let mut pids = vec![];
+    let mut blocked = vec![];
     let _ = Node::<S>::list(config(), |state| {
         if let NodeState::Dead(view) = state {
             if let Some(d) = view.details().as_ref() {
@@ -262,11 +264,88 @@ pub fn reap_dead_nodes<S: Service>() -> Vec<u32> {
                     pids.push(pid);
                 }
             }
-            let _ = view.try_remove_stale_resources();
+            let id = view.id().value();
+            if view.try_remove_stale_resources().is_err() {
+                blocked.push(id);
+            }
         }
         CallbackProgression::Continue
     });
+    // The next look finishes what these block.
+    for id in blocked {
+        remove_blocking_tags(id);
+    }
     pids
+}
+
+/// iceoryx2 0.10.0 can leave tag files in a dead node's directory that its own cleanup never
+/// removes: port tags, and service tags of services that no longer exist (both seen here, from
+/// killed processes; cf. eclipse-iceoryx/iceoryx2#1967). The cleanup then removes the node's
+/// details but fails on the non-empty directory, at every later attempt too, so the node stays
+/// listed as dead for good and every listing walks it again (~950 such entries here, 280 ms per
+/// listing). This removes those tags of node `node_id`, and only when nothing else is left
+/// ([`blocking_tags`]), so that iceoryx2's next attempt removes the node. Returns how many.
+pub fn remove_blocking_tags(node_id: u128) -> usize {
+    use iceoryx2::prelude::SemanticString;
+    let g = &config().global;
+    let text = |b: &[u8]| String::from_utf8_lossy(b).into_owned();
+    let dir = std::path::Path::new(&text(g.node_dir().as_bytes())).join(node_id.to_string());
+    let layout = TagLayout {
+        prefix: text(g.prefix.as_bytes()),
+        port_tag: text(g.node.port_tag_suffix.as_bytes()),
+        service_tag: text(g.node.service_tag_suffix.as_bytes()),
+        services: std::path::PathBuf::from(text(g.service_dir().as_bytes())),
+        service_config: text(g.service.static_config_storage_suffix.as_bytes()),
+    };
+    blocking_tags(&dir, &layout)
+        .iter()
+        .filter(|t| std::fs::remove_file(t).is_ok())
+        .count()
+}
+
+/// The names of iceoryx2's files that [`blocking_tags`] reads.
+pub struct TagLayout {
+    pub prefix: String,
+    /// `.port_tag`
+    pub port_tag: String,
+    /// `.service_tag`
+    pub service_tag: String,
+    /// Where a service's static config lives, `<services>/<prefix><hash><service_config>`.
+    pub services: std::path::PathBuf,
+    /// `.service`
+    pub service_config: String,
+}
+
+/// The tag files that alone keep dead node directory `dir` from being removed: all its files,
+/// if every one is a port tag or a service tag of a service whose static config is gone; none
+/// otherwise (node details still there, a tag of a live service, anything else, or an empty
+/// or unreadable directory).
+pub fn blocking_tags(dir: &std::path::Path, l: &TagLayout) -> Vec<std::path::PathBuf> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return vec![];
+    };
+    let mut tags = vec![];
+    for e in entries {
+        let Ok(e) = e else { return vec![] };
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(stem) = name.strip_prefix(&l.prefix) else {
+            return vec![];
+        };
+        let is_file = e.file_type().is_ok_and(|t| t.is_file());
+        let stale = if stem.ends_with(&l.port_tag) {
+            true
+        } else if let Some(hash) = stem.strip_suffix(&l.service_tag) {
+            let config = format!("{}{hash}{}", l.prefix, l.service_config);
+            !l.services.join(config).exists()
+        } else {
+            false
+        };
+        if !(is_file && stale) {
+            return vec![];
+        }
+        tags.push(e.path());
+    }
+    tags
 }
 
 /// Whether process `pid` exists and has not exited: a zombie (exited, not yet waited for by

@@ -926,3 +926,55 @@ fn reaper_looks_at_once_then_waits() {
     assert!(r.poll::<ipc::Service>().is_some());
     assert!(r.poll::<ipc::Service>().is_none());
 }
+
+/// Which files keep a dead node's directory from going: port tags, and service tags of
+/// services that are gone, when nothing else is there (the leftovers iceoryx2 0.10.0's own
+/// cleanup fails on, docs/distributed.md); never details, a live service's tag or a stranger.
+#[test]
+fn only_tags_that_nothing_else_needs_count_as_blocking() {
+    let root = std::env::temp_dir().join(format!("soil-tags-{}", std::process::id()));
+    let services = root.join("services");
+    std::fs::create_dir_all(&services).unwrap();
+    std::fs::write(services.join("iox2_live.service"), b"").unwrap();
+    let l = TagLayout {
+        prefix: "iox2_".into(),
+        port_tag: ".port_tag".into(),
+        service_tag: ".service_tag".into(),
+        services,
+        service_config: ".service".into(),
+    };
+    let node = |name: &str, files: &[&str]| {
+        let dir = root.join(name);
+        std::fs::create_dir_all(&dir).unwrap();
+        for f in files {
+            std::fs::write(dir.join(f), b"").unwrap();
+        }
+        let mut got: Vec<String> = blocking_tags(&dir, &l)
+            .iter()
+            .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        got.sort();
+        got
+    };
+    assert_eq!(node("a", &["iox2_1.port_tag"]), ["iox2_1.port_tag"]);
+    assert_eq!(
+        node("b", &["iox2_2.port_tag", "iox2_gone.service_tag"]),
+        ["iox2_2.port_tag", "iox2_gone.service_tag"]
+    );
+    assert_eq!(
+        node("c", &["iox2_gone.service_tag"]),
+        ["iox2_gone.service_tag"]
+    );
+    // the node's details: iceoryx2 has not got that far, so it is not ours to finish
+    assert!(node("d", &["iox2_3.port_tag", "iox2_node.details"]).is_empty());
+    // a tag of a service that still exists: the service still lists the node
+    assert!(node("e", &["iox2_4.port_tag", "iox2_live.service_tag"]).is_empty());
+    // anything else, another domain's prefix, a directory, or nothing at all
+    assert!(node("f", &["iox2_5.port_tag", "notes.txt"]).is_empty());
+    assert!(node("g", &["soil_x_6.port_tag"]).is_empty());
+    std::fs::create_dir_all(root.join("h").join("iox2_7.port_tag")).unwrap();
+    assert!(node("h", &[]).is_empty());
+    assert!(node("i", &[]).is_empty());
+    assert!(blocking_tags(&root.join("missing"), &l).is_empty());
+    std::fs::remove_dir_all(&root).unwrap();
+}
