@@ -103,7 +103,7 @@ pub(crate) fn binary(dir: &Path, name: &str) -> Result<PathBuf> {
 /// returns the nodes of `pids` still found (alive or not removable).
 pub fn clean_dead_nodes(pids: Option<&[u32]>) -> Vec<String> {
     let left = clean_pass(pids, None);
-    // A second look at the nodes that only iceoryx2's leftover port tags kept
+    // A second look at the nodes that only iceoryx2's leftover tags kept
     // (wire::remove_blocking_tags).
     let unblocked: Vec<u128> = left
         .iter()
