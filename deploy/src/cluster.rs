@@ -107,8 +107,8 @@ pub fn clean_dead_nodes(pids: Option<&[u32]>) -> Vec<String> {
     // (wire::remove_blocking_tags).
     let unblocked: Vec<u128> = left
         .iter()
-        .filter(|(_, s)| s.starts_with("dead"))
-        .map(|&(id, _)| id)
+        .filter(|(_, s, blocked)| *blocked && s.starts_with("dead"))
+        .map(|&(id, _, _)| id)
         .filter(|&id| wire::remove_blocking_tags(id) > 0)
         .collect();
     let still: Vec<u128> = if unblocked.is_empty() {
@@ -116,18 +116,20 @@ pub fn clean_dead_nodes(pids: Option<&[u32]>) -> Vec<String> {
     } else {
         clean_pass(pids, Some(&unblocked))
             .into_iter()
-            .map(|(id, _)| id)
+            .map(|(id, _, _)| id)
             .collect()
     };
     left.into_iter()
-        .filter(|(id, _)| !unblocked.contains(id) || still.contains(id))
-        .map(|(_, s)| s)
+        .filter(|(id, _, _)| !unblocked.contains(id) || still.contains(id))
+        .map(|(_, s, _)| s)
         .collect()
 }
 
 /// One listing: removes the dead nodes (of `pids`, or all; of `only`, where given) and
-/// returns the ids and descriptions of those left ("dead <name>", and "alive <name>" of `pids`).
-fn clean_pass(pids: Option<&[u32]>, only: Option<&[u128]>) -> Vec<(u128, String)> {
+/// returns the ids and descriptions of those left ("dead <name>", and "alive <name>" of
+/// `pids`), and whether leftover tags may be what keeps a dead one
+/// (`wire::blocked_by_leftovers`).
+fn clean_pass(pids: Option<&[u32]>, only: Option<&[u128]>) -> Vec<(u128, String, bool)> {
     let mut left = vec![];
     let _ = Node::<ipc::Service>::list(wire::config(), |state| {
         let (alive, details, id) = match &state {
@@ -149,11 +151,11 @@ fn clean_pass(pids: Option<&[u32]>, only: Option<&[u128]>) -> Vec<(u128, String)
         }
         let name = details.map(|d| d.name().to_string()).unwrap_or_default();
         if let NodeState::Dead(v) = state {
-            if v.try_remove_stale_resources().is_err() {
-                left.push((id, format!("dead {name}")));
+            if let Err(e) = v.try_remove_stale_resources() {
+                left.push((id, format!("dead {name}"), wire::blocked_by_leftovers(&e)));
             }
         } else if alive && pids.is_some() {
-            left.push((id, format!("alive {name}")));
+            left.push((id, format!("alive {name}"), false));
         }
         CallbackProgression::Continue
     });

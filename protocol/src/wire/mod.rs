@@ -265,7 +265,10 @@ pub fn reap_dead_nodes<S: Service>() -> Vec<u32> {
                 }
             }
             let id = view.id().value();
-            if view.try_remove_stale_resources().is_err() {
+            if view
+                .try_remove_stale_resources()
+                .is_err_and(|e| blocked_by_leftovers(&e))
+            {
                 blocked.push(id);
             }
         }
@@ -301,6 +304,13 @@ pub fn remove_blocking_tags(node_id: u128) -> usize {
         .iter()
         .filter(|t| std::fs::remove_file(t).is_ok())
         .count()
+}
+
+/// Whether a failed cleanup may be one that only leftover tags block: the directory removal
+/// fails as an internal error. Not while another process is cleaning the node up (its tags
+/// are still in use there).
+pub fn blocked_by_leftovers(e: &iceoryx2::node::NodeCleanupFailure) -> bool {
+    matches!(e, iceoryx2::node::NodeCleanupFailure::InternalError)
 }
 
 /// The names of iceoryx2's files that [`blocking_tags`] reads.
