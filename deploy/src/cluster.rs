@@ -107,7 +107,7 @@ pub fn clean_dead_nodes(pids: Option<&[u32]>) -> Vec<String> {
     // (wire::remove_blocking_tags).
     let unblocked: Vec<u128> = left
         .iter()
-        .filter(|(_, s, blocked)| *blocked && s.starts_with("dead"))
+        .filter(|(_, _, blocked)| *blocked)
         .map(|&(id, _, _)| id)
         .filter(|&id| wire::remove_blocking_tags(id) > 0)
         .collect();
