@@ -121,6 +121,10 @@ fn is_zero_u32(x: &u32) -> bool {
     *x == 0
 }
 
+fn is_one_usize(x: &usize) -> bool {
+    *x == 1
+}
+
 fn is_one(x: &f64) -> bool {
     *x == 1.0
 }
@@ -138,6 +142,7 @@ pub const OMITTED_AT_DEFAULT: &[(&str, &str)] = &[
     ("precision", "f64"),
     ("schedule", "batch"),
     ("save_labels_every", "0"),
+    ("label_smooth", "1"),
 ];
 
 /// Inverse-model hyperparameters (all [PROPOSAL], §9.2). Unknown keys are rejected.
@@ -219,6 +224,13 @@ pub struct InverseConfig {
     /// Diagnostic only: the labels SOIL trains on are the same either way.
     #[serde(skip_serializing_if = "is_zero_u32")]
     pub save_labels_every: u32,
+    /// Smooth each demo's labels along time: a′_t becomes the mean of the (clipped) labels
+    /// t − w..t + w of its demo, w = (label_smooth − 1)/2, the window cut at the demo's ends
+    /// (default 1: off; odd). A state-only use of the demos' time order: where the
+    /// demonstrator's actions change slowly (relocate's grip), the labels' errors that do not
+    /// persist from step to step average out.
+    #[serde(skip_serializing_if = "is_one_usize")]
+    pub label_smooth: usize,
 }
 
 impl Default for InverseConfig {
@@ -247,6 +259,7 @@ impl Default for InverseConfig {
             precision: Precision::F64,
             schedule: Schedule::Batch,
             save_labels_every: 0,
+            label_smooth: 1,
         }
     }
 }
@@ -312,6 +325,12 @@ impl InverseConfig {
         }
         if self.ensemble == 0 {
             return bad("ensemble must be at least 1".into());
+        }
+        if self.label_smooth % 2 == 0 {
+            return bad(format!(
+                "label_smooth {} must be odd (a window centred on each pair; 1: off)",
+                self.label_smooth
+            ));
         }
         Ok(())
     }

@@ -35,4 +35,6 @@ pub use config::{
 };
 pub use error::InverseError;
 pub use model::{InverseModel, Moments, Normalizer, PredictWorkspace, PREDICT_CHUNK};
-pub use trainer::{member_seed, InverseStats, InverseTrainer, Labels, TrainStats};
+pub use trainer::{
+    member_seed, smooth_along_episodes, InverseStats, InverseTrainer, Labels, TrainStats,
+};

@@ -418,11 +418,13 @@ impl InverseTrainer {
     pub fn label(&self, demos: &DemoSet) -> Result<Labels, InverseError> {
         let (n, m, d) = (self.obs_dim(), self.act_dim(), self.model.input_dim());
         check_demos(demos, n, m)?;
-        let total: usize = demos
+        // Pairs per demo: the labels' rows, and the windows of `label_smooth`.
+        let lens: Vec<usize> = demos
             .episodes
             .iter()
             .map(|e| e.len().saturating_sub(1))
-            .sum();
+            .collect();
+        let total: usize = lens.iter().sum();
         let mut obs = Vec::with_capacity(total * n);
         let mut x = Vec::with_capacity(total * d);
         for ep in &demos.episodes {
@@ -442,6 +444,9 @@ impl InverseTrainer {
             for a in &mut actions {
                 *a = a.clamp(-1.0, 1.0);
             }
+        }
+        if self.cfg.label_smooth > 1 {
+            actions = smooth_along_episodes(&actions, m, &lens, self.cfg.label_smooth / 2);
         }
         Ok(Labels {
             obs_dim: n,
@@ -674,6 +679,30 @@ fn sharded_grad(
     (0..shards).map(|s| w(s) * losses[s]).sum()
 }
 
+/// Centred moving mean of `rows` (row-major, `m` columns) within consecutive episodes of
+/// `lens` rows each: row t becomes the mean of rows t − w..=t + w of its own episode, the
+/// window cut at the episode's ends (`inverse.label_smooth`).
+pub fn smooth_along_episodes(rows: &[f64], m: usize, lens: &[usize], w: usize) -> Vec<f64> {
+    let mut out = vec![0.0; rows.len()];
+    let mut start = 0;
+    for &len in lens {
+        let ep = &rows[start * m..(start + len) * m];
+        for t in 0..len {
+            let (lo, hi) = (t.saturating_sub(w), (t + w).min(len - 1));
+            let o = &mut out[(start + t) * m..(start + t + 1) * m];
+            for row in ep[lo * m..(hi + 1) * m].chunks_exact(m) {
+                for (o, x) in o.iter_mut().zip(row) {
+                    *o += x;
+                }
+            }
+            let k = (hi - lo + 1) as f64;
+            o.iter_mut().for_each(|o| *o /= k);
+        }
+        start += len;
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -727,5 +756,19 @@ mod tests {
                 assert_eq!(grad, again);
             }
         }
+    }
+
+    #[test]
+    fn smoothing_averages_within_each_episode_only() {
+        // Two episodes (3 and 2 rows), two columns; w = 1.
+        let rows = [0.0, 10.0, 3.0, 13.0, 6.0, 16.0, 100.0, 0.0, 200.0, 2.0];
+        let out = smooth_along_episodes(&rows, 2, &[3, 2], 1);
+        // Ends average over the rows the window keeps; the second episode never sees the first.
+        assert_eq!(
+            out,
+            [1.5, 11.5, 3.0, 13.0, 4.5, 14.5, 150.0, 1.0, 150.0, 1.0]
+        );
+        // w = 0 is the identity.
+        assert_eq!(smooth_along_episodes(&rows, 2, &[3, 2], 0), rows);
     }
 }

@@ -359,7 +359,7 @@ fn label_clip_and_state_only_demos() {
     let (trc, _) = run(
         &InverseConfig {
             label_clip: true,
-            ..cfg
+            ..cfg.clone()
         },
         1,
         1,
@@ -370,6 +370,26 @@ fn label_clip_and_state_only_demos() {
     for (c, r) in clipped.actions.iter().zip(&raw.actions) {
         assert_eq!(*c, r.clamp(-1.0, 1.0));
     }
+    // `label_smooth` averages each demo's clipped labels over its own window, after the clip.
+    let two = sys.demos(&[12, 9], 32);
+    let (trs, _) = run(
+        &InverseConfig {
+            label_smooth: 5,
+            ..cfg.clone()
+        },
+        1,
+        1,
+        &sys,
+        &two,
+    );
+    let (tr1, _) = run(&cfg, 1, 1, &sys, &two);
+    let (smoothed, plain) = (trs.label(&two).unwrap(), tr1.label(&two).unwrap());
+    let lens: Vec<usize> = two.episodes.iter().map(|e| e.len() - 1).collect();
+    assert_eq!(
+        smoothed.actions,
+        soil_inverse::smooth_along_episodes(&plain.actions, 2, &lens, 2)
+    );
+    assert_ne!(smoothed.actions, plain.actions);
     // Without demo actions there is no inv_err_demo.
     let mut so = demos.clone();
     so.header.has_actions = false;
@@ -526,6 +546,10 @@ fn bad_inputs_are_errors_and_change_nothing() {
         },
         InverseConfig {
             buffer_capacity: 0,
+            ..small_cfg()
+        },
+        InverseConfig {
+            label_smooth: 4,
             ..small_cfg()
         },
     ] {
