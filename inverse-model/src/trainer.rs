@@ -427,8 +427,8 @@ impl InverseTrainer {
         let total: usize = lens.iter().sum();
         let mut obs = Vec::with_capacity(total * n);
         let mut x = Vec::with_capacity(total * d);
-        for ep in &demos.episodes {
-            for t in 0..ep.len().saturating_sub(1) {
+        for (ep, &len) in demos.episodes.iter().zip(&lens) {
+            for t in 0..len {
                 let row = |i: usize| &ep.observations[i * n..(i + 1) * n];
                 let (s0, s, s1) = (row(t.saturating_sub(1)), row(t), row(t + 1));
                 obs.extend_from_slice(s);
