@@ -2,7 +2,8 @@
 # The test suite: every crate's unit and integration tests (real MuJoCo, real files, real
 # processes), on the kernel path this CPU picks; then the numeric crates' tests again on every
 # other path the CPU has (SOIL_KERNEL=portable, avx2), and soil-nn's on every matrixmultiply
-# micro-kernel it has, so that no path users' CPUs may pick goes untested. --no-fail-fast: a failure shows the whole picture. Ends with one summary line.
+# micro-kernel it has, so that no path users' CPUs may pick goes untested. --no-fail-fast: a
+# failure shows the whole picture. Ends with one summary line.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 bash deploy/setup.sh || exit 1
