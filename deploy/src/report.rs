@@ -9,9 +9,11 @@
 //!
 //! whose body becomes the output of `soil summarize` with those arguments (run directories or
 //! glob patterns, relative to the directory the command runs in, `--threshold N`,
-//! `--by-setting`). `--check` writes nothing and fails when a table is stale.
+//! `--by-setting`, `--versus A,B`). `--check` writes nothing and fails when a table is stale.
 
-use crate::summarize::{markdown, markdown_by_setting, summarize, DEFAULT_THRESHOLD};
+use crate::summarize::{
+    markdown, markdown_by_setting, markdown_versus, summarize, DEFAULT_THRESHOLD,
+};
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 
@@ -72,8 +74,8 @@ pub fn update(path: &Path, check: bool) -> Result<bool> {
 }
 
 fn table(args: &str, base: &Path) -> Result<String> {
-    let (mut threshold, mut by_setting, mut runs) =
-        (DEFAULT_THRESHOLD, false, Vec::<PathBuf>::new());
+    let (mut threshold, mut by_setting, mut versus, mut runs) =
+        (DEFAULT_THRESHOLD, false, None, Vec::<PathBuf>::new());
     let mut it = args.split_whitespace();
     while let Some(a) = it.next() {
         match a {
@@ -82,6 +84,12 @@ fn table(args: &str, base: &Path) -> Result<String> {
                 threshold = v.parse().with_context(|| format!("--threshold {v}"))?;
             }
             "--by-setting" => by_setting = true,
+            "--versus" => {
+                let v = it
+                    .next()
+                    .context("--versus needs two methods, e.g. soil,dapg")?;
+                versus = Some(parse_versus(v)?);
+            }
             flag if flag.starts_with("--") => bail!("unknown option {flag}"),
             pattern => {
                 let full = base.join(pattern);
@@ -100,11 +108,23 @@ fn table(args: &str, base: &Path) -> Result<String> {
         .iter()
         .map(|r| summarize(r, threshold))
         .collect::<Result<Vec<_>>>()?;
-    Ok(if by_setting {
+    Ok(if let Some((a, b)) = versus {
+        markdown_versus(&rows, &a, &b)
+    } else if by_setting {
         markdown_by_setting(&rows)
     } else {
         markdown(&rows, threshold)
     })
+}
+
+/// `A,B` of `--versus A,B`: two method names.
+pub fn parse_versus(v: &str) -> Result<(String, String)> {
+    match v.split_once(',') {
+        Some((a, b)) if !a.is_empty() && !b.is_empty() && !b.contains(',') => {
+            Ok((a.into(), b.into()))
+        }
+        _ => bail!("--versus {v}: give two methods, e.g. --versus soil,dapg"),
+    }
 }
 
 #[cfg(test)]
@@ -164,5 +184,8 @@ mod tests {
         );
         let m = err("<!-- soil summarize docs/results/door-dapg/ --thresh 3 -->\n<!-- /soil -->\n");
         assert!(m.contains("unknown option --thresh"), "{m}");
+        let m =
+            err("<!-- soil summarize docs/results/door-dapg/ --versus soil -->\n<!-- /soil -->\n");
+        assert!(m.contains("--versus soil: give two methods"), "{m}");
     }
 }

@@ -32,6 +32,8 @@ pub struct RunSummary {
     /// runs share a name, e.g. NPG at two σ in two grids.
     #[serde(skip)]
     pub parent: String,
+    /// The learner environment's `[env]` keys (issue 14's variants), `standard` when none.
+    pub variant: String,
 }
 
 /// The success threshold (%) whose first iteration the table reports, unless told otherwise.
@@ -51,6 +53,7 @@ pub fn summarize(dir: &Path, threshold: f64) -> Result<RunSummary> {
     let mut unseeded: toml::Table =
         toml::from_str(&cfg_text).with_context(|| format!("{}: bad {CONFIG}", dir.display()))?;
     unseeded.remove("seed");
+    let variant = variant_of(unseeded.get("env"));
     let get = |r: &serde_json::Map<String, Value>, k: &str| {
         r.get(k).and_then(Value::as_f64).unwrap_or(f64::NAN)
     };
@@ -93,7 +96,100 @@ pub fn summarize(dir: &Path, threshold: f64) -> Result<RunSummary> {
             .and_then(Path::file_name)
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default(),
+        variant,
     })
+}
+
+/// `[env]` as `key = value, ...` in key order (strings unquoted), or `standard`.
+fn variant_of(env: Option<&toml::Value>) -> String {
+    let Some(t) = env
+        .and_then(toml::Value::as_table)
+        .filter(|t| !t.is_empty())
+    else {
+        return "standard".into();
+    };
+    let mut keys: Vec<&String> = t.keys().collect();
+    keys.sort();
+    keys.iter()
+        .map(|k| match &t[k.as_str()] {
+            toml::Value::String(v) => format!("{k} = {v}"),
+            v => format!("{k} = {v}"),
+        })
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// One row per task and learner environment (`[env]`): method `a`'s and method `b`'s
+/// last-`LAST_N` success over their seeds, the difference of the means, and whether "a > b"
+/// holds — on every seed both have, or on the mean only (issue 14's claim table).
+pub fn markdown_versus(rows: &[RunSummary], a: &str, b: &str) -> String {
+    let mut groups: Vec<(&str, &str)> = Vec::new();
+    for r in rows {
+        let key = (r.task.as_str(), r.variant.as_str());
+        if !groups.contains(&key) {
+            groups.push(key);
+        }
+    }
+    let mut s = format!(
+        "| task | learner environment | {a} last-{LAST_N} success % | {b} last-{LAST_N} success % | {a} − {b} (points) | \"{a} > {b}\" |\n|---|---|---|---|---:|---|\n"
+    );
+    for (task, variant) in groups {
+        let of = |m: &str| -> Vec<&RunSummary> {
+            rows.iter()
+                .filter(|r| r.task == task && r.variant == variant && r.method == m)
+                .collect()
+        };
+        let (ra, rb) = (of(a), of(b));
+        let cell = |g: &[&RunSummary]| {
+            if g.is_empty() {
+                return "—".to_string();
+            }
+            let xs: Vec<f64> = g.iter().map(|r| r.last_success).collect();
+            let (mean, std) = mean_std(&xs);
+            let iters = g.iter().map(|r| r.iterations).min().unwrap_or(0);
+            let seeds: Vec<String> = g.iter().map(|r| r.seed.to_string()).collect();
+            if g.len() > 1 {
+                let each: Vec<String> = xs.iter().map(|x| format!("{x:.1}")).collect();
+                format!(
+                    "{mean:.1} ± {std:.1} ({}; seeds {}, {iters} it.)",
+                    each.join(", "),
+                    seeds.join(", ")
+                )
+            } else {
+                format!("{mean:.1} (seed {}, {iters} it.)", seeds[0])
+            }
+        };
+        let (diff, verdict) = if ra.is_empty() || rb.is_empty() {
+            ("—".to_string(), "—".to_string())
+        } else {
+            let mean = |g: &[&RunSummary]| {
+                mean_std(&g.iter().map(|r| r.last_success).collect::<Vec<_>>()).0
+            };
+            let d = mean(&ra) - mean(&rb);
+            let paired: Vec<f64> = ra
+                .iter()
+                .filter_map(|x| {
+                    rb.iter()
+                        .find(|y| y.seed == x.seed)
+                        .map(|y| x.last_success - y.last_success)
+                })
+                .collect();
+            let verdict = if d <= 0.0 {
+                "no"
+            } else if !paired.is_empty() && paired.iter().all(|&p| p > 0.0) {
+                "yes, on every seed"
+            } else {
+                "on the mean only"
+            };
+            (format!("{d:+.1}"), verdict.to_string())
+        };
+        s += &format!(
+            "| {task} | {variant} | {} | {} | {diff} | {verdict} |\n",
+            cell(&ra),
+            cell(&rb)
+        );
+    }
+    s
 }
 
 /// One row per setting (runs whose configs differ only in the seed), in first-seen order:
@@ -211,7 +307,61 @@ mod tests {
             wall_seconds: 0.0,
             setting: setting.into(),
             parent: format!("grid-{setting}"),
+            variant: "standard".into(),
         }
+    }
+
+    #[test]
+    fn versus_pairs_two_methods_per_learner_environment() {
+        let at = |method: &str, seed: u64, variant: &str, last: f64| RunSummary {
+            method: method.into(),
+            variant: variant.into(),
+            last_success: last,
+            ..run("x", seed, "s", 0.0, 0.0)
+        };
+        let rows = [
+            at("soil", 1, "finger_mass_scale = 16.0", 40.0),
+            at("dapg", 1, "finger_mass_scale = 16.0", 90.0),
+            at("soil", 1, "fingers = 10011", 60.0),
+            at("soil", 2, "fingers = 10011", 20.0),
+            at("dapg", 1, "fingers = 10011", 50.0),
+            at("dapg", 2, "fingers = 10011", 10.0),
+            at("soil", 1, "object = box", 70.0),
+            at("soil", 2, "object = box", 10.0),
+            at("dapg", 1, "object = box", 30.0),
+            at("dapg", 2, "object = box", 30.0),
+            at("soil", 1, "object = banana", 5.0),
+        ];
+        let t = markdown_versus(&rows, "soil", "dapg");
+        let lines: Vec<&str> = t.lines().collect();
+        assert_eq!(lines.len(), 6, "{t}");
+        assert!(
+            lines[0].contains("| soil − dapg (points) | \"soil > dapg\" |"),
+            "{t}"
+        );
+        assert_eq!(
+            lines[2],
+            "| pen | finger_mass_scale = 16.0 | 40.0 (seed 1, 100 it.) | 90.0 (seed 1, 100 it.) | -50.0 | no |"
+        );
+        assert_eq!(
+            lines[3],
+            "| pen | fingers = 10011 | 40.0 ± 28.3 (60.0, 20.0; seeds 1, 2, 100 it.) | 30.0 ± 28.3 (50.0, 10.0; seeds 1, 2, 100 it.) | +10.0 | yes, on every seed |"
+        );
+        assert!(lines[4].ends_with("| +10.0 | on the mean only |"), "{t}");
+        assert!(lines[5].ends_with("| — | — | — |"), "{t}");
+    }
+
+    #[test]
+    fn the_variant_is_the_env_table_or_standard() {
+        let t: toml::Table =
+            toml::from_str("[env]\nfingers = \"10011\"\nfinger_mass_scale = 16.0\n").unwrap();
+        assert_eq!(
+            variant_of(t.get("env")),
+            "finger_mass_scale = 16.0, fingers = 10011"
+        );
+        assert_eq!(variant_of(None), "standard");
+        let empty: toml::Table = toml::from_str("[env]\n").unwrap();
+        assert_eq!(variant_of(empty.get("env")), "standard");
     }
 
     #[test]

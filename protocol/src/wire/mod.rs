@@ -230,13 +230,13 @@ impl Reaper {
     /// The pids of dead nodes whose process is gone, when a look is due (the first call
     /// always looks); `None` otherwise.
     pub fn poll<S: Service>(&mut self) -> Option<Vec<u32>> {
-        let now = std::time::Instant::now();
-        if self.next.is_some_and(|t| now < t) {
+        let start = std::time::Instant::now();
+        if self.next.is_some_and(|t| start < t) {
             return None;
         }
         let pids = reap_dead_nodes::<S>();
-        let took = now.elapsed();
-        self.next = Some(std::time::Instant::now() + Self::pause_after(took));
+        let end = std::time::Instant::now();
+        self.next = Some(end + Self::pause_after(end - start));
         Some(pids)
     }
 

@@ -200,6 +200,10 @@ pub enum Command {
         /// One row per setting (runs whose configs differ only in the seed): mean ± std over seeds
         #[arg(long)]
         by_setting: bool,
+        /// Two methods side by side per task and learner environment (`[env]`), e.g. soil,dapg:
+        /// last-10 success over seeds and whether the first beats the second
+        #[arg(long, value_name = "A,B")]
+        versus: Option<String>,
     },
     /// Regenerate the `<!-- soil summarize ... -->` tables of a markdown report from their run directories
     Report {

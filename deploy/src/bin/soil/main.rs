@@ -353,13 +353,19 @@ fn run(cli: Cli) -> Result<()> {
             threshold,
             json,
             by_setting,
+            versus,
         } => {
+            let versus = versus
+                .map(|v| soil_deploy::report::parse_versus(&v))
+                .transpose()?;
             let rows = runs
                 .iter()
                 .map(|r| soil_deploy::summarize::summarize(r, threshold))
                 .collect::<Result<Vec<_>>>()?;
             if json {
                 println!("{}", serde_json::to_string(&rows)?)
+            } else if let Some((a, b)) = versus {
+                print!("{}", soil_deploy::summarize::markdown_versus(&rows, &a, &b))
             } else if by_setting {
                 print!("{}", soil_deploy::summarize::markdown_by_setting(&rows))
             } else {
