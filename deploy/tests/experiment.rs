@@ -150,7 +150,7 @@ fn a_grid_runs_every_run_side_by_side_and_a_rerun_changes_nothing() {
     );
     let report = experiment::run_grid(&file, &serial(None)).unwrap();
     // The grid's figures, from its run directories (2 seeds per curve).
-    let (written, skipped) = experiment::figures(&file).unwrap();
+    let (written, skipped) = experiment::figures(&file, false).unwrap();
     assert!(skipped.is_empty(), "{skipped:?}");
     let names: Vec<String> = written
         .iter()
@@ -247,7 +247,7 @@ fn a_killed_grid_resumes_without_redoing_finished_runs_or_duplicating_rows() {
         "killed",
         r#"["npg", "soil"]"#,
         "[1, 2]",
-        "",
+        "[[figures]]\nname = \"score\"\nmetric = \"eval_score\"\n",
         Some(&demos),
     );
     let root = tmp.path().join("out/killed");
@@ -278,6 +278,27 @@ fn a_killed_grid_resumes_without_redoing_finished_runs_or_duplicating_rows() {
     let json = serde_json::to_value(&st).unwrap();
     assert_eq!(json["runs"][1]["state"], "partial", "{json}");
     assert_eq!(json["runs"][2]["state"], "left", "{json}");
+    // The figures plot the partial run too, or with `--finished` the finished one alone.
+    let legend = |finished_only: bool| {
+        let (written, _) = experiment::figures(&file, finished_only).unwrap();
+        std::fs::read_to_string(
+            written
+                .iter()
+                .find(|p| p.extension().unwrap() == "svg")
+                .unwrap(),
+        )
+        .unwrap()
+    };
+    let all = legend(false);
+    assert!(
+        all.contains("npg (1 seed)") && all.contains("soil (1 seed)"),
+        "{all}"
+    );
+    let finished = legend(true);
+    assert!(
+        finished.contains("npg (1 seed)") && !finished.contains("soil ("),
+        "{finished}"
+    );
 
     // A kill mid-iteration leaves a metrics row past the checkpoint (rows are written first):
     // it must be dropped, not duplicated. And a crash may lose grid.json entirely.

@@ -1,6 +1,7 @@
 //! `soil experiment figures`: the grid's `[[figures]]`, one per task, from the runs that have
 //! written at least one metrics row (so a grid in progress plots what it has; seeds aggregate
-//! into mean ± std, `crate::plot`).
+//! into mean ± std, `crate::plot`), or from the finished runs only (`--finished`: the figures
+//! that are committed beside the collected results, whatever is running).
 
 use super::grid::{self, Figure, FigureX, Grid, PlannedRun};
 use super::probe::{self, RunState};
@@ -14,6 +15,7 @@ fn selected(
     f: &Figure,
     variants: &Option<Vec<String>>,
     task: &str,
+    finished_only: bool,
 ) -> Result<Vec<PathBuf>> {
     let keep = |list: &Option<Vec<String>>, v: &str| {
         list.as_ref().is_none_or(|l| l.iter().any(|x| x == v))
@@ -25,14 +27,22 @@ fn selected(
         .filter(|r| r.task.name() == task && keep(&f.methods, r.method.name()))
         .filter(|r| variants.is_none() || r.variant.as_deref().is_some_and(|v| keep(variants, v)))
     {
-        dirs.extend(metrics_dir(r)?);
+        dirs.extend(metrics_dir(r, finished_only)?);
     }
     Ok(dirs)
 }
 
 /// Where a run's metrics are: its directory while it has rows (a grid in progress plots what
-/// it has), else its collected results where the probe finds them (a fresh checkout).
-fn metrics_dir(r: &PlannedRun) -> Result<Option<PathBuf>> {
+/// it has), else its collected results where the probe finds them (a fresh checkout). With
+/// `finished_only`, only a run with all its iterations, here or collected.
+fn metrics_dir(r: &PlannedRun, finished_only: bool) -> Result<Option<PathBuf>> {
+    if finished_only {
+        return Ok(match probe::probe(r)?.state {
+            RunState::Done => Some(r.dir.clone()),
+            RunState::Collected => Some(r.collected.clone()),
+            _ => None,
+        });
+    }
     if has_rows(&r.dir) {
         return Ok(Some(r.dir.clone()));
     }
@@ -43,9 +53,9 @@ fn has_rows(dir: &Path) -> bool {
     std::fs::read_to_string(dir.join("metrics.csv")).is_ok_and(|t| t.lines().count() > 1)
 }
 
-/// Draws every figure of the grid file; returns the files written (PNG and SVG) and the
-/// figures skipped for want of runs.
-pub fn figures(path: &Path) -> Result<(Vec<PathBuf>, Vec<String>)> {
+/// Draws every figure of the grid file (from finished runs only, with `finished_only`);
+/// returns the files written (PNG and SVG) and the figures skipped for want of runs.
+pub fn figures(path: &Path, finished_only: bool) -> Result<(Vec<PathBuf>, Vec<String>)> {
     let grid = grid::load(path)?;
     let dir = grid.root.join("figures");
     let (mut written, mut skipped) = (vec![], vec![]);
@@ -68,14 +78,14 @@ pub fn figures(path: &Path) -> Result<(Vec<PathBuf>, Vec<String>)> {
                 .map(|p| {
                     Ok((
                         p.name.clone(),
-                        selected(&grid, f, &Some(p.variants.clone()), task)?,
+                        selected(&grid, f, &Some(p.variants.clone()), task, finished_only)?,
                     ))
                 })
                 .collect::<Result<Vec<_>>>()?
                 .into_iter()
                 .filter(|(_, dirs)| !dirs.is_empty())
                 .collect();
-            let runs = selected(&grid, f, &f.variants, task)?;
+            let runs = selected(&grid, f, &f.variants, task, finished_only)?;
             if (f.panels.is_empty() && runs.is_empty())
                 || (!f.panels.is_empty() && panels.is_empty())
             {

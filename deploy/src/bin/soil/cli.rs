@@ -592,7 +592,12 @@ pub enum ExperimentCommand {
         common: Common,
     },
     /// Draw the grid's [[figures]] (one per task) from the runs so far, into <out>/<name>/figures/
-    Figures { file: PathBuf },
+    Figures {
+        file: PathBuf,
+        /// Only runs that have all their iterations (here or collected), not those in progress
+        #[arg(long)]
+        finished: bool,
+    },
     /// Each run's state (done, running, partial, left), seconds per iteration and an estimate
     Status {
         file: PathBuf,

@@ -79,8 +79,8 @@ fn figure(f: FigureCommand) -> Result<()> {
 }
 
 /// `soil experiment figures`, also run after `soil experiment run`.
-fn figures(file: &std::path::Path) -> Result<()> {
-    let (written, skipped) = soil_deploy::experiment::figures(file)?;
+fn figures(file: &std::path::Path, finished_only: bool) -> Result<()> {
+    let (written, skipped) = soil_deploy::experiment::figures(file, finished_only)?;
     for f in written {
         println!("{}", f.display());
     }
@@ -430,10 +430,12 @@ fn run(cli: Cli) -> Result<()> {
             let report = soil_deploy::experiment::run_grid(&file, &opts)?;
             print!("{}", report.summary());
             if !dry_run {
-                figures(&file)?;
+                figures(&file, false)?;
             }
         }
-        Command::Experiment(ExperimentCommand::Figures { file }) => figures(&file)?,
+        Command::Experiment(ExperimentCommand::Figures { file, finished }) => {
+            figures(&file, finished)?
+        }
         Command::Experiment(ExperimentCommand::Status { file, json }) => {
             let s = soil_deploy::experiment::status(&file)?;
             if json {
