@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Copies each run's config.toml, metrics and best policy (not its checkpoints) from
+# Copies each finished run's config.toml, metrics and best policy (not its checkpoints) from
 # runs/experiments/<grid>/ into docs/results/<grid>/, where `soil report docs/results.md`, the
 # figures and `soil render --policy <dir>` / `soil figure qualitative` read them.
 #   deploy/collect-results.sh state-action state-only
@@ -12,6 +12,14 @@ for grid in "$@"; do
   for run in "$src"/*/; do
     [ -f "$run/metrics.jsonl" ] || continue
     dst=docs/results/$grid/$(basename "$run")
+    # Only finished runs: a run still going (or stopped) would put a partial curve into the
+    # report's tables and figures.
+    planned=$(sed -n 's/^iterations = \([0-9]*\)$/\1/p' "$run/config.toml" | head -n 1)
+    done_rows=$(wc -l < "$run/metrics.jsonl")
+    if [ -n "$planned" ] && [ "$done_rows" -lt "$planned" ]; then
+      echo "${run%/}: partial ($done_rows of $planned iterations), not collected" >&2
+      continue
+    fi
     # A collected run with more rows than the local one is another, longer run of that name
     # (a re-run that started afresh, or another machine's): keep it.
     if [ -f "$dst/metrics.jsonl" ] && \
