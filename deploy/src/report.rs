@@ -12,7 +12,7 @@
 //! `--by-setting`, `--versus A,B`). `--check` writes nothing and fails when a table is stale.
 
 use crate::summarize::{
-    markdown, markdown_by_setting, markdown_versus, summarize, DEFAULT_THRESHOLD,
+    markdown, markdown_by_setting, markdown_versus, parse_versus, summarize, DEFAULT_THRESHOLD,
 };
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
@@ -115,16 +115,6 @@ fn table(args: &str, base: &Path) -> Result<String> {
     } else {
         markdown(&rows, threshold)
     })
-}
-
-/// `A,B` of `--versus A,B`: two method names.
-pub fn parse_versus(v: &str) -> Result<(String, String)> {
-    match v.split_once(',') {
-        Some((a, b)) if !a.is_empty() && !b.is_empty() && !b.contains(',') => {
-            Ok((a.into(), b.into()))
-        }
-        _ => bail!("--versus {v}: give two methods, e.g. --versus soil,dapg"),
-    }
 }
 
 #[cfg(test)]

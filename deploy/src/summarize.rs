@@ -112,11 +112,22 @@ fn variant_of(env: Option<&toml::Value>) -> String {
     keys.sort();
     keys.iter()
         .map(|k| match &t[k.as_str()] {
+            // The inner str prints unquoted; a toml::Value prints as TOML.
             toml::Value::String(v) => format!("{k} = {v}"),
             v => format!("{k} = {v}"),
         })
         .collect::<Vec<_>>()
         .join(", ")
+}
+
+/// `A,B` of `--versus A,B`: two method names.
+pub fn parse_versus(v: &str) -> Result<(String, String)> {
+    match v.split_once(',') {
+        Some((a, b)) if !a.is_empty() && !b.is_empty() && !b.contains(',') => {
+            Ok((a.into(), b.into()))
+        }
+        _ => anyhow::bail!("--versus {v}: give two methods, e.g. --versus soil,dapg"),
+    }
 }
 
 /// One row per task and learner environment (`[env]`): method `a`'s and method `b`'s
@@ -140,11 +151,12 @@ pub fn markdown_versus(rows: &[RunSummary], a: &str, b: &str) -> String {
                 .collect()
         };
         let (ra, rb) = (of(a), of(b));
+        let last = |g: &[&RunSummary]| g.iter().map(|r| r.last_success).collect::<Vec<_>>();
         let cell = |g: &[&RunSummary]| {
             if g.is_empty() {
                 return "—".to_string();
             }
-            let xs: Vec<f64> = g.iter().map(|r| r.last_success).collect();
+            let xs = last(g);
             let (mean, std) = mean_std(&xs);
             let iters = g.iter().map(|r| r.iterations).min().unwrap_or(0);
             let seeds: Vec<String> = g.iter().map(|r| r.seed.to_string()).collect();
@@ -162,10 +174,7 @@ pub fn markdown_versus(rows: &[RunSummary], a: &str, b: &str) -> String {
         let (diff, verdict) = if ra.is_empty() || rb.is_empty() {
             ("—".to_string(), "—".to_string())
         } else {
-            let mean = |g: &[&RunSummary]| {
-                mean_std(&g.iter().map(|r| r.last_success).collect::<Vec<_>>()).0
-            };
-            let d = mean(&ra) - mean(&rb);
+            let d = mean_std(&last(&ra)).0 - mean_std(&last(&rb)).0;
             let paired: Vec<f64> = ra
                 .iter()
                 .filter_map(|x| {

@@ -356,7 +356,7 @@ fn run(cli: Cli) -> Result<()> {
             versus,
         } => {
             let versus = versus
-                .map(|v| soil_deploy::report::parse_versus(&v))
+                .map(|v| soil_deploy::summarize::parse_versus(&v))
                 .transpose()?;
             let rows = runs
                 .iter()
